@@ -1,0 +1,11 @@
+"""The learning core of tlearn: T-learning, Q-learning and the report's baselines as plain
+Python/numpy (numba-compiled), with no ROS import. The ROS nodes hold these objects."""
+
+from .config import DynaQConfig, QConfig, TConfig, TD0Config
+from .learners import LEARNERS, DynaQLearner, Learner, QLearner, TD0Learner, TLearner
+from .trial import ALGORITHMS, CONFIGS, TrialResult, run_trial
+
+__all__ = [
+    "ALGORITHMS", "CONFIGS", "DynaQConfig", "DynaQLearner", "LEARNERS", "Learner", "QConfig",
+    "QLearner", "TConfig", "TD0Config", "TD0Learner", "TLearner", "TrialResult", "run_trial",
+]

@@ -1,0 +1,95 @@
+"""One config dataclass per learner, with the report's defaults (section 4). No ROS in here.
+
+Each field carries its allowed range and a description in ``metadata``; the ROS nodes build
+their parameter descriptors from it and the scripts their argparse help, so defaults and
+limits live only here.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields
+
+
+def hyper(default, low, high, doc):
+    """A hyperparameter field: default, inclusive range [low, high], description."""
+    return field(default=default, metadata={"range": (low, high), "doc": doc})
+
+
+class _Validated:
+    """Validates every ranged field on construction, with a message naming field and range."""
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if "range" not in f.metadata:
+                continue
+            check_value(f.name, value, f.metadata["range"], type(f.default))
+
+    @classmethod
+    def describe(cls) -> dict[str, dict]:
+        """name -> {"default", "range", "doc"} for every field."""
+        return {f.name: {"default": f.default, **f.metadata} for f in fields(cls)}
+
+
+def check_value(name: str, value, bounds, kind) -> None:
+    """Raise ValueError unless ``value`` is a finite ``kind`` within inclusive ``bounds``."""
+    low, high = bounds
+    if kind is bool:
+        if not isinstance(value, bool):
+            raise ValueError(f"{name} must be true or false, got {value!r}")
+        return
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ValueError(f"{name} must be a number in [{low}, {high}], got {value!r}")
+    if kind is int and not isinstance(value, int):
+        raise ValueError(f"{name} must be a whole number in [{low}, {high}], got {value!r}")
+    if not math.isfinite(value) or not low <= value <= high:
+        raise ValueError(f"{name} must be in [{low}, {high}], got {value!r}")
+
+
+_ALPHA = ("learning rate alpha", 0.5)
+_GAMMA = ("discount factor gamma", 0.85)
+_EPSILON = ("exploration rate epsilon: probability of a uniformly random action", 0.1)
+
+
+@dataclass(frozen=True)
+class TConfig(_Validated):
+    """T-learning (section 3.2) with Algorithm 1's action selection."""
+
+    alpha: float = hyper(_ALPHA[1], 0.0, 1.0, _ALPHA[0])
+    gamma: float = hyper(_GAMMA[1], 0.0, 1.0, _GAMMA[0])
+    epsilon: float = hyper(_EPSILON[1], 0.0, 1.0, _EPSILON[0])
+    kappa: float = hyper(0.75, 0.0, 1.0,
+                         "kappa: probability an untried action is assumed to reach the goal state")
+    on_policy: bool = hyper(False, False, True,
+                            "use the on-policy rule of section 3.1 instead of T-learning proper")
+
+
+@dataclass(frozen=True)
+class QConfig(_Validated):
+    """Epsilon-greedy Q-learning, the report's baseline."""
+
+    alpha: float = hyper(_ALPHA[1], 0.0, 1.0, _ALPHA[0])
+    gamma: float = hyper(_GAMMA[1], 0.0, 1.0, _GAMMA[0])
+    epsilon: float = hyper(_EPSILON[1], 0.0, 1.0, _EPSILON[0])
+    q_init: float = hyper(0.0, -1e6, 1e6, "initial Q value (above 0: optimistic start)")
+
+
+@dataclass(frozen=True)
+class DynaQConfig(_Validated):
+    """Dyna-Q: Q-learning plus ``planning_steps`` model-based backups per real step."""
+
+    alpha: float = hyper(_ALPHA[1], 0.0, 1.0, _ALPHA[0])
+    gamma: float = hyper(_GAMMA[1], 0.0, 1.0, _GAMMA[0])
+    epsilon: float = hyper(_EPSILON[1], 0.0, 1.0, _EPSILON[0])
+    q_init: float = hyper(0.0, -1e6, 1e6, "initial Q value (above 0: optimistic start)")
+    planning_steps: int = hyper(10, 0, 10_000, "planning backups per real step")
+
+
+@dataclass(frozen=True)
+class TD0Config(_Validated):
+    """TD(0) state values with a one-step lookahead over a learned model for control."""
+
+    alpha: float = hyper(_ALPHA[1], 0.0, 1.0, _ALPHA[0])
+    gamma: float = hyper(_GAMMA[1], 0.0, 1.0, _GAMMA[0])
+    epsilon: float = hyper(_EPSILON[1], 0.0, 1.0, _EPSILON[0])

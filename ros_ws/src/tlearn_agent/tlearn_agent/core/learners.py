@@ -1,0 +1,313 @@
+"""Learners that take one transition at a time: what a ROS node holds. No ROS in here.
+
+Every learner has ``observe(s, a, s2, r, terminal)``, ``select_action(s)``,
+``action_values(s)``, ``greedy_actions(s)``, ``end_episode()`` and its tables as a dict of
+arrays for saving. The rules themselves are in ``kernels.py``; the compiled trial loop in
+``trial.py`` calls the same kernels, in the same order, with the same random draws, so a
+learner driven step by step reproduces a compiled trial exactly (a test checks it).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from . import kernels as k
+from .config import DynaQConfig, QConfig, TConfig, TD0Config
+
+
+class Learner:
+    """What every learner shares: sizes, config, generator, tables and action selection."""
+
+    #: Short algorithm name, as ``scripts/reproduce --algorithms`` and saved tables call it.
+    algorithm = ""
+    config_class: type = object
+
+    def __init__(self, n_states: int, n_actions: int, config=None,
+                 rng: np.random.Generator | None = None):
+        for name, value in (("n_states", n_states), ("n_actions", n_actions)):
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+                raise ValueError(f"{name} must be a whole number >= 1, got {value!r}")
+        self.n_states = int(n_states)
+        self.n_actions = int(n_actions)
+        self.config = config if config is not None else self.config_class()
+        if not isinstance(self.config, self.config_class):
+            raise TypeError(f"config must be a {self.config_class.__name__}, "
+                            f"got {type(self.config).__name__}")
+        self.rng = rng if rng is not None else np.random.default_rng()
+        self._values = np.zeros(self.n_actions)
+        self.tables: dict[str, np.ndarray] = self._new_tables()
+
+    # -- to be provided by each learner ----------------------------------------------------
+
+    def _new_tables(self) -> dict[str, np.ndarray]:
+        raise NotImplementedError
+
+    def _learn(self, s: int, a: int, s2: int, r: float, terminal: bool) -> None:
+        raise NotImplementedError
+
+    def _fill_values(self, s: int, out: np.ndarray) -> None:
+        raise NotImplementedError
+
+    # -- the interface ---------------------------------------------------------------------
+
+    def check_state(self, s) -> int:
+        if isinstance(s, bool) or not isinstance(s, (int, np.integer)) \
+                or not 1 <= s <= self.n_states:
+            raise ValueError(f"state {s!r} is out of range; allowed: 1..{self.n_states}")
+        return int(s)
+
+    def check_action(self, a) -> int:
+        if isinstance(a, bool) or not isinstance(a, (int, np.integer)) \
+                or not 0 <= a < self.n_actions:
+            raise ValueError(f"action {a!r} is out of range; allowed: 0..{self.n_actions - 1}")
+        return int(a)
+
+    def observe(self, s: int, a: int, s2: int, r: float, terminal: bool) -> None:
+        """Learn from the transition s --a--> s2 with reward r (terminal: s2 ends the episode)."""
+        s, a, s2 = self.check_state(s), self.check_action(a), self.check_state(s2)
+        r = float(r)
+        if not np.isfinite(r):
+            raise ValueError(f"reward must be a finite number, got {r!r}")
+        self._learn(s, a, s2, r, bool(terminal))
+
+    def action_values(self, s: int) -> np.ndarray:
+        """The values the greedy policy compares in state s, one per action (a copy)."""
+        self._fill_values(self.check_state(s), self._values)
+        return self._values.copy()
+
+    def select_action(self, s: int, explore: bool = True) -> int:
+        """Epsilon-greedy over ``action_values(s)``, ties broken uniformly at random."""
+        s = self.check_state(s)
+        epsilon = self.config.epsilon if explore else 0.0
+        if epsilon > 0.0 and self.rng.random() < epsilon:
+            return int(self.rng.integers(0, self.n_actions))
+        self._fill_values(s, self._values)
+        return int(k.random_argmax(self._values, self.rng))
+
+    def greedy_actions(self, s: int) -> np.ndarray:
+        """Boolean mask of the tied-best actions in s (what the policy picks without
+        exploration)."""
+        values = self.action_values(s)
+        return values == values.max()
+
+    def end_episode(self) -> None:
+        """Called when an episode ends or is cut short (a reset)."""
+
+    def with_config(self, config) -> None:
+        """Use a new config from the next step on (a ROS parameter change)."""
+        if not isinstance(config, self.config_class):
+            raise TypeError(f"config must be a {self.config_class.__name__}")
+        self.config = config
+
+    def load_tables(self, tables: dict[str, np.ndarray]) -> None:
+        """Replace the tables, all or nothing: every array is checked first (names, shape,
+        dtype, finite values) and nothing changes if one is wrong."""
+        expected = self._new_tables()
+        if set(tables) != set(expected):
+            raise ValueError(f"tables must be {sorted(expected)}, got {sorted(tables)}")
+        checked = {}
+        for name, want in expected.items():
+            got = np.asarray(tables[name])
+            if got.shape != want.shape:
+                raise ValueError(f"table {name} has shape {got.shape}; expected {want.shape} "
+                                 f"for {self.n_states} states and {self.n_actions} actions")
+            if got.dtype != want.dtype:
+                raise ValueError(f"table {name} has dtype {got.dtype}; expected {want.dtype}")
+            if got.dtype.kind == "f" and not np.all(np.isfinite(got)):
+                raise ValueError(f"table {name} holds NaN or infinite values")
+            if got.dtype.kind == "i" and np.any(got < 0):
+                raise ValueError(f"table {name} holds negative counts")
+            checked[name] = np.array(got, copy=True)
+        self._check_loaded(checked)
+        self.tables = checked
+        self._bind()
+        self.end_episode()
+
+    def _check_loaded(self, tables: dict[str, np.ndarray]) -> None:
+        """Consistency checks between tables (subclasses add theirs)."""
+
+    def _bind(self) -> None:
+        """Refresh attribute shortcuts to ``self.tables`` after a load."""
+
+
+class TLearner(Learner):
+    """T-learning (section 3.2; the on-policy rule of 3.1 with ``on_policy=True``) with the
+    action selection of Algorithm 1.
+
+    Tables: ``t_values`` T(s, s'), ``seen`` (s -> s' observed), ``c_sas`` C_sas', ``c_sa``.
+    """
+
+    algorithm = "t"
+    config_class = TConfig
+
+    def _new_tables(self):
+        s1 = self.n_states + 1
+        c_sas, c_sa = k.empty_counts(self.n_states, self.n_actions)
+        return {"t_values": np.zeros((s1, s1)), "seen": np.zeros((s1, s1), dtype=np.bool_),
+                "c_sas": c_sas, "c_sa": c_sa}
+
+    def __init__(self, n_states, n_actions, config: TConfig | None = None, rng=None):
+        super().__init__(n_states, n_actions, config, rng)
+        self._pending = np.zeros(3, dtype=np.int64)
+        self._pending_reward = np.zeros(1)
+        self._bind()
+
+    def _bind(self):
+        self.t_values = self.tables["t_values"]
+        self.seen = self.tables["seen"]
+        self.c_sas = self.tables["c_sas"]
+        self.c_sa = self.tables["c_sa"]
+
+    def _check_loaded(self, tables):
+        if np.any(tables["c_sa"] != tables["c_sas"].sum(axis=2)):
+            raise ValueError("table c_sa does not match the sums of c_sas")
+        if np.any((tables["c_sas"].sum(axis=1) > 0) & ~tables["seen"]):
+            raise ValueError("table seen misses transitions that c_sas counts")
+
+    def _learn(self, s, a, s2, r, terminal):
+        c = self.config
+        k.count_transition(self.c_sas, self.c_sa, s, a, s2)
+        k.t_learn(self.t_values, self.seen, self._pending, self._pending_reward, s, s2, r,
+                  terminal, c.alpha, c.gamma, c.on_policy)
+
+    def _fill_values(self, s, out):
+        k.t_action_values(self.t_values, self.seen, self.c_sas, self.c_sa, s, self.config.kappa,
+                          out)
+
+    def end_episode(self):
+        self._pending[0] = 0
+
+    def goal_state(self, s: int) -> int:
+        """argmax_{s'} T(s, s') over the observed successors of s (lowest on a tie), -1 if
+        none observed yet: the state a downstream skill controller should make for."""
+        return int(k.goal_state(self.t_values, self.seen, self.check_state(s)))
+
+    def successors(self, s: int) -> tuple[np.ndarray, np.ndarray]:
+        """The observed successors of s and their T values (the row T(s, .))."""
+        s = self.check_state(s)
+        states = np.flatnonzero(self.seen[s])
+        return states, self.t_values[s, states].copy()
+
+    def prefers(self, s: int, preferred: int, alternative: int) -> bool:
+        """T(s, preferred) > T(s, alternative): the report's behaviour shift when (1, 3, 2)."""
+        return bool(self.t_values[s, preferred] > self.t_values[s, alternative])
+
+
+class QLearner(Learner):
+    """Epsilon-greedy Q-learning with random tie-breaking and an optional optimistic start.
+
+    Tables: ``q_values`` Q(s, a).
+    """
+
+    algorithm = "q"
+    config_class = QConfig
+
+    def __init__(self, n_states, n_actions, config: QConfig | None = None, rng=None):
+        super().__init__(n_states, n_actions, config, rng)
+        self._bind()
+
+    def _new_tables(self):
+        return {"q_values": np.full((self.n_states + 1, self.n_actions), self.config.q_init)}
+
+    def _bind(self):
+        self.q_values = self.tables["q_values"]
+
+    def _learn(self, s, a, s2, r, terminal):
+        k.q_learn(self.q_values, s, a, s2, r, terminal, self.config.alpha, self.config.gamma)
+
+    def _fill_values(self, s, out):
+        out[:] = self.q_values[s]
+
+    def prefers(self, s: int, preferred_actions: np.ndarray, alternative_actions: np.ndarray):
+        """max Q over ``preferred_actions`` > max Q over ``alternative_actions`` (masks)."""
+        return bool(self.q_values[s, preferred_actions].max()
+                    > self.q_values[s, alternative_actions].max())
+
+
+class _ModelTables:
+    """The learned model shared by Dyna-Q and TD(0): counts, rewards, terminal states, and
+    the (s, a) pairs tried in the order first tried."""
+
+    def _model_tables(self) -> dict[str, np.ndarray]:
+        s1 = self.n_states + 1
+        c_sas, c_sa = k.empty_counts(self.n_states, self.n_actions)
+        return {"c_sas": c_sas, "c_sa": c_sa, "r_sas": np.zeros((s1, self.n_actions, s1)),
+                "terminal_seen": np.zeros(s1, dtype=np.bool_),
+                "pairs": np.zeros((s1 * self.n_actions, 2), dtype=np.int64),
+                "n_pairs": np.zeros(1, dtype=np.int64)}
+
+    def _bind_model(self):
+        for name in ("c_sas", "c_sa", "r_sas", "terminal_seen", "pairs", "n_pairs"):
+            setattr(self, name, self.tables[name])
+
+    def _record(self, s, a, s2, r, terminal):
+        k.model_record(self.c_sas, self.c_sa, self.r_sas, self.terminal_seen, self.pairs,
+                       self.n_pairs, s, a, s2, r, terminal)
+
+    def _check_loaded(self, tables):
+        if np.any(tables["c_sa"] != tables["c_sas"].sum(axis=2)):
+            raise ValueError("table c_sa does not match the sums of c_sas")
+        if tables["n_pairs"][0] != np.count_nonzero(tables["c_sa"]):
+            raise ValueError("table n_pairs does not match the tried pairs in c_sa")
+
+
+class DynaQLearner(_ModelTables, Learner):
+    """Dyna-Q: Q-learning from each real step, then ``planning_steps`` backups of tried
+    (s, a) pairs with outcomes drawn from the learned model."""
+
+    algorithm = "dyna"
+    config_class = DynaQConfig
+
+    def __init__(self, n_states, n_actions, config: DynaQConfig | None = None, rng=None):
+        super().__init__(n_states, n_actions, config, rng)
+        self._bind()
+
+    def _new_tables(self):
+        return {"q_values": np.full((self.n_states + 1, self.n_actions), self.config.q_init),
+                **self._model_tables()}
+
+    def _bind(self):
+        self.q_values = self.tables["q_values"]
+        self._bind_model()
+
+    def _learn(self, s, a, s2, r, terminal):
+        c = self.config
+        k.q_learn(self.q_values, s, a, s2, r, terminal, c.alpha, c.gamma)
+        self._record(s, a, s2, r, terminal)
+        k.dyna_plan(self.q_values, self.c_sas, self.c_sa, self.r_sas, self.terminal_seen,
+                    self.pairs, self.n_pairs, c.planning_steps, c.alpha, c.gamma, self.rng)
+
+    def _fill_values(self, s, out):
+        out[:] = self.q_values[s]
+
+
+class TD0Learner(_ModelTables, Learner):
+    """TD(0) state values V(s); actions by a one-step lookahead over the learned model,
+    ``argmax_a sum_s' P^(s'|s, a) (R^ + gamma V(s'))``."""
+
+    algorithm = "td0"
+    config_class = TD0Config
+
+    def __init__(self, n_states, n_actions, config: TD0Config | None = None, rng=None):
+        super().__init__(n_states, n_actions, config, rng)
+        self._bind()
+
+    def _new_tables(self):
+        return {"v_values": np.zeros(self.n_states + 1), **self._model_tables()}
+
+    def _bind(self):
+        self.v_values = self.tables["v_values"]
+        self._bind_model()
+
+    def _learn(self, s, a, s2, r, terminal):
+        k.td0_learn(self.v_values, s, s2, r, terminal, self.config.alpha, self.config.gamma)
+        self._record(s, a, s2, r, terminal)
+
+    def _fill_values(self, s, out):
+        k.td0_action_values(self.v_values, self.c_sas, self.c_sa, self.r_sas,
+                            self.terminal_seen, s, self.config.gamma, out)
+
+
+#: Learner classes by algorithm name.
+LEARNERS: dict[str, type[Learner]] = {
+    cls.algorithm: cls for cls in (TLearner, QLearner, DynaQLearner, TD0Learner)}

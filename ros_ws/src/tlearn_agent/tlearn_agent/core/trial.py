@@ -1,0 +1,215 @@
+"""One learning trial on a tabular MDP, compiled end to end. No ROS in here.
+
+The loop calls the kernels of ``kernels.py`` (the same functions the learner classes call),
+the environment sampler of ``tlearn_env.models`` (the same one ``TabularMDP.step`` uses), and
+draws random numbers in the same order as a ``Learner`` driven step by step, so a trial here
+and a trial through the learner objects (or the ROS nodes) are the same computation.
+
+Convergence, as this project defines the report's "until the policy converged": checked at the
+end of every episode, every tied-best greedy action (no exploration) is optimal (in Q*) in every
+state where not all actions are optimal. On the balance beam that means: at state 1 every
+tied-best action leads to state 3 for sure, and at each beam state 3, 5, ..., 13 the tied-best
+set is exactly {a*}. ``steps`` counts the actions executed from the trial's start to the end of
+that episode.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass
+
+import numba
+import numpy as np
+from tlearn_env.models import Solution, TabularMDP, sample_outcome
+
+from . import kernels as k
+from .config import DynaQConfig, QConfig, TConfig, TD0Config
+
+#: Algorithm codes of the compiled loop, by the names ``scripts/reproduce`` takes.
+ALGORITHMS = {"t": 0, "q": 1, "dyna": 2, "td0": 3}
+CONFIGS = {"t": TConfig, "q": QConfig, "dyna": DynaQConfig, "td0": TD0Config}
+_T, _Q, _DYNA, _TD0 = 0, 1, 2, 3
+
+
+@numba.njit(cache=True, nogil=True)
+def _fill_values(algo, s, kappa, gamma, t_values, seen, c_sas, c_sa, q_values, v_values,
+                 r_sas, terminal_seen, out):
+    if algo == _T:
+        k.t_action_values(t_values, seen, c_sas, c_sa, s, kappa, out)
+    elif algo == _TD0:
+        k.td0_action_values(v_values, c_sas, c_sa, r_sas, terminal_seen, s, gamma, out)
+    else:
+        out[:] = q_values[s]
+
+
+@numba.njit(cache=True, nogil=True)
+def _run(algo, out_prob, out_next, out_reward, out_terminal, n_out, start,
+         alpha, gamma, epsilon, kappa, q_init, planning_steps, on_policy,
+         rng, max_steps, check_states, optimal, shift_s, shift_to, shift_alt,
+         to_actions, alt_actions, window, visit_states):
+    n_states1 = n_out.shape[0]
+    n_actions = n_out.shape[1]
+    # every learner's tables (a few kB); each algorithm uses its own
+    t_values = np.zeros((n_states1, n_states1))
+    seen = np.zeros((n_states1, n_states1), dtype=np.bool_)
+    c_sas = np.zeros((n_states1, n_actions, n_states1), dtype=np.int64)
+    c_sa = np.zeros((n_states1, n_actions), dtype=np.int64)
+    pending = np.zeros(3, dtype=np.int64)
+    pending_reward = np.zeros(1)
+    q_values = np.full((n_states1, n_actions), q_init)
+    v_values = np.zeros(n_states1)
+    r_sas = np.zeros((n_states1, n_actions, n_states1))
+    terminal_seen = np.zeros(n_states1, dtype=np.bool_)
+    pairs = np.zeros((n_states1 * n_actions, 2), dtype=np.int64)
+    n_pairs = np.zeros(1, dtype=np.int64)
+    values = np.zeros(n_actions)
+
+    n_visit = visit_states.shape[0]
+    visits = np.zeros((64, n_visit), dtype=np.int64)
+    visited = np.zeros(n_visit, dtype=np.bool_)
+
+    steps = 0
+    episodes = 0
+    shift_episode = -1
+    converged = False
+    s = start
+    while steps < max_steps:
+        # act: Learner.select_action
+        if epsilon > 0.0 and rng.random() < epsilon:
+            a = rng.integers(0, n_actions)
+        else:
+            _fill_values(algo, s, kappa, gamma, t_values, seen, c_sas, c_sa, q_values,
+                         v_values, r_sas, terminal_seen, values)
+            a = k.random_argmax(values, rng)
+        # the environment: TabularMDP.step
+        o = sample_outcome(out_prob, n_out, s, a, rng)
+        s2 = out_next[s, a, o]
+        r = out_reward[s, a, o]
+        terminal = out_terminal[s, a, o]
+        # learn: Learner.observe
+        if algo == _T:
+            k.count_transition(c_sas, c_sa, s, a, s2)
+            k.t_learn(t_values, seen, pending, pending_reward, s, s2, r, terminal, alpha,
+                      gamma, on_policy)
+        elif algo == _Q:
+            k.q_learn(q_values, s, a, s2, r, terminal, alpha, gamma)
+        elif algo == _DYNA:
+            k.q_learn(q_values, s, a, s2, r, terminal, alpha, gamma)
+            k.model_record(c_sas, c_sa, r_sas, terminal_seen, pairs, n_pairs, s, a, s2, r,
+                           terminal)
+            k.dyna_plan(q_values, c_sas, c_sa, r_sas, terminal_seen, pairs, n_pairs,
+                        planning_steps, alpha, gamma, rng)
+        else:
+            k.td0_learn(v_values, s, s2, r, terminal, alpha, gamma)
+            k.model_record(c_sas, c_sa, r_sas, terminal_seen, pairs, n_pairs, s, a, s2, r,
+                           terminal)
+        steps += 1
+        for i in range(n_visit):
+            if s2 == visit_states[i]:
+                visited[i] = True
+        if not terminal:
+            s = s2
+            continue
+
+        # the end of an episode: record, then check the behaviour shift and convergence
+        pending[0] = 0
+        w = episodes // window
+        if w >= visits.shape[0]:
+            grown = np.zeros((visits.shape[0] * 2, n_visit), dtype=np.int64)
+            grown[:visits.shape[0]] = visits
+            visits = grown
+        for i in range(n_visit):
+            if visited[i]:
+                visits[w, i] += 1
+            visited[i] = False
+        episodes += 1
+        if shift_episode < 0 and shift_s > 0:
+            if algo == _T:
+                prefers = t_values[shift_s, shift_to] > t_values[shift_s, shift_alt]
+            else:
+                _fill_values(algo, shift_s, kappa, gamma, t_values, seen, c_sas, c_sa,
+                             q_values, v_values, r_sas, terminal_seen, values)
+                prefers = values[to_actions].max() > values[alt_actions].max()
+            if prefers:
+                shift_episode = episodes
+        converged = True
+        for i in range(check_states.shape[0]):
+            cs = check_states[i]
+            _fill_values(algo, cs, kappa, gamma, t_values, seen, c_sas, c_sa, q_values,
+                         v_values, r_sas, terminal_seen, values)
+            if not k.greedy_within(values, optimal[cs]):
+                converged = False
+                break
+        if converged:
+            break
+        s = start
+    n_windows = (episodes + window - 1) // window
+    return (steps, episodes, shift_episode, converged, visits[:n_windows].copy(),
+            t_values, q_values, v_values)
+
+
+@dataclass
+class TrialResult:
+    """What one trial measured (``steps`` and ``episodes`` up to convergence, or to the
+    budget if ``converged`` is false)."""
+
+    algorithm: str
+    n_actions: int
+    trial: int
+    seed: int
+    steps: int
+    episodes: int
+    shift_episode: int  # first episode after which 1 -> 3 is preferred to 1 -> 2; -1 never
+    converged: bool
+    seconds: float
+    visits: np.ndarray  # (windows, len(visit_states)): episodes per window visiting each
+    t_values: np.ndarray
+    q_values: np.ndarray
+    v_values: np.ndarray
+
+    def row(self) -> dict:
+        """The scalar fields, for a CSV row."""
+        d = asdict(self)
+        for name in ("visits", "t_values", "q_values", "v_values"):
+            d.pop(name)
+        return d
+
+
+def run_trial(algorithm: str, mdp: TabularMDP, solution: Solution, config=None, seed: int = 0,
+              max_steps: int = 20_000_000, window: int = 100,
+              visit_states: tuple[int, ...] = (2, 3, 16), trial: int = 0) -> TrialResult:
+    """Run one trial of ``algorithm`` ("t", "q", "dyna", "td0") on ``mdp`` from a fresh
+    ``np.random.default_rng(seed)`` until its policy converges or ``max_steps`` is spent.
+
+    ``solution`` (from ``tlearn_env.models.solve``) supplies the optimal actions that the
+    convergence check compares against.
+    """
+    if algorithm not in ALGORITHMS:
+        raise ValueError(f"unknown algorithm {algorithm!r}; allowed: {', '.join(ALGORITHMS)}")
+    config = config if config is not None else CONFIGS[algorithm]()
+    if not isinstance(config, CONFIGS[algorithm]):
+        raise TypeError(f"{algorithm} takes a {CONFIGS[algorithm].__name__}")
+    if max_steps < 1 or window < 1:
+        raise ValueError("max_steps and window must be >= 1")
+    if mdp.shift is not None:
+        shift_s, shift_to, shift_alt = mdp.shift
+        to_actions = np.flatnonzero(mdp.actions_reaching(shift_s, shift_to))
+        alt_actions = np.flatnonzero(mdp.actions_reaching(shift_s, shift_alt))
+    else:
+        shift_s = shift_to = shift_alt = 0
+        to_actions = alt_actions = np.zeros(1, dtype=np.int64)
+    visit = np.array([s for s in visit_states if 1 <= s <= mdp.n_states], dtype=np.int64)
+    t = mdp.table
+    rng = np.random.default_rng(seed)
+    started = time.perf_counter()
+    steps, episodes, shift, converged, visits, t_values, q_values, v_values = _run(
+        ALGORITHMS[algorithm], t.out_prob, t.out_next, t.out_reward, t.out_terminal, t.n_out,
+        mdp.start_state, float(config.alpha), float(config.gamma), float(config.epsilon),
+        float(getattr(config, "kappa", 0.0)), float(getattr(config, "q_init", 0.0)),
+        int(getattr(config, "planning_steps", 0)), bool(getattr(config, "on_policy", False)),
+        rng, int(max_steps), solution.check_states, solution.optimal, shift_s, shift_to,
+        shift_alt, to_actions, alt_actions, int(window), visit)
+    return TrialResult(algorithm=algorithm, n_actions=mdp.n_actions, trial=trial, seed=seed,
+                       steps=int(steps), episodes=int(episodes), shift_episode=int(shift),
+                       converged=bool(converged), seconds=time.perf_counter() - started,
+                       visits=visits, t_values=t_values, q_values=q_values, v_values=v_values)

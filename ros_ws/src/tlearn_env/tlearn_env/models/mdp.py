@@ -1,0 +1,208 @@
+"""A finite MDP given as an explicit transition table, in Gymnasium's toy_text format.
+
+No ROS in here: this module is used by the env node, the experiments and the benchmarks alike.
+
+States are numbered ``1 .. n_states`` as the T-learning report numbers them (state 1 is the
+start of every episode in its examples); actions are ``0 .. n_actions - 1``. Arrays indexed by
+state therefore have ``n_states + 1`` rows and row 0 is never used.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numba
+import numpy as np
+
+#: One outcome of taking an action: (probability, next_state, reward, terminated).
+Outcome = tuple[float, int, float, bool]
+
+
+@numba.njit(cache=True, nogil=True)
+def sample_outcome(out_prob, n_out, s, a, rng):
+    """Index k of the outcome of action ``a`` in state ``s``, drawn from ``rng``.
+
+    The one sampler of the environment dynamics: ``TabularMDP.step`` and the compiled trial
+    loop both call it, so an experiment and a ROS env node draw the same trajectories from
+    the same seed.
+    """
+    m = n_out[s, a]
+    if m == 1:
+        return 0
+    u = rng.random()
+    acc = 0.0
+    for k in range(m - 1):
+        acc += out_prob[s, a, k]
+        if u < acc:
+            return k
+    return m - 1
+
+
+@dataclass
+class CompiledTable:
+    """The table ``P`` as dense arrays for compiled code (outcome k of (s, a) in slot k)."""
+
+    out_prob: np.ndarray  # (n_states + 1, n_actions, max_outcomes) float64
+    out_next: np.ndarray  # (n_states + 1, n_actions, max_outcomes) int64
+    out_reward: np.ndarray  # (n_states + 1, n_actions, max_outcomes) float64
+    out_terminal: np.ndarray  # (n_states + 1, n_actions, max_outcomes) bool
+    n_out: np.ndarray  # (n_states + 1, n_actions) int64
+
+
+@dataclass
+class TabularMDP:
+    """A finite MDP with an explicit table ``P[s][a] = [(prob, next_state, reward, terminated)]``.
+
+    Arguments:
+        name: model name, e.g. ``"balance_beam"``.
+        P: the transition table, with a row for every state ``1 .. n_states`` (terminal states
+            included, as self-loops, as in Gymnasium's toy_text) and the same number of actions
+            in every row.
+        start_state: where every episode begins.
+        terminal_states: states that end an episode.
+        state_labels: one text label per state (default: the state numbers).
+        a_star: the skilled action of the report's examples, or ``None``.
+        n: the size parameter the model was built with (2n + 1 actions), for display.
+        shift: ``(state, preferred, alternative)``: the transition preference whose change the
+            report calls the behaviour shift (``(1, 3, 2)`` in its examples), or ``None``.
+
+    ``reset(seed)`` and ``step(action)`` follow Gymnasium's API and sample from a
+    ``np.random.Generator`` owned by the model (``rng`` may also be injected).
+    """
+
+    name: str
+    P: dict[int, dict[int, list[Outcome]]]
+    start_state: int
+    terminal_states: tuple[int, ...]
+    state_labels: tuple[str, ...] = ()
+    a_star: int | None = None
+    n: int | None = None
+    shift: tuple[int, int, int] | None = None
+    rng: np.random.Generator = field(default_factory=np.random.default_rng, repr=False)
+
+    def __post_init__(self) -> None:
+        self.terminal_states = tuple(int(s) for s in self.terminal_states)
+        self._validate()
+        if not self.state_labels:
+            self.state_labels = tuple(str(s) for s in range(1, self.n_states + 1))
+        self.table = self._compile()
+        self.probs = self._dense_probs()
+        self.state: int | None = None
+
+    # -- construction ---------------------------------------------------------------------
+
+    @property
+    def n_states(self) -> int:
+        return len(self.P)
+
+    @property
+    def n_actions(self) -> int:
+        return len(self.P[1])
+
+    @property
+    def states(self) -> range:
+        return range(1, self.n_states + 1)
+
+    def _validate(self) -> None:
+        if sorted(self.P) != list(range(1, len(self.P) + 1)):
+            raise ValueError(
+                f"{self.name}: P must have a row for every state 1..{len(self.P)}, "
+                f"got states {sorted(self.P)}")
+        n_states = len(self.P)
+        n_actions = len(self.P[1])
+        if n_actions < 1:
+            raise ValueError(f"{self.name}: state 1 has no actions")
+        for s, row in self.P.items():
+            if sorted(row) != list(range(n_actions)):
+                raise ValueError(
+                    f"{self.name}: state {s} must have actions 0..{n_actions - 1}, "
+                    f"got {sorted(row)}")
+            for a, outcomes in row.items():
+                if not outcomes:
+                    raise ValueError(f"{self.name}: P[{s}][{a}] has no outcomes")
+                total = 0.0
+                for prob, s2, reward, _ in outcomes:
+                    if not (0.0 < prob <= 1.0):
+                        raise ValueError(
+                            f"{self.name}: P[{s}][{a}] has probability {prob}; "
+                            "allowed: 0 < p <= 1")
+                    if not 1 <= s2 <= n_states:
+                        raise ValueError(
+                            f"{self.name}: P[{s}][{a}] leads to state {s2}; "
+                            f"allowed: 1..{n_states}")
+                    if not math.isfinite(reward):
+                        raise ValueError(f"{self.name}: P[{s}][{a}] has reward {reward}")
+                    total += prob
+                if abs(total - 1.0) > 1e-9:
+                    raise ValueError(
+                        f"{self.name}: probabilities of P[{s}][{a}] sum to {total}, not 1")
+        for s in (self.start_state, *self.terminal_states):
+            if not 1 <= s <= n_states:
+                raise ValueError(f"{self.name}: state {s} is not in 1..{n_states}")
+        if self.start_state in self.terminal_states:
+            raise ValueError(f"{self.name}: the start state {self.start_state} is terminal")
+        if self.a_star is not None and not 0 <= self.a_star < n_actions:
+            raise ValueError(f"{self.name}: a_star {self.a_star} is not in 0..{n_actions - 1}")
+
+    def _compile(self) -> CompiledTable:
+        width = max(len(outs) for row in self.P.values() for outs in row.values())
+        shape = (self.n_states + 1, self.n_actions, width)
+        table = CompiledTable(
+            out_prob=np.zeros(shape), out_next=np.zeros(shape, dtype=np.int64),
+            out_reward=np.zeros(shape), out_terminal=np.zeros(shape, dtype=np.bool_),
+            n_out=np.zeros(shape[:2], dtype=np.int64))
+        for s, row in self.P.items():
+            for a, outcomes in row.items():
+                table.n_out[s, a] = len(outcomes)
+                for k, (prob, s2, reward, terminated) in enumerate(outcomes):
+                    table.out_prob[s, a, k] = prob
+                    table.out_next[s, a, k] = s2
+                    table.out_reward[s, a, k] = reward
+                    table.out_terminal[s, a, k] = terminated
+        return table
+
+    def _dense_probs(self) -> np.ndarray:
+        """P(s' | s, a) as an array of shape (n_states + 1, n_actions, n_states + 1)."""
+        probs = np.zeros((self.n_states + 1, self.n_actions, self.n_states + 1))
+        for s, row in self.P.items():
+            for a, outcomes in row.items():
+                for prob, s2, _, _ in outcomes:
+                    probs[s, a, s2] += prob
+        return probs
+
+    # -- derived facts --------------------------------------------------------------------
+
+    def actions_reaching(self, s: int, s2: int) -> np.ndarray:
+        """Boolean mask of the actions that take ``s`` to ``s2`` with probability 1."""
+        return np.isclose(self.probs[s, :, s2], 1.0)
+
+    def is_terminal(self, s: int) -> bool:
+        return s in self.terminal_states
+
+    # -- Gymnasium-style interaction ------------------------------------------------------
+
+    def reset(self, seed: int | None = None) -> tuple[int, dict]:
+        """Start an episode; ``seed`` re-seeds the model's generator. Returns (state, info)."""
+        if seed is not None:
+            self.rng = np.random.default_rng(seed)
+        self.state = self.start_state
+        return self.state, {}
+
+    def step(self, action: int) -> tuple[int, float, bool, bool, dict]:
+        """Apply ``action``; returns (next_state, reward, terminated, truncated, info)."""
+        if self.state is None:
+            raise RuntimeError(f"{self.name}: call reset() before step()")
+        if self.state in self.terminal_states:
+            raise RuntimeError(f"{self.name}: the episode has ended; call reset()")
+        action = int(action)
+        if not 0 <= action < self.n_actions:
+            raise ValueError(
+                f"{self.name}: action {action} is out of range; allowed: 0..{self.n_actions - 1}")
+        t = self.table
+        s = self.state
+        k = sample_outcome(t.out_prob, t.n_out, s, action, self.rng)
+        s2 = int(t.out_next[s, action, k])
+        self.state = s2
+        return (s2, float(t.out_reward[s, action, k]), bool(t.out_terminal[s, action, k]),
+                False, {"prob": float(t.out_prob[s, action, k])})

@@ -1,0 +1,108 @@
+"""The two skill-based environments of the T-learning report (Graziano et al., IDSIA 2011).
+
+Both have ``2n + 1`` actions; ``a_star`` (the report's a* = a_{2n+1}) is the last action,
+``2n`` in our 0-based action numbering. States are numbered as in the report's figure 1.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .mdp import Outcome, TabularMDP
+
+
+def _check_n(n: int) -> int:
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+        raise ValueError(f"n must be a whole number >= 1 (2n + 1 actions), got {n!r}")
+    return int(n)
+
+
+def _terminal_rows(P: dict, states, n_actions: int) -> None:
+    for s in states:
+        P[s] = {a: [(1.0, s, 0.0, True)] for a in range(n_actions)}
+
+
+def balance_beam(n: int = 50, rng: np.random.Generator | None = None) -> TabularMDP:
+    """The balance beam of the report's section 5 (figure 1b): 16 states, 2n + 1 actions.
+
+    Description:
+        From state 1, actions ``0 .. n-1`` go to state 2, actions ``n .. 2n-1`` go to state 3,
+        and a* = ``2n`` goes to 2 or 3 with equal probability. The even states are a safe
+        chain 2 -> 4 -> ... -> 14 that every action follows. The odd states are the beam
+        3 -> 5 -> ... -> 13 -> 15: a* makes each step for sure; every other action makes it
+        with probability 1/2 and otherwise falls off to state 16.
+    Action space: ``2n + 1`` discrete actions; a* = ``2n``.
+    Observation space: states 1 .. 16; episodes start in 1.
+    Reward: +1 for reaching 14, +2 for reaching 15, 0 for reaching 16 (and for every other
+        transition).
+    Episode end: on reaching 14, 15 or 16.
+    Arguments: ``n`` (number of actions is 2n + 1, the report uses n = 50), ``rng``.
+    """
+    n = _check_n(n)
+    n_actions = 2 * n + 1
+    a_star = 2 * n
+    P: dict[int, dict[int, list[Outcome]]] = {}
+    P[1] = {a: [(1.0, 2 if a < n else 3, 0.0, False)] for a in range(2 * n)}
+    P[1][a_star] = [(0.5, 2, 0.0, False), (0.5, 3, 0.0, False)]
+    for s in range(2, 13, 2):  # the safe chain 2 -> 4 -> ... -> 14
+        s2 = s + 2
+        P[s] = {a: [(1.0, s2, 1.0 if s2 == 14 else 0.0, s2 == 14)] for a in range(n_actions)}
+    for s in range(3, 14, 2):  # the beam 3 -> 5 -> ... -> 15
+        s2 = s + 2
+        step = (s2, 2.0 if s2 == 15 else 0.0, s2 == 15)
+        P[s] = {a: [(0.5, *step), (0.5, 16, 0.0, True)] for a in range(2 * n)}
+        P[s][a_star] = [(1.0, *step)]
+    _terminal_rows(P, (14, 15, 16), n_actions)
+    return TabularMDP(
+        name="balance_beam", P=P, start_state=1, terminal_states=(14, 15, 16),
+        a_star=a_star, n=n, shift=(1, 3, 2), rng=rng or np.random.default_rng())
+
+
+def two_path(n: int = 50, with_a_star: bool = True,
+             rng: np.random.Generator | None = None) -> TabularMDP:
+    """The basic example of the report's figure 1a: states 1 .. 6, 2n + 1 actions.
+
+    Description:
+        From state 1, actions ``0 .. n-1`` go to state 2, actions ``n .. 2n-1`` go to state 3,
+        a* = ``2n`` goes to 2 or 3 with equal probability. Every action takes 2 to 4. From
+        3, a* goes to 5 for sure; the other actions go to 5 or 6 with equal probability.
+    Action space: ``2n + 1`` actions (``2n`` with ``with_a_star=False``: the report's failure
+        case, where the precision property does not hold).
+    Observation space: states 1 .. 6; episodes start in 1.
+    Reward: 1.1 for reaching 4, 2 for reaching 5, 0 for reaching 6.
+    Episode end: on reaching 4, 5 or 6.
+    Arguments: ``n``, ``with_a_star``, ``rng``.
+    """
+    n = _check_n(n)
+    n_actions = 2 * n + 1 if with_a_star else 2 * n
+    a_star = 2 * n if with_a_star else None
+    P: dict[int, dict[int, list[Outcome]]] = {}
+    P[1] = {a: [(1.0, 2 if a < n else 3, 0.0, False)] for a in range(2 * n)}
+    P[2] = {a: [(1.0, 4, 1.1, True)] for a in range(n_actions)}
+    P[3] = {a: [(0.5, 5, 2.0, True), (0.5, 6, 0.0, True)] for a in range(2 * n)}
+    if with_a_star:
+        P[1][a_star] = [(0.5, 2, 0.0, False), (0.5, 3, 0.0, False)]
+        P[3][a_star] = [(1.0, 5, 2.0, True)]
+    _terminal_rows(P, (4, 5, 6), n_actions)
+    return TabularMDP(
+        name="two_path" if with_a_star else "two_path_no_a_star", P=P, start_state=1,
+        terminal_states=(4, 5, 6), a_star=a_star, n=n, shift=(1, 3, 2),
+        rng=rng or np.random.default_rng())
+
+
+#: Builders by model name, as the env node's ``model`` parameter names them.
+MODELS = {
+    "balance_beam": balance_beam,
+    "two_path": two_path,
+    "two_path_no_a_star": lambda n=50, rng=None: two_path(n, with_a_star=False, rng=rng),
+}
+
+
+def make(model: str, n: int, rng: np.random.Generator | None = None) -> TabularMDP:
+    """Build a model by name; a clear error lists the names allowed."""
+    try:
+        builder = MODELS[model]
+    except KeyError:
+        raise ValueError(
+            f"unknown model {model!r}; allowed: {', '.join(sorted(MODELS))}") from None
+    return builder(n, rng=rng)
