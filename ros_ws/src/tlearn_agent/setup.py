@@ -1,0 +1,26 @@
+from setuptools import find_packages, setup
+
+package_name = "tlearn_agent"
+
+setup(
+    name=package_name,
+    version="0.1.0",
+    packages=find_packages(exclude=["test"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
+        ("share/" + package_name, ["package.xml"]),
+    ],
+    install_requires=["setuptools", "numpy", "numba", "matplotlib", "tqdm", "tlearn_env"],
+    zip_safe=True,
+    maintainer="tlearn maintainers",
+    maintainer_email="tlearn-maintainers@example.com",
+    description="T-learning and Q-learning agents and their ROS 2 nodes.",
+    license="Apache-2.0",
+    entry_points={
+        "console_scripts": [
+            "t_learner = tlearn_agent.t_learner_node:main",
+            "q_learner = tlearn_agent.q_learner_node:main",
+            "skill_controller = tlearn_agent.skill_controller_node:main",
+        ],
+    },
+)

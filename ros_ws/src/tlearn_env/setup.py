@@ -1,0 +1,24 @@
+from setuptools import find_packages, setup
+
+package_name = "tlearn_env"
+
+setup(
+    name=package_name,
+    version="0.1.0",
+    packages=find_packages(exclude=["test"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
+        ("share/" + package_name, ["package.xml"]),
+    ],
+    install_requires=["setuptools", "numpy", "numba"],
+    zip_safe=True,
+    maintainer="tlearn maintainers",
+    maintainer_email="tlearn-maintainers@example.com",
+    description="MDP models of the T-Learning paper and the ROS 2 environment node.",
+    license="Apache-2.0",
+    entry_points={
+        "console_scripts": [
+            "env_node = tlearn_env.env_node:main",
+        ],
+    },
+)

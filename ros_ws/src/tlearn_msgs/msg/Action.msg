@@ -1,0 +1,13 @@
+# An agent's choice of action in answer to one Observation.
+#
+# episode and step identify the observation answered, so the environment can ignore
+# stale or duplicate actions. Actions are numbered 0..n_actions-1 (see EnvSpec).
+# A terminal observation is answered too, with END_OF_EPISODE: it tells the environment the
+# agent has learned from the last transition, and the environment starts the next episode.
+
+int32 END_OF_EPISODE = -1  # the action that answers a terminal observation
+
+uint32 episode   # episode of the observation this action answers (1-based)
+uint32 step      # step of the observation this action answers
+int32 action     # chosen action, 0..n_actions-1, or END_OF_EPISODE
+string agent     # node name of the sending agent

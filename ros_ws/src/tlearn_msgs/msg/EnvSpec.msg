@@ -1,0 +1,18 @@
+# Static description of the MDP an environment node simulates.
+#
+# Published once per environment (latched: TRANSIENT_LOCAL, depth 1) so that agents
+# started later learn the size of the state and action spaces.
+#
+# State numbers follow the paper: states are numbered 1..n_states and state 1 is the
+# start state. Actions are numbered 0..n_actions-1.
+
+int32 NO_ACTION = -1      # value of a_star when the model has no skilled action
+
+string model              # name of the MDP model, e.g. "balance_beam"
+uint32 n                  # the model's size parameter (meaning depends on the model)
+uint32 n_states           # number of states; valid states are 1..n_states
+uint32 n_actions          # number of actions; valid actions are 0..n_actions-1
+string[] state_labels     # human-readable label of state i at index i-1 (length n_states)
+int32 start_state         # state every episode starts in (1 in the paper's models)
+int32[] terminal_states   # states that end an episode
+int32 a_star              # the skilled action a*, or NO_ACTION (-1) if the model has none

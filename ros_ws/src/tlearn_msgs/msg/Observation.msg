@@ -1,0 +1,17 @@
+# What the environment reports after a reset and after each applied action.
+#
+# At step 0 (right after a reset) state is the start state, reward is 0 and
+# previous_state/action are NO_STATE/NO_ACTION. Every applied action increases step by 1.
+# States are numbered 1..n_states; actions 0..n_actions-1 (see EnvSpec).
+
+int32 NO_STATE = -1     # previous_state at step 0 (there is no previous state)
+int32 NO_ACTION = -1    # action at step 0 (no action was applied yet)
+
+std_msgs/Header header  # stamp: time the observation was made; frame_id unused
+uint32 episode          # episode number, 1-based
+uint32 step             # actions applied in this episode so far (0 at the start)
+int32 state             # current state, 1..n_states
+float64 reward          # reward of the transition into state (0 at step 0)
+bool terminal           # true if state is terminal: the episode has ended
+int32 previous_state    # state before the last action (NO_STATE at step 0)
+int32 action            # action applied to reach state (NO_ACTION at step 0)
