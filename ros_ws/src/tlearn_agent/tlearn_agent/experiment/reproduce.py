@@ -1,0 +1,206 @@
+"""``scripts/reproduce``: the report's balance-beam experiment, trials in parallel.
+
+Writes into ``--out``: ``trials.csv`` (one row per trial), ``summary.json``, ``REPORT.md``
+(our numbers beside the report's), ``visits.npz`` (per-window visit counts behind the
+behaviour figure) and the PNG figures. Rows are also appended to ``trials.partial.csv`` as
+trials finish, so an interrupted run keeps what it measured.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import io
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from ..core.storage import atomic_write, write_text
+from ..core.trial import ALGORITHMS, CONFIGS, TrialResult
+from . import figures
+from .report import render
+from .runner import plan, run_all
+from .summary import summarise
+
+SWEEP = (3, 5, 9, 17, 33, 65, 129, 257)
+VISIT_STATES = (2, 3, 16)
+COLUMNS = ("algorithm", "n_actions", "trial", "seed", "steps", "episodes", "shift_episode",
+           "converged", "seconds")
+
+
+def _int_list(text: str) -> list[int]:
+    try:
+        values = [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated whole numbers, got {text!r}")
+    if not values:
+        raise argparse.ArgumentTypeError("expected at least one number")
+    return values
+
+
+def _algorithms(text: str) -> list[str]:
+    names = [x.strip() for x in text.split(",") if x.strip()]
+    bad = [n for n in names if n not in ALGORITHMS]
+    if bad or not names:
+        raise argparse.ArgumentTypeError(
+            f"unknown algorithm(s) {bad or text!r}; allowed: {', '.join(ALGORITHMS)}")
+    return names
+
+
+def build_configs(settings: list[str]) -> dict[str, object]:
+    """``ALG.FIELD=VALUE`` settings on top of each config's defaults (validated there)."""
+    changes: dict[str, dict] = {}
+    for item in settings:
+        try:
+            key, value = item.split("=", 1)
+            algorithm, name = key.split(".", 1)
+        except ValueError:
+            raise SystemExit(f"--set takes ALG.FIELD=VALUE, e.g. q.q_init=1.0; got {item!r}")
+        if algorithm not in CONFIGS:
+            raise SystemExit(f"--set {item}: unknown algorithm {algorithm!r}; "
+                             f"allowed: {', '.join(CONFIGS)}")
+        fields = {f.name: f for f in dataclasses.fields(CONFIGS[algorithm])}
+        if name not in fields:
+            raise SystemExit(f"--set {item}: {algorithm} has no {name!r}; "
+                             f"allowed: {', '.join(fields)}")
+        kind = type(fields[name].default)
+        try:
+            parsed = (value.lower() in ("1", "true", "yes")) if kind is bool else kind(value)
+        except ValueError:
+            raise SystemExit(f"--set {item}: {value!r} is not a {kind.__name__}")
+        changes.setdefault(algorithm, {})[name] = parsed
+    try:
+        return {a: CONFIGS[a](**kw) for a, kw in changes.items()}
+    except ValueError as err:
+        raise SystemExit(f"--set: {err}")
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(
+        prog="scripts/reproduce", description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--actions", type=_int_list, default=[101],
+                   help="numbers of actions 2n+1, comma separated (default 101)")
+    p.add_argument("--sweep", action="store_true",
+                   help=f"add the sweep {','.join(map(str, SWEEP))} to --actions")
+    p.add_argument("--trials", type=int, default=50, help="trials per algorithm and size")
+    p.add_argument("--algorithms", type=_algorithms, default=["t", "q"],
+                   help=f"comma separated, of {', '.join(ALGORITHMS)} (default t,q)")
+    p.add_argument("--out", type=Path, default=Path("results/reproduce"),
+                   help="output folder (created)")
+    p.add_argument("--seed", type=int, default=0, help="base seed of every trial's seed")
+    p.add_argument("--workers", type=int, default=os.cpu_count() or 1,
+                   help="worker processes (default: every core)")
+    p.add_argument("--max-steps", type=int, default=20_000_000,
+                   help="step budget of a trial; a trial that spends it is not converged")
+    p.add_argument("--window", type=int, default=100,
+                   help="episodes per window of the behaviour figure")
+    p.add_argument("--set", action="append", default=[], metavar="ALG.FIELD=VALUE",
+                   help="change a hyperparameter, e.g. --set q.q_init=1 --set t.kappa=0.5")
+    p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    p.add_argument("--check", action="store_true",
+                   help="exit with status 1 if a target of the report is missed")
+    args = p.parse_args(argv)
+    if args.sweep:
+        args.actions = sorted(set(args.actions) | set(SWEEP))
+    for name in ("trials", "workers", "max_steps", "window"):
+        if getattr(args, name) < 1:
+            p.error(f"--{name.replace('_', '-')} must be >= 1")
+    for n in args.actions:
+        if n < 3 or n % 2 == 0:
+            p.error(f"--actions: the balance beam has 2n + 1 actions (odd, >= 3); got {n}")
+    return args
+
+
+def _csv(rows: list[dict]) -> str:
+    out = io.StringIO()
+    writer = csv.DictWriter(out, fieldnames=COLUMNS, extrasaction="ignore")
+    writer.writeheader()
+    writer.writerows(rows)
+    return out.getvalue()
+
+
+def _machine() -> dict:
+    return {"platform": platform.platform(), "python": platform.python_version(),
+            "processor": platform.processor() or platform.machine(),
+            "cpus": os.cpu_count()}
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    configs = build_configs(args.set)
+    args.out.mkdir(parents=True, exist_ok=True)
+    specs = plan(args.algorithms, args.actions, args.trials, args.seed, configs,
+                 args.max_steps, args.window)
+    used = {a: dataclasses.asdict(configs.get(a) or CONFIGS[a]()) for a in args.algorithms}
+    print(f"{len(specs)} trials: algorithms {','.join(args.algorithms)}, actions "
+          f"{','.join(map(str, args.actions))}, {args.trials} each, {args.workers} workers, "
+          f"output {args.out}/", flush=True)
+    started = time.perf_counter()
+    results: list[TrialResult] = []
+    partial = args.out / "trials.partial.csv"
+    with partial.open("w", newline="") as handle, \
+            tqdm(total=len(specs), unit="trial", dynamic_ncols=True) as bar:
+        writer = csv.DictWriter(handle, fieldnames=COLUMNS, extrasaction="ignore")
+        writer.writeheader()
+        for result in run_all(specs, args.workers):
+            results.append(result)
+            writer.writerow(result.row())
+            handle.flush()
+            bar.set_postfix_str(f"last {result.algorithm}/{result.n_actions}: "
+                                f"{result.steps:,} steps")
+            bar.update()
+    wall = time.perf_counter() - started
+    results.sort(key=lambda r: (r.n_actions, list(ALGORITHMS).index(r.algorithm), r.trial))
+    write_text(args.out / "trials.csv", _csv([r.row() for r in results]))
+    partial.unlink()
+
+    summary = summarise(results, seed=args.seed)
+    summary.update({
+        "command": "scripts/reproduce " + " ".join(sys.argv[1:] if argv is None else argv),
+        "wall_seconds": wall, "workers": args.workers, "machine": _machine(),
+        "configs": used, "max_steps": args.max_steps, "window": args.window,
+        "base_seed": args.seed})
+    write_text(args.out / "summary.json", json.dumps(summary, indent=2) + "\n")
+
+    behaviour_actions = 101 if 101 in args.actions else max(args.actions)
+    chosen = [r for r in results if r.n_actions == behaviour_actions]
+    with atomic_write(args.out / "visits.npz") as handle:
+        np.savez(handle, **{f"{r.algorithm}_{r.trial}": r.visits for r in chosen},
+                 visit_states=np.array(VISIT_STATES), window=np.array(args.window))
+    pictures = []
+    if not args.no_figures:
+        pictures.append(("Episodes to convergence and the Q/T ratio (report figure 2)",
+                         "episodes_vs_actions.png"))
+        figures.episodes_vs_actions(summary, args.out / pictures[-1][1])
+        pictures.append((f"Behaviour during learning, {behaviour_actions} actions "
+                         "(report figure 3a)", f"behaviour_{behaviour_actions}.png"))
+        figures.behaviour(chosen, args.window, VISIT_STATES, args.out / pictures[-1][1])
+        pictures.append(("Behaviour shift and convergence (report figure 3b)",
+                         "shift_vs_actions.png"))
+        figures.shift_vs_actions(summary, args.out / pictures[-1][1])
+        pictures.append((f"Steps per trial, {behaviour_actions} actions",
+                         f"steps_{behaviour_actions}.png"))
+        figures.steps_distribution(chosen, args.out / pictures[-1][1])
+    write_text(args.out / "REPORT.md", render(summary, pictures))
+
+    print(f"\nwall time {wall:.1f} s on {args.workers} workers ({_machine()['processor']}, "
+          f"{os.cpu_count()} cpus)")
+    for check in summary["checks"]:
+        print(f"  [{'pass' if check['passed'] else 'FAIL'}] {check['check']}: "
+              f"{check['measured']}")
+    print(f"wrote {args.out}/REPORT.md, summary.json, trials.csv and figures")
+    if args.check and not all(c["passed"] for c in summary["checks"]):
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
