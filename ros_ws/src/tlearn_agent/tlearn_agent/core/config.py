@@ -93,3 +93,12 @@ class TD0Config(_Validated):
     alpha: float = hyper(_ALPHA[1], 0.0, 1.0, _ALPHA[0])
     gamma: float = hyper(_GAMMA[1], 0.0, 1.0, _GAMMA[0])
     epsilon: float = hyper(_EPSILON[1], 0.0, 1.0, _EPSILON[0])
+
+
+@dataclass(frozen=True)
+class SkillConfig(_Validated):
+    """The downstream skill controller: Algorithm 1 aimed at a goal state given from outside."""
+
+    epsilon: float = hyper(_EPSILON[1], 0.0, 1.0, _EPSILON[0])
+    kappa: float = hyper(0.75, 0.0, 1.0,
+                         "kappa: probability an untried action is assumed to reach the goal state")

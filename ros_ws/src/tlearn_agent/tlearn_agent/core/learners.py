@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import kernels as k
-from .config import DynaQConfig, QConfig, TConfig, TD0Config
+from .config import DynaQConfig, QConfig, SkillConfig, TConfig, TD0Config
 
 
 class Learner:
@@ -311,3 +311,69 @@ class TD0Learner(_ModelTables, Learner):
 #: Learner classes by algorithm name.
 LEARNERS: dict[str, type[Learner]] = {
     cls.algorithm: cls for cls in (TLearner, QLearner, DynaQLearner, TD0Learner)}
+
+
+class SkillController(Learner):
+    """The skill half of the report's decomposition: learn which action makes which
+    transition (Algorithm 1's counts) and pick actions that make the goal transition
+    s -> goal_state(s) that a T-learner names.
+
+    Its action values are Algorithm 1's with T(s, .) replaced by the indicator of the goal:
+    a tried action is worth P^(goal | s, a) = C_s,a,goal / C_sa, an untried one kappa (if the
+    goal has been seen from s). So it searches untried actions first and settles on one that
+    makes the goal transition reliably; with no goal known it acts uniformly at random.
+
+    Tables: ``seen``, ``c_sas``, ``c_sa``, and ``targets`` (row s: 1 at the goal of s).
+    """
+
+    algorithm = "skill"
+    config_class = SkillConfig
+
+    def __init__(self, n_states, n_actions, config: SkillConfig | None = None, rng=None):
+        super().__init__(n_states, n_actions, config, rng)
+        self._bind()
+
+    def _new_tables(self):
+        s1 = self.n_states + 1
+        c_sas, c_sa = k.empty_counts(self.n_states, self.n_actions)
+        return {"targets": np.zeros((s1, s1)), "seen": np.zeros((s1, s1), dtype=np.bool_),
+                "c_sas": c_sas, "c_sa": c_sa}
+
+    def _bind(self):
+        self.targets = self.tables["targets"]
+        self.seen = self.tables["seen"]
+        self.c_sas = self.tables["c_sas"]
+        self.c_sa = self.tables["c_sa"]
+
+    def set_goal(self, s: int, goal: int) -> None:
+        """The goal state for s (-1: none known, act at random)."""
+        s = self.check_state(s)
+        if goal != -1:
+            goal = self.check_state(goal)
+        self.targets[s] = 0.0
+        if goal != -1:
+            self.targets[s, goal] = 1.0
+
+    def goal_of(self, s: int) -> int:
+        row = self.targets[self.check_state(s)]
+        return int(row.argmax()) if row.max() > 0 else -1
+
+    def _learn(self, s, a, s2, r, terminal):
+        k.count_transition(self.c_sas, self.c_sa, s, a, s2)
+        self.seen[s, s2] = True
+
+    def _fill_values(self, s, out):
+        k.t_action_values(self.targets, self.seen, self.c_sas, self.c_sa, s, self.config.kappa,
+                          out)
+
+
+LEARNERS[SkillController.algorithm] = SkillController
+
+
+def policy_converged(learner: Learner, optimal: np.ndarray, check_states) -> bool:
+    """The project's convergence test (see ``trial.py``): in every check state, every
+    tied-best greedy action of ``learner`` is optimal."""
+    for s in check_states:
+        if not k.greedy_within(learner.action_values(int(s)), optimal[int(s)]):
+            return False
+    return True

@@ -21,6 +21,7 @@ REPORT = {
 #: The targets of the project's issue for the 101-action, 50-trial run.
 TOLERANCE = 0.35
 MIN_SPEEDUP = 15.0
+MAX_SHIFT_GROWTH = 1.2  # "roughly flat": the shift episode grows under 20% a doubling
 
 
 def describe(values, rng: np.random.Generator, resamples: int = 2000) -> dict:
@@ -123,13 +124,14 @@ def checks(summary: dict, groups) -> list[dict]:
         t_rows = [row for row in summary["groups"] if row["algorithm"] == "t"
                   and row["n_actions"] >= 33 and row["shift_episode"].get("n")]
         if len(t_rows) >= 2:
+            x = np.log2([row["n_actions"] for row in t_rows])
             means = [row["shift_episode"]["mean"] for row in t_rows]
-            spread = max(means) / min(means)
+            growth = 2 ** float(np.polyfit(x, np.log2(means), 1)[0])
             out.append({"check": "T behaviour-shift episode roughly flat for >= 33 actions "
-                                 "(max/min of the means <= 1.5)",
-                        "measured": ", ".join(f"{row['n_actions']}: {m:,.0f}"
-                                              for row, m in zip(t_rows, means)),
-                        "passed": spread <= 1.5})
+                                 f"(fitted growth under {MAX_SHIFT_GROWTH:g}x a doubling)",
+                        "measured": f"x{growth:.2f} a doubling; means " + ", ".join(
+                            f"{row['n_actions']}: {m:,.0f}" for row, m in zip(t_rows, means)),
+                        "passed": growth < MAX_SHIFT_GROWTH})
     unconverged = [f"{a}/{n}: {sum(not r.converged for r in rs)}"
                    for (a, n), rs in groups.items() if not all(r.converged for r in rs)]
     out.append({"check": "every trial converged within its step budget",

@@ -1,0 +1,152 @@
+"""The agent side of the lock-step protocol, without ROS (the learner nodes wrap it).
+
+``AgentLoop.on_observation`` takes each observation once: it learns from the transition the
+observation carries (previous_state --action--> state, reward), answers with an action (or
+``END_OF_EPISODE`` at a terminal state), and keeps the statistics of the episode. A repeated
+observation (the env re-sends when an answer is late or lost) gets the same answer again and
+is not learned twice; an older one is ignored.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from dataclasses import dataclass
+
+import numpy as np
+from tlearn_env.lockstep import END_OF_EPISODE, Obs
+
+from .learners import Learner, policy_converged
+
+
+@dataclass(frozen=True)
+class Reply:
+    """An answer to observation (episode, step)."""
+
+    episode: int
+    step: int
+    action: int
+
+
+@dataclass(frozen=True)
+class EpisodeSummary:
+    """What an agent saw of one episode, field for field ``tlearn_msgs/EpisodeStats``."""
+
+    episode: int
+    steps: int
+    total_steps: int
+    episode_return: float
+    final_state: int
+    policy_converged: bool
+
+
+#: Why an observation was not taken (counter names).
+OBS_IGNORED = ("duplicate", "stale", "invalid")
+
+
+class AgentLoop:
+    """Drive a ``Learner`` from observations.
+
+    Arguments:
+        learner: any ``Learner``.
+        answers: whether this agent answers observations at all (a T-learner with
+            ``act:=false`` only learns and names goals; another node answers).
+        defer: choose the action only when ``act_now()`` is called (the skill controller
+            waits for the goal state of the same step).
+        optimal, check_states: from ``tlearn_env.models.solve`` for the env's model, to
+            report whether the policy has converged; ``None`` if the model is unknown.
+    """
+
+    def __init__(self, learner: Learner, answers: bool = True, defer: bool = False,
+                 optimal: np.ndarray | None = None, check_states=None):
+        self.learner = learner
+        self.answers = answers
+        self.defer = defer
+        self.optimal = optimal
+        self.check_states = check_states
+        self.counts: Counter[str] = Counter()
+        self.last_key: tuple[int, int] = (0, -1)
+        self.last_reply: Reply | None = None
+        self.current: Obs | None = None
+        self.total_steps = 0
+        self._episode = 0
+        self._steps = 0
+        self._return = 0.0
+
+    def env_restarted(self) -> None:
+        """A (new) env announced itself: its episode and step numbers start afresh."""
+        self.last_key = (0, -1)
+        self.last_reply = None
+        self.current = None
+
+    def problem(self, obs: Obs) -> str | None:
+        """Why ``obs`` cannot be a valid observation for this learner, or None."""
+        n_states, n_actions = self.learner.n_states, self.learner.n_actions
+        if not 1 <= obs.state <= n_states:
+            return f"state {obs.state} is out of range 1..{n_states}"
+        if not math.isfinite(obs.reward):
+            return f"reward {obs.reward} is not a finite number"
+        if obs.step > 0:
+            if not 1 <= obs.previous_state <= n_states:
+                return f"previous_state {obs.previous_state} is out of range 1..{n_states}"
+            if not 0 <= obs.action < n_actions:
+                return f"action {obs.action} is out of range 0..{n_actions - 1}"
+        return None
+
+    def classify(self, obs: Obs) -> str:
+        """``"new"``, ``"duplicate"``, ``"stale"`` or ``"invalid"``."""
+        if self.problem(obs):
+            return "invalid"
+        if obs.key == self.last_key:
+            return "duplicate"
+        restarted = obs.step == 0 and obs.episode != self.last_key[0]
+        if obs.key < self.last_key and not restarted:
+            return "stale"
+        return "new"
+
+    def on_observation(self, obs: Obs) -> tuple[str, Reply | None, EpisodeSummary | None]:
+        """Take one observation: (verdict, reply to send or None, summary if it ended an
+        episode)."""
+        verdict = self.classify(obs)
+        if verdict != "new":
+            self.counts[verdict] += 1
+            return verdict, (self.last_reply if verdict == "duplicate" else None), None
+        self.counts["taken"] += 1
+        if obs.episode != self._episode:  # a new episode (or one joined midway)
+            if self._steps:
+                self.learner.end_episode()  # the last one was cut short (a reset)
+            self._episode, self._steps, self._return = obs.episode, 0, 0.0
+        summary = None
+        if obs.step > 0:
+            self.learner.observe(obs.previous_state, obs.action, obs.state, obs.reward,
+                                 obs.terminal)
+            self._steps += 1
+            self.total_steps += 1
+            self._return += obs.reward
+        self.last_key = obs.key
+        self.last_reply = None
+        self.current = obs
+        if obs.terminal:
+            self.learner.end_episode()
+            summary = EpisodeSummary(obs.episode, self._steps, self.total_steps, self._return,
+                                     obs.state, self.converged())
+            self._steps = 0
+            if self.answers:
+                self.last_reply = Reply(obs.episode, obs.step, END_OF_EPISODE)
+            return verdict, self.last_reply, summary
+        if self.answers and not self.defer:
+            return verdict, self.act_now(), summary
+        return verdict, None, summary
+
+    def act_now(self) -> Reply | None:
+        """Choose and remember the action for the current observation (once)."""
+        obs = self.current
+        if obs is None or obs.terminal or self.last_reply is not None:
+            return None
+        self.last_reply = Reply(obs.episode, obs.step, self.learner.select_action(obs.state))
+        return self.last_reply
+
+    def converged(self) -> bool:
+        if self.optimal is None:
+            return False
+        return policy_converged(self.learner, self.optimal, self.check_states)

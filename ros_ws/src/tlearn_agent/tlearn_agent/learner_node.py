@@ -1,0 +1,169 @@
+"""What the learner nodes share: a thin ROS wrapper around a core ``Learner`` and
+``AgentLoop``.
+
+Reads ``env_spec`` (latched) to size its tables, learns from ``observation``, publishes
+``action`` and one ``episode_stats`` per episode, serves ``save_table`` / ``load_table``
+(``.npz``, never pickled). Hyperparameters are ROS parameters declared from the core's config
+dataclass (defaults, ranges, descriptions), validated as a batch, effective from the next step.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import numpy as np
+from rclpy.node import Node
+from tlearn_env import ros_io
+from tlearn_env.models import MODELS, make, solve
+from tlearn_msgs.msg import Action, EnvSpec, EpisodeStats, Observation
+from tlearn_msgs.srv import LoadTable, SaveTable
+
+from .core import AgentLoop, storage
+
+
+class LearnerNode(Node):
+    """Base of ``t_learner``, ``q_learner`` and ``skill_controller``."""
+
+    learner_class: type = object
+    answers_default = True
+    defer = False
+
+    def __init__(self, name: str, **kwargs):
+        super().__init__(name, **kwargs)
+        config_class = self.learner_class.config_class
+        self.config = ros_io.declare_config(self, config_class)
+        self.seed = ros_io.declare(self, "seed", -1, ros_io.descriptor(
+            "seed of the learner's random generator; -1: fresh entropy", (-1, 2**62),
+            kind=int, read_only=True), "-1 .. 2^62")
+        self.env_timeout = ros_io.declare(self, "env_timeout", 5.0, ros_io.descriptor(
+            "seconds without an observation before the env is reported silent",
+            (0.1, 3600.0)), "0.1 .. 3600")
+        self.executor_name = ros_io.declare_executor(self)
+        self.answers = self.declare_answers()
+        self.add_on_set_parameters_callback(
+            ros_io.config_validator(self, config_class, lambda: self.config))
+        self.add_post_set_parameters_callback(self._after_set)
+
+        self.rng = np.random.default_rng(None if self.seed < 0 else self.seed)
+        self.learner = None
+        self.loop: AgentLoop | None = None
+        self.spec_text = ""
+        self.ignored_no_spec = 0
+        self.last_obs_time = time.monotonic()
+        self.env_silent = False
+
+        self.action_pub = self.create_publisher(Action, "action", ros_io.STEP_QOS)
+        self.stats_pub = self.create_publisher(EpisodeStats, "episode_stats", ros_io.STEP_QOS)
+        self.create_subscription(EnvSpec, "env_spec", self._on_spec, ros_io.LATCHED_QOS)
+        self.create_subscription(Observation, "observation", self._on_observation,
+                                 ros_io.STEP_QOS)
+        self.create_service(SaveTable, "save_table", self._on_save)
+        self.create_service(LoadTable, "load_table", self._on_load)
+        self.create_timer(1.0, self._watch_env)
+
+    # -- hooks for the subclasses -------------------------------------------------------------
+
+    def declare_answers(self) -> bool:
+        return self.answers_default
+
+    def after_observation(self, obs) -> None:
+        """Called after each new observation was taken (the T-learner names goals here)."""
+
+    # -- parameters ---------------------------------------------------------------------------
+
+    def _after_set(self, params) -> None:
+        names = {f.name for f in dataclasses.fields(self.config)}
+        changes = {p.name: p.value for p in params if p.name in names}
+        if changes:
+            self.config = dataclasses.replace(self.config, **changes)
+            if self.learner is not None:
+                self.learner.with_config(self.config)
+            self.get_logger().info(f"from the next step on: {changes}")
+
+    # -- topics ---------------------------------------------------------------------------------
+
+    def _on_spec(self, msg: EnvSpec) -> None:
+        spec_text = ros_io.spec_key(msg.model, msg.n)
+        if self.learner is not None and spec_text == self.spec_text \
+                and (msg.n_states, msg.n_actions) == (self.learner.n_states,
+                                                      self.learner.n_actions):
+            self.loop.env_restarted()  # the same env again (restarted): keep learning
+            self.get_logger().info(f"env {spec_text} (re)announced; carrying on")
+            return
+        if self.learner is not None:
+            self.get_logger().warning(f"env changed from {self.spec_text} to {spec_text}: "
+                                      "starting with fresh tables")
+        self.learner = self.learner_class(msg.n_states, msg.n_actions, self.config, self.rng)
+        optimal = check = None
+        if msg.model in MODELS:
+            mdp = make(msg.model, msg.n)
+            if (mdp.n_states, mdp.n_actions) == (msg.n_states, msg.n_actions):
+                solution = solve(mdp, gamma=getattr(self.config, "gamma", 0.85))
+                optimal, check = solution.optimal, solution.check_states
+        self.loop = AgentLoop(self.learner, answers=self.answers, defer=self.defer,
+                              optimal=optimal, check_states=check)
+        self.spec_text = spec_text
+        self.get_logger().info(f"env {spec_text}: {msg.n_states} states, {msg.n_actions} "
+                               f"actions; {'answering' if self.answers else 'not answering'}")
+
+    def _on_observation(self, msg: Observation) -> None:
+        self.last_obs_time = time.monotonic()
+        if self.env_silent:
+            self.env_silent = False
+            self.get_logger().info("observations again: carrying on")
+        if self.loop is None:
+            self.ignored_no_spec += 1
+            self.get_logger().warning("observation before env_spec: ignored until the env "
+                                      "announces itself", throttle_duration_sec=5.0)
+            return
+        obs = ros_io.msg_to_obs(msg)
+        verdict, reply, summary = self.loop.on_observation(obs)
+        if verdict == "invalid":
+            self.get_logger().warning(f"ignored an invalid observation: "
+                                      f"{self.loop.problem(obs)}", throttle_duration_sec=5.0)
+        if reply is not None:
+            self.send(reply)
+        if verdict == "new":
+            self.after_observation(obs)
+        if summary is not None:
+            counts = dict(self.loop.counts, no_spec=self.ignored_no_spec)
+            self.stats_pub.publish(ros_io.summary_to_msg(summary, self.get_name(), counts, self))
+
+    def send(self, reply) -> None:
+        msg = Action()
+        msg.episode, msg.step, msg.action = reply.episode, reply.step, reply.action
+        msg.agent = self.get_name()
+        self.action_pub.publish(msg)
+
+    def _watch_env(self) -> None:
+        if not self.env_silent and time.monotonic() - self.last_obs_time > self.env_timeout:
+            self.env_silent = True
+            self.get_logger().warning(f"no observation for {self.env_timeout:g} s: is the env "
+                                      "running? waiting for it")
+
+    # -- services ---------------------------------------------------------------------------------
+
+    def _on_save(self, request: SaveTable.Request, response: SaveTable.Response):
+        if self.learner is None:
+            response.success, response.message = False, "no table yet: no env_spec received"
+            return response
+        try:
+            storage.save_tables(request.path, self.learner, self.spec_text)
+        except OSError as err:
+            response.success, response.message = False, f"cannot save to {request.path!r}: {err}"
+        else:
+            response.success, response.message = True, f"saved to {request.path!r}"
+        return response
+
+    def _on_load(self, request: LoadTable.Request, response: LoadTable.Response):
+        if self.learner is None:
+            response.success, response.message = False, "no env_spec received yet: load later"
+            return response
+        try:
+            storage.load_tables(request.path, self.learner, self.spec_text)
+        except (OSError, ValueError) as err:
+            response.success, response.message = False, f"not loaded: {err}"
+        else:
+            response.success, response.message = True, f"loaded {request.path!r}"
+        return response

@@ -1,0 +1,41 @@
+"""``ros2 run tlearn_agent t_learner``: T-learning with Algorithm 1's action selection.
+
+Node ``t_learner``. Besides what every learner does (see ``learner_node``), it publishes
+``goal_state`` for every observation: argmax_s' T(s, s') over the observed successors of the
+observed state, with the row T(s, .), for a downstream skill controller. With ``act:=false``
+it only learns and names goals; the skill controller then answers the env.
+"""
+
+from __future__ import annotations
+
+from tlearn_env import ros_io
+from tlearn_msgs.msg import GoalState
+
+from .core import TLearner
+from .learner_node import LearnerNode
+
+
+class TLearnerNode(LearnerNode):
+    learner_class = TLearner
+
+    def __init__(self, **kwargs):
+        super().__init__("t_learner", **kwargs)
+        self.goal_pub = self.create_publisher(GoalState, "goal_state", ros_io.STEP_QOS)
+
+    def declare_answers(self) -> bool:
+        return ros_io.declare(self, "act", True, ros_io.descriptor(
+            "answer observations with actions; false: only learn and publish goal_state",
+            read_only=True), "true or false")
+
+    def after_observation(self, obs) -> None:
+        states, values = self.learner.successors(obs.state)
+        goal = self.learner.goal_state(obs.state)
+        self.goal_pub.publish(ros_io.goal_to_msg(obs, goal, states, values, self))
+
+
+def main(args=None) -> int:
+    return ros_io.run(TLearnerNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

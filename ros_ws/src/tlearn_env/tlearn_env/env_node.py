@@ -1,0 +1,110 @@
+"""``ros2 run tlearn_env env_node``: one of the report's MDPs behind the lock-step protocol.
+
+Node ``env``. Publishes ``env_spec`` (latched) and ``observation``; takes ``action``; serves
+``reset``. It applies an action only if it answers the current (episode, step), and re-sends
+the current observation when no answer comes within ``resend_period`` seconds, so a lost
+message or a late subscriber never stalls it. All names are relative: ``--ros-args -r
+__ns:=/t_learning`` puts the env in its own namespace.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from rclpy.node import Node
+from tlearn_msgs.msg import Action, EnvSpec, Observation
+from tlearn_msgs.srv import Reset
+
+from . import ros_io
+from .lockstep import IGNORED_KINDS, LockStepEnv
+from .models import MODELS, make
+
+
+class EnvNode(Node):
+    """The environment node (see the module docstring)."""
+
+    def __init__(self, **kwargs):
+        super().__init__("env", **kwargs)
+        model = ros_io.declare(self, "model", "balance_beam", ros_io.descriptor(
+            f"MDP model: {', '.join(sorted(MODELS))}", read_only=True), ", ".join(MODELS))
+        n = ros_io.declare(self, "n", 4, ros_io.descriptor(
+            "size parameter: the model has 2n + 1 actions", (1, 100_000), read_only=True,
+            kind=int), "1 .. 100000")
+        seed = ros_io.declare(self, "seed", -1, ros_io.descriptor(
+            "seed of the env's random generator; -1: fresh entropy", (-1, 2**62), kind=int,
+            read_only=True), "-1 .. 2^62")
+        self.resend_period = ros_io.declare(self, "resend_period", 0.5, ros_io.descriptor(
+            "seconds without an answer before the current observation is sent again",
+            (0.01, 60.0), read_only=True), "0.01 .. 60")
+        self.executor_name = ros_io.declare_executor(self)
+        if model not in MODELS:
+            raise ros_io.StartupError(self.get_name(), f"parameter model: unknown model "
+                                      f"{model!r}; allowed: {', '.join(sorted(MODELS))}")
+        mdp = make(model, n, rng=np.random.default_rng(None if seed < 0 else seed))
+        self.model = model
+        self.env = LockStepEnv(mdp)
+        self.spec = ros_io.spec_to_msg(mdp, model)
+
+        self.spec_pub = self.create_publisher(EnvSpec, "env_spec", ros_io.LATCHED_QOS)
+        self.obs_pub = self.create_publisher(Observation, "observation", ros_io.STEP_QOS)
+        self.create_subscription(Action, "action", self._on_action, ros_io.STEP_QOS)
+        self.create_service(Reset, "reset", self._on_reset)
+        self.create_timer(self.resend_period / 2, self._on_timer)
+        self.silent_resends = 0
+        self.spec_pub.publish(self.spec)
+        self._publish()
+        self.get_logger().info(
+            f"{model} n={n}: {mdp.n_states} states, {mdp.n_actions} actions; waiting for "
+            f"answers on {self.resolve_topic_name('action')}")
+
+    def _publish(self) -> None:
+        self.obs_pub.publish(ros_io.obs_to_msg(self.env.current, self))
+        self.last_sent = time.monotonic()
+
+    def _on_action(self, msg: Action) -> None:
+        verdict, _ = self.env.answer(msg.episode, msg.step, msg.action, msg.agent)
+        if verdict in IGNORED_KINDS:
+            cur = self.env.current
+            self.get_logger().warning(
+                f"ignored an action ({verdict}): episode {msg.episode} step {msg.step} action "
+                f"{msg.action} from {msg.agent!r}; waiting for episode {cur.episode} step "
+                f"{cur.step} (counts: {self.ignored_counts()})", throttle_duration_sec=5.0)
+            return
+        self.silent_resends = 0
+        self._publish()
+
+    def ignored_counts(self) -> dict[str, int]:
+        return {k: self.env.counts[k] for k in IGNORED_KINDS if self.env.counts[k]}
+
+    def _on_timer(self) -> None:
+        if time.monotonic() - self.last_sent < self.resend_period:
+            return
+        self.env.counts["resent"] += 1
+        self.silent_resends += 1
+        if self.silent_resends == 3 and self.env.owner:
+            self.get_logger().warning(f"{self.env.owner!r} has not answered 3 re-sends; "
+                                      "accepting answers from any agent")
+            self.env.release_owner()
+        self._publish()
+
+    def _on_reset(self, request: Reset.Request, response: Reset.Response) -> Reset.Response:
+        if request.use_seed and request.seed < 0:
+            response.success = False
+            response.message = f"seed must be >= 0, got {request.seed}"
+            return response
+        obs = self.env.reset(request.seed if request.use_seed else None)
+        self._publish()
+        response.success = True
+        response.message = f"episode {obs.episode} started" + (
+            f" with seed {request.seed}" if request.use_seed else "")
+        response.observation = ros_io.obs_to_msg(obs, self)
+        return response
+
+
+def main(args=None) -> int:
+    return ros_io.run(EnvNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

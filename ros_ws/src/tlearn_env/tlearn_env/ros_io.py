@@ -1,0 +1,216 @@
+"""Where ROS meets the core: QoS profiles, message <-> core conversions, parameter
+declarations built from the config dataclasses, and the spin loop every node uses.
+
+The only module (with the node modules themselves) that imports rclpy or tlearn_msgs; the
+models and the learning core never do.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+from collections.abc import Callable
+
+import rclpy
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                SetParametersResult)
+from rclpy.exceptions import ParameterException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from tlearn_msgs.msg import EnvSpec, EpisodeStats, GoalState, Observation
+
+from .lockstep import Obs
+from .models import TabularMDP
+
+#: Latched facts (``env_spec``): a late subscriber still gets the last one.
+LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                         reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+#: The lock-step topics (``observation``, ``action``, ``goal_state``, ``episode_stats``).
+STEP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                      reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.VOLATILE)
+
+EXECUTORS = ("single", "events")
+
+
+# -- conversions ---------------------------------------------------------------------------
+
+def obs_to_msg(obs: Obs, node: Node) -> Observation:
+    msg = Observation()
+    msg.header.stamp = node.get_clock().now().to_msg()
+    msg.episode, msg.step, msg.state = obs.episode, obs.step, obs.state
+    msg.reward, msg.terminal = float(obs.reward), bool(obs.terminal)
+    msg.previous_state, msg.action = obs.previous_state, obs.action
+    return msg
+
+
+def msg_to_obs(msg: Observation) -> Obs:
+    return Obs(episode=msg.episode, step=msg.step, state=msg.state, reward=msg.reward,
+               terminal=msg.terminal, previous_state=msg.previous_state, action=msg.action)
+
+
+def spec_key(model: str, n: int) -> str:
+    """The text that identifies an env in saved tables."""
+    return f"{model} n={n}"
+
+
+def spec_to_msg(mdp: TabularMDP, model: str) -> EnvSpec:
+    msg = EnvSpec()
+    msg.model, msg.n = model, int(mdp.n or 0)
+    msg.n_states, msg.n_actions = mdp.n_states, mdp.n_actions
+    msg.state_labels = list(mdp.state_labels)
+    msg.start_state = mdp.start_state
+    msg.terminal_states = list(mdp.terminal_states)
+    msg.a_star = EnvSpec.NO_ACTION if mdp.a_star is None else mdp.a_star
+    return msg
+
+
+def goal_to_msg(obs: Obs, goal: int, states, values, node: Node) -> GoalState:
+    msg = GoalState()
+    msg.header.stamp = node.get_clock().now().to_msg()
+    msg.episode, msg.step, msg.state = obs.episode, obs.step, obs.state
+    msg.goal_state = goal
+    msg.successors = [int(s) for s in states]
+    msg.successor_values = [float(v) for v in values]
+    msg.t_value = float(values[list(states).index(goal)]) if goal != GoalState.NO_STATE else 0.0
+    return msg
+
+
+def summary_to_msg(summary, agent: str, counts, node: Node) -> EpisodeStats:
+    msg = EpisodeStats()
+    msg.header.stamp = node.get_clock().now().to_msg()
+    msg.agent = agent
+    msg.episode, msg.steps, msg.total_steps = summary.episode, summary.steps, summary.total_steps
+    msg.episode_return = float(summary.episode_return)
+    msg.final_state = summary.final_state
+    msg.policy_converged = bool(summary.policy_converged)
+    msg.ignored_observations = sum(counts.get(k, 0) for k in ("stale", "invalid", "no_spec"))
+    msg.resent_observations = counts.get("duplicate", 0)
+    return msg
+
+
+# -- parameters ----------------------------------------------------------------------------
+
+def descriptor(doc: str, bounds=None, read_only: bool = False, kind=float) -> ParameterDescriptor:
+    """A parameter descriptor with a description and, for numbers, an inclusive range."""
+    d = ParameterDescriptor(description=doc, read_only=read_only)
+    if bounds is not None and kind is float:
+        d.floating_point_range = [FloatingPointRange(from_value=float(bounds[0]),
+                                                     to_value=float(bounds[1]), step=0.0)]
+    elif bounds is not None and kind is int:
+        d.integer_range = [IntegerRange(from_value=int(bounds[0]), to_value=int(bounds[1]),
+                                        step=1)]
+    return d
+
+
+def declare_config(node: Node, config_class) -> object:
+    """Declare one ROS parameter per field of ``config_class`` (defaults, ranges and
+    descriptions from the dataclass) and return the config built from their values.
+    Raises ValueError naming the parameter and its allowed range if a value is bad."""
+    values = {}
+    for f in dataclasses.fields(config_class):
+        low, high = f.metadata["range"]
+        kind = type(f.default)
+        d = descriptor(f.metadata["doc"] + f" (allowed: {low} .. {high})",
+                       None if kind is bool else (low, high), kind=kind)
+        values[f.name] = declare(node, f.name, f.default, d, f"{low} .. {high}")
+    try:
+        return config_class(**values)
+    except ValueError as err:
+        raise StartupError(node.get_name(), f"parameter {err}") from None
+
+
+def declare(node: Node, name: str, default, d: ParameterDescriptor, allowed: str):
+    """``declare_parameter`` whose failure (a value out of range or of the wrong type given
+    with ``-p``) stops the node with a message naming the parameter and what is allowed."""
+    try:
+        return node.declare_parameter(name, default, d).value
+    except ParameterException as err:
+        raise StartupError(node.get_name(), f"parameter {name}: {err}; allowed: {allowed} "
+                                            f"({type(default).__name__})") from None
+
+
+def config_validator(node: Node, config_class, current: Callable[[], object]):
+    """An on-set-parameters callback that accepts a batch only if the config it makes is
+    valid; a rejected batch changes nothing and ``ros2 param set`` prints the reason."""
+    names = {f.name for f in dataclasses.fields(config_class)}
+
+    def validate(params) -> SetParametersResult:
+        changes = {p.name: p.value for p in params if p.name in names}
+        if not changes:
+            return SetParametersResult(successful=True)
+        try:
+            dataclasses.replace(current(), **changes)
+        except (ValueError, TypeError) as err:
+            return SetParametersResult(successful=False, reason=str(err))
+        return SetParametersResult(successful=True)
+
+    return validate
+
+
+# -- running a node ------------------------------------------------------------------------
+
+def make_executor(name: str):
+    if name == "events":
+        from rclpy.experimental import EventsExecutor
+
+        return EventsExecutor()
+    if name == "single":
+        return SingleThreadedExecutor()
+    raise ValueError(f"executor must be one of {', '.join(EXECUTORS)}, got {name!r}")
+
+
+def spin(node: Node, executor_name: str = "single") -> None:
+    """Spin until shutdown. A loop of ``spin_once`` with a timeout, not ``spin()``: the
+    EventsExecutor's ``spin()`` in the PyPI wheels busy-waits and ignores SIGINT/SIGTERM;
+    this loop idles and stops on a signal with either executor."""
+    executor = make_executor(executor_name)
+    executor.add_node(node)
+    try:
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=0.2)
+    finally:
+        executor.remove_node(node)
+        executor.shutdown()
+
+
+def run(make_node: Callable[[], Node], args=None) -> int:
+    """``main()`` of every executable, after ros2/examples' talker: init, build the node,
+    spin, and tear down on Ctrl-C or SIGTERM without a traceback. A bad parameter at
+    start-up prints what was wrong and exits with status 2."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = make_node()
+        spin(node, node.executor_name)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except StartupError as err:
+        print(f"[{err.node}] cannot start: {err}", file=sys.stderr, flush=True)
+        return 2
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+class StartupError(Exception):
+    """A parameter or setting that stops a node from starting (message says which)."""
+
+    def __init__(self, node: str, message: str):
+        super().__init__(message)
+        self.node = node
+
+
+def declare_executor(node: Node) -> str:
+    """The ``executor`` parameter (read only): which rclpy executor spins this node."""
+    name = node.declare_parameter(
+        "executor", "single",
+        descriptor(f"rclpy executor: {' or '.join(EXECUTORS)}", read_only=True)).value
+    if name not in EXECUTORS:
+        raise StartupError(node.get_name(), f"parameter executor must be one of "
+                                            f"{', '.join(EXECUTORS)}, got {name!r}")
+    return name
