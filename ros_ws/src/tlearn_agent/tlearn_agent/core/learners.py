@@ -247,8 +247,14 @@ class _ModelTables:
     def _check_loaded(self, tables):
         if np.any(tables["c_sa"] != tables["c_sas"].sum(axis=2)):
             raise ValueError("table c_sa does not match the sums of c_sas")
-        if tables["n_pairs"][0] != np.count_nonzero(tables["c_sa"]):
+        n = int(tables["n_pairs"][0])
+        pairs = tables["pairs"]
+        if n != np.count_nonzero(tables["c_sa"]):
             raise ValueError("table n_pairs does not match the tried pairs in c_sa")
+        listed = {(int(s), int(a)) for s, a in pairs[:n]}
+        tried = {(int(s), int(a)) for s, a in zip(*np.nonzero(tables["c_sa"]))}
+        if len(listed) != n or listed != tried:
+            raise ValueError("table pairs does not list exactly the (s, a) pairs tried in c_sa")
 
 
 class DynaQLearner(_ModelTables, Learner):

@@ -105,6 +105,8 @@ class TabularMDP:
         return range(1, self.n_states + 1)
 
     def _validate(self) -> None:
+        if not self.P:
+            raise ValueError(f"{self.name}: P has no states")
         if sorted(self.P) != list(range(1, len(self.P) + 1)):
             raise ValueError(
                 f"{self.name}: P must have a row for every state 1..{len(self.P)}, "
@@ -113,6 +115,9 @@ class TabularMDP:
         n_actions = len(self.P[1])
         if n_actions < 1:
             raise ValueError(f"{self.name}: state 1 has no actions")
+        for s in (self.start_state, *self.terminal_states):
+            if not 1 <= s <= n_states:
+                raise ValueError(f"{self.name}: state {s} is not in 1..{n_states}")
         for s, row in self.P.items():
             if sorted(row) != list(range(n_actions)):
                 raise ValueError(
@@ -122,7 +127,7 @@ class TabularMDP:
                 if not outcomes:
                     raise ValueError(f"{self.name}: P[{s}][{a}] has no outcomes")
                 total = 0.0
-                for prob, s2, reward, _ in outcomes:
+                for prob, s2, reward, terminated in outcomes:
                     if not (0.0 < prob <= 1.0):
                         raise ValueError(
                             f"{self.name}: P[{s}][{a}] has probability {prob}; "
@@ -133,13 +138,14 @@ class TabularMDP:
                             f"allowed: 1..{n_states}")
                     if not math.isfinite(reward):
                         raise ValueError(f"{self.name}: P[{s}][{a}] has reward {reward}")
+                    if bool(terminated) != (s2 in self.terminal_states):
+                        raise ValueError(
+                            f"{self.name}: P[{s}][{a}] says terminated={terminated} for state "
+                            f"{s2}, but the terminal states are {self.terminal_states}")
                     total += prob
                 if abs(total - 1.0) > 1e-9:
                     raise ValueError(
                         f"{self.name}: probabilities of P[{s}][{a}] sum to {total}, not 1")
-        for s in (self.start_state, *self.terminal_states):
-            if not 1 <= s <= n_states:
-                raise ValueError(f"{self.name}: state {s} is not in 1..{n_states}")
         if self.start_state in self.terminal_states:
             raise ValueError(f"{self.name}: the start state {self.start_state} is terminal")
         if self.a_star is not None and not 0 <= self.a_star < n_actions:
@@ -195,10 +201,11 @@ class TabularMDP:
             raise RuntimeError(f"{self.name}: call reset() before step()")
         if self.state in self.terminal_states:
             raise RuntimeError(f"{self.name}: the episode has ended; call reset()")
-        action = int(action)
-        if not 0 <= action < self.n_actions:
+        if isinstance(action, bool) or not isinstance(action, (int, np.integer)) \
+                or not 0 <= action < self.n_actions:
             raise ValueError(
                 f"{self.name}: action {action} is out of range; allowed: 0..{self.n_actions - 1}")
+        action = int(action)
         t = self.table
         s = self.state
         k = sample_outcome(t.out_prob, t.n_out, s, action, self.rng)

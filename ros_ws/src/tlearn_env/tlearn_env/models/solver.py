@@ -51,8 +51,8 @@ def transition_rewards(mdp: TabularMDP) -> np.ndarray:
 def value_iteration(mdp: TabularMDP, gamma: float, tol: float = 1e-12,
                     max_sweeps: int = 100_000) -> tuple[np.ndarray, np.ndarray]:
     """V* and Q* of ``mdp`` (zero at terminal states)."""
-    if not 0.0 <= gamma < 1.0:
-        raise ValueError(f"gamma must be in [0, 1) for value iteration, got {gamma}")
+    if not 0.0 <= gamma <= 1.0:
+        raise ValueError(f"gamma must be in [0, 1], got {gamma}")
     t = mdp.table
     alive = ~t.out_terminal
     v = np.zeros(mdp.n_states + 1)

@@ -1,0 +1,231 @@
+"""``scripts/run``: T-learning and Q-learning side by side, each against its own env, as
+separate processes of the installed executables (what ``ros2 run`` starts).
+
+Starts ``env_node`` + ``t_learner`` in namespace ``/t_learning`` and ``env_node`` +
+``q_learner`` in ``/q_learning``, shows live progress per agent from its ``episode_stats``,
+stops when both policies have converged or the step budget is spent, then prints a
+side-by-side table and writes ``learning_curve.png``, ``episodes.csv`` and the nodes' logs
+into ``--out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import rclpy
+from rclpy.node import Node
+from tlearn_env import processes, ros_io
+from tlearn_env.models import MODELS, make
+from tlearn_msgs.msg import EpisodeStats
+from tqdm import tqdm
+
+from .core.storage import atomic_write, write_text
+
+AGENTS = (("t_learning", "t_learner", "T-learning"), ("q_learning", "q_learner", "Q-learning"))
+
+
+@dataclass
+class Progress:
+    """What the monitor has seen of one agent."""
+
+    label: str
+    episodes: list = field(default_factory=list)  # (episode, total_steps, return, final)
+    converged_at: tuple[int, int] | None = None  # (episode, total_steps)
+    started: float = field(default_factory=time.monotonic)
+    finished: float | None = None
+
+    @property
+    def total_steps(self) -> int:
+        return self.episodes[-1][1] if self.episodes else 0
+
+    def success_rate(self, goal: int, last: int = 100) -> float:
+        tail = self.episodes[-last:]
+        return sum(e[3] == goal for e in tail) / len(tail) if tail else 0.0
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="scripts/run", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--model", default="balance_beam", choices=sorted(MODELS))
+    p.add_argument("--n", type=int, default=2, help="2n + 1 actions (default 2: 5 actions)")
+    p.add_argument("--budget", type=int, default=100_000,
+                   help="steps per agent before it is stopped unconverged")
+    p.add_argument("--timeout", type=float, default=600.0, help="seconds for the whole run")
+    p.add_argument("--seed", type=int, default=1, help="seed of the envs and learners")
+    p.add_argument("--executor", default="single", choices=ros_io.EXECUTORS)
+    p.add_argument("--out", type=Path, default=Path("results/run"), help="output folder")
+    args = p.parse_args(argv)
+    if args.n < 1 or args.budget < 1 or args.timeout <= 0:
+        p.error("--n and --budget must be >= 1 and --timeout > 0")
+    return args
+
+
+def goal_terminal(model: str, n: int) -> int:
+    """The terminal state with the largest reward into it (15 on the balance beam)."""
+    mdp = make(model, n)
+    best = max((r, s2) for row in mdp.P.values() for outs in row.values()
+               for _, s2, r, term in outs if term)
+    return best[1]
+
+
+def start_pairs(args, logs: Path) -> dict:
+    procs = {}
+    for ns, learner, _ in AGENTS:
+        common = {"seed": args.seed, "executor": args.executor}
+        procs[f"{ns}/env"] = processes.start(
+            "tlearn_env", "env_node", namespace=f"/{ns}", log_path=logs / f"{ns}_env.log",
+            params={"model": args.model, "n": args.n, **common})
+        procs[f"{ns}/{learner}"] = processes.start(
+            "tlearn_agent", learner, namespace=f"/{ns}", log_path=logs / f"{ns}_{learner}.log",
+            params=common)
+    return procs
+
+
+def monitor(args, progress: dict[str, Progress], procs: dict, goal: int) -> str:
+    """Spin a monitor node until both agents are done; returns why it stopped."""
+    node = Node("tlearn_monitor")
+    for ns, _, _ in AGENTS:
+        def on_stats(msg: EpisodeStats, p=progress[ns]):
+            p.episodes.append((msg.episode, msg.total_steps, msg.episode_return,
+                               msg.final_state))
+            if msg.policy_converged and p.converged_at is None:
+                p.converged_at = (msg.episode, msg.total_steps)
+        node.create_subscription(EpisodeStats, f"/{ns}/episode_stats", on_stats,
+                                 ros_io.STEP_QOS)
+    bars = {ns: tqdm(total=args.budget, desc=f"{label:<10}", unit="step", position=i,
+                     dynamic_ncols=True, leave=True)
+            for i, (ns, _, label) in enumerate(AGENTS)}
+    deadline = time.monotonic() + args.timeout
+    reason = "both policies converged"
+    try:
+        while True:
+            rclpy.spin_once(node, timeout_sec=0.1)
+            for ns, p in progress.items():
+                bars[ns].n = min(p.total_steps, args.budget)
+                conv = (f"converged at episode {p.converged_at[0]:,}" if p.converged_at
+                        else "learning")
+                bars[ns].set_postfix_str(f"episodes {len(p.episodes):,}, success "
+                                         f"{p.success_rate(goal):.0%}, {conv}", refresh=False)
+                bars[ns].refresh()
+                if p.finished is None and (p.converged_at or p.total_steps >= args.budget):
+                    p.finished = time.monotonic()
+            if all(p.finished for p in progress.values()):
+                if not all(p.converged_at for p in progress.values()):
+                    reason = "step budget spent"
+                break
+            dead = [name for name, proc in procs.items() if proc.poll() is not None]
+            if dead:
+                reason = f"process exited early: {', '.join(dead)}"
+                break
+            if time.monotonic() > deadline:
+                reason = f"timeout after {args.timeout:g} s"
+                break
+    finally:
+        for bar in bars.values():
+            bar.close()
+        node.destroy_node()
+    return reason
+
+
+def table(progress: dict[str, Progress], goal: int) -> str:
+    rows = [("", *(label for _, _, label in AGENTS))]
+
+    def col(fn):
+        return [fn(progress[ns]) for ns, _, _ in AGENTS]
+
+    def conv(p, i):
+        return f"{p.converged_at[i]:,}" if p.converged_at else "not converged"
+
+    def rate(p):
+        wall = (p.finished or time.monotonic()) - p.started
+        return f"{p.total_steps / wall:,.0f}" if wall > 0 else "-"
+
+    rows += [("episodes", *col(lambda p: f"{len(p.episodes):,}")),
+             ("steps", *col(lambda p: f"{p.total_steps:,}")),
+             ("converged at episode", *col(lambda p: conv(p, 0))),
+             ("converged at step", *col(lambda p: conv(p, 1))),
+             (f"success (last 100, state {goal})", *col(lambda p: f"{p.success_rate(goal):.0%}")),
+             ("steps per second", *col(rate))]
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    return "\n".join("  ".join(c.ljust(w) for c, w in zip(r, widths)) for r in rows)
+
+
+def learning_curve(progress: dict[str, Progress], goal: int, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    fig, ax = plt.subplots(figsize=(7.5, 4.2))
+    for (ns, _, label), color in zip(AGENTS, ("tab:blue", "tab:red")):
+        p = progress[ns]
+        if not p.episodes:
+            continue
+        steps = np.array([e[1] for e in p.episodes])
+        hit = np.array([e[3] == goal for e in p.episodes], dtype=float)
+        w = min(100, len(hit))
+        smooth = np.convolve(hit, np.ones(w) / w, mode="valid")
+        ax.plot(steps[w - 1:], smooth, color=color, label=f"{label} (success, mean of {w})")
+        if p.converged_at:
+            ax.axvline(p.converged_at[1], color=color, ls="--",
+                       label=f"{label} converged ({p.converged_at[1]:,} steps)")
+    ax.set_xscale("log")
+    ax.set_ylim(0, 1)
+    ax.set_xlabel("steps (actions executed over ROS topics)")
+    ax.set_ylabel(f"share of episodes reaching state {goal}")
+    ax.set_title("Learning over ROS 2: T-learning vs Q-learning")
+    ax.legend(fontsize=8)
+    with atomic_write(path) as handle:
+        fig.savefig(handle, format="png", dpi=120, bbox_inches="tight")
+    plt.close(fig)
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    args.out.mkdir(parents=True, exist_ok=True)
+    logs = args.out / "logs"
+    logs.mkdir(exist_ok=True)
+    for old in logs.glob("*.log"):
+        old.unlink()
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    goal = goal_terminal(args.model, args.n)
+    print(f"{args.model} n={args.n} ({2 * args.n + 1} actions): T and Q, each with its own "
+          f"env, as separate processes; budget {args.budget:,} steps each; logs in {logs}/",
+          flush=True)
+    procs = start_pairs(args, logs)
+    rclpy.init()
+    progress = {ns: Progress(label) for ns, _, label in AGENTS}
+    try:
+        reason = monitor(args, progress, procs, goal)
+    except KeyboardInterrupt:
+        reason = "interrupted"
+    finally:
+        codes = {name: processes.stop(proc) for name, proc in procs.items()}
+        rclpy.try_shutdown()
+    print(f"\nstopped: {reason}\n")
+    print(table(progress, goal))
+    bad = {name: code for name, code in codes.items() if code not in (0, -2)}
+    if bad:
+        print(f"\nprocesses that did not exit cleanly: {bad}; see {logs}/", file=sys.stderr)
+    out = io.StringIO()
+    writer = csv.writer(out)
+    writer.writerow(("agent", "episode", "total_steps", "return", "final_state"))
+    for ns, _, label in AGENTS:
+        writer.writerows((label, *e) for e in progress[ns].episodes)
+    write_text(args.out / "episodes.csv", out.getvalue())
+    learning_curve(progress, goal, args.out / "learning_curve.png")
+    print(f"\nwrote {args.out}/learning_curve.png and episodes.csv")
+    ok = reason in ("both policies converged", "step budget spent") and not bad
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,77 @@
+"""Start the installed executables as separate processes, the way ``ros2 run`` does, without
+``launch`` (which the PyPI wheels lack). Used by ``scripts/run`` and the test harness.
+
+``ros2 run PKG EXE`` finds the prefix in ``AMENT_PREFIX_PATH`` whose ament index lists PKG
+and runs ``<prefix>/lib/PKG/EXE``; ``executable()`` resolves it the same way, so what works
+here works with the real CLI.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+from pathlib import Path
+
+from ament_index_python.packages import PackageNotFoundError, get_package_prefix
+
+
+def executable(package: str, name: str) -> Path:
+    """``<prefix>/lib/<package>/<name>``, as ``ros2 run`` finds it; raises if missing."""
+    try:
+        prefix = Path(get_package_prefix(package))
+    except PackageNotFoundError:
+        raise FileNotFoundError(
+            f"package {package!r} is not in the ament index of AMENT_PREFIX_PATH "
+            f"({os.environ.get('AMENT_PREFIX_PATH', '')!r}); run scripts/setup and "
+            "source scripts/env.sh") from None
+    path = prefix / "lib" / package / name
+    if not os.access(path, os.X_OK):
+        raise FileNotFoundError(f"{package} has no executable {name!r} at {path}")
+    return path
+
+
+def ros_args(namespace: str = "", params: dict | None = None, name: str = "") -> list[str]:
+    """``--ros-args`` for a namespace, parameters and a node-name remap."""
+    args = ["--ros-args"]
+    if namespace:
+        args += ["-r", f"__ns:={namespace}"]
+    if name:
+        args += ["-r", f"__node:={name}"]
+    for key, value in (params or {}).items():
+        if isinstance(value, bool):
+            value = "true" if value else "false"
+        args += ["-p", f"{key}:={value}"]
+    return args
+
+
+def start(package: str, name: str, namespace: str = "", params: dict | None = None,
+          env: dict | None = None, log_path: str | os.PathLike | None = None,
+          node_name: str = "") -> subprocess.Popen:
+    """Start ``ros2 run package name --ros-args ...`` as a child process (own process group,
+    output to ``log_path`` or inherited). Discovery stays on this host unless the caller's
+    environment says otherwise."""
+    child_env = dict(os.environ if env is None else env)
+    child_env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    child_env.setdefault("PYTHONUNBUFFERED", "1")
+    out = open(log_path, "ab") if log_path else None  # noqa: SIM115 (closed by the child)
+    try:
+        return subprocess.Popen(
+            [str(executable(package, name)), *ros_args(namespace, params, node_name)],
+            env=child_env, stdout=out, stderr=subprocess.STDOUT if out else None,
+            start_new_session=True)
+    finally:
+        if out:
+            out.close()
+
+
+def stop(proc: subprocess.Popen, timeout: float = 5.0) -> int:
+    """SIGINT, then SIGKILL after ``timeout`` seconds; returns the exit status."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+    return proc.returncode

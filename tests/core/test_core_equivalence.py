@@ -1,0 +1,91 @@
+"""The compiled trial loop (trial.run_trial) and the learner objects driven step by step are
+the same computation: same kernels, same random draws in the same order.
+
+Python side, per step (as trial._run): learner.select_action(s) [rng.random() for epsilon,
+maybe rng.integers for the random action, else rng.integers for a tie], mdp.step(a)
+[rng.random() if the outcome is stochastic], learner.observe(...) [Dyna-Q: planning draws];
+at a terminal state mdp.reset() (no seed) and learner.end_episode(); the compiled loop then
+checks convergence without drawing. Both sides share ONE generator np.random.default_rng(seed).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from core_helpers import drive
+from tlearn_agent.core import (DynaQConfig, DynaQLearner, QConfig, QLearner, TConfig,
+                               TD0Config, TD0Learner, TLearner, run_trial)
+from tlearn_env.models import balance_beam, solve
+
+CASES = {
+    "t": ("t", TLearner, TConfig()),
+    "t_on_policy": ("t", TLearner, TConfig(on_policy=True)),
+    "q": ("q", QLearner, QConfig()),
+    "q_optimistic": ("q", QLearner, QConfig(q_init=0.5)),
+    "dyna": ("dyna", DynaQLearner, DynaQConfig(planning_steps=5)),
+    "td0": ("td0", TD0Learner, TD0Config()),
+}
+TABLE = {"t": "t_values", "q": "q_values", "dyna": "q_values", "td0": "v_values"}
+
+
+def replay(cls, config, mdp_builder, seed, steps, on_episode_end=None):
+    g = np.random.default_rng(seed)
+    mdp = mdp_builder(g)
+    L = cls(mdp.n_states, mdp.n_actions, config, rng=g)
+    episodes = drive(L, mdp, steps, on_episode_end=on_episode_end)
+    return L, episodes, mdp
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_compiled_trial_equals_learner_driven_step_by_step(case, seed):
+    algo, cls, config = CASES[case]
+    mdp = balance_beam(3)
+    result = run_trial(algo, mdp, solve(mdp), config, seed=seed, max_steps=200_000)
+    assert result.converged
+    L, episodes, _ = replay(cls, config, lambda g: balance_beam(3, rng=g), seed, result.steps)
+    assert episodes == result.episodes
+    name = TABLE[algo]
+    learned = getattr(result, name)
+    assert np.array_equal(getattr(L, name), learned), (
+        f"{case}: max difference {np.max(np.abs(getattr(L, name) - learned))}")
+
+
+@pytest.mark.parametrize("case", ["t", "t_on_policy", "q", "dyna", "td0"])
+def test_compiled_trial_equals_learner_when_the_budget_ends_mid_episode(case):
+    algo, cls, config = CASES[case]
+    mdp = balance_beam(3)
+    budget = 999  # ends inside an episode for each case with seed 11 (checked below)
+    result = run_trial(algo, mdp, solve(mdp), config, seed=11, max_steps=budget)
+    assert not result.converged and result.steps == budget
+    L, episodes, env = replay(cls, config, lambda g: balance_beam(3, rng=g), 11, budget)
+    assert env.state != env.start_state  # the budget did end inside an episode
+    assert episodes == result.episodes
+    assert np.array_equal(getattr(L, TABLE[algo]), getattr(result, TABLE[algo]))
+
+
+def converged_now(L, solution):
+    """The project's convergence check from the learner side: every tied-best greedy action
+    is optimal in each check state."""
+    return all(solution.optimal[s][L.greedy_actions(s)].all() for s in solution.check_states)
+
+
+@pytest.mark.parametrize("case", ["t", "q", "td0"])
+def test_compiled_trial_stops_at_the_first_episode_end_where_the_policy_is_optimal(case):
+    algo, cls, config = CASES[case]
+    mdp = balance_beam(2)
+    sol = solve(mdp)
+    result = run_trial(algo, mdp, sol, config, seed=3, max_steps=200_000)
+    assert result.converged
+    holder = {}
+    ends = []
+
+    def check(step):
+        if converged_now(holder["L"], sol):
+            ends.append(step)
+
+    g = np.random.default_rng(3)
+    env = balance_beam(2, rng=g)
+    holder["L"] = cls(env.n_states, env.n_actions, config, rng=g)
+    drive(holder["L"], env, result.steps, on_episode_end=check)
+    assert ends and ends[0] == result.steps

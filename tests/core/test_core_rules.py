@@ -1,0 +1,519 @@
+"""The learning rules and Algorithm 1's action selection, one backup at a time, by hand.
+
+Defaults: alpha = 0.5, gamma = 0.85, kappa = 0.75 (section 4)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from core_helpers import CHI2_999, chi_square
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from tlearn_agent.core import (DynaQConfig, DynaQLearner, QConfig, QLearner, TConfig, TD0Learner,
+                               TLearner)
+from tlearn_agent.core import kernels as k
+from tlearn_env.models import balance_beam, two_path
+
+A, G, KAPPA = 0.5, 0.85, 0.75
+
+
+def t_learner(n_states=6, n_actions=5, **cfg):
+    return TLearner(n_states, n_actions, TConfig(**cfg), rng=np.random.default_rng(0))
+
+
+# -- T-learning, off-policy (section 3.2) --------------------------------------------------
+
+
+def test_t_backup_by_hand_terminal_then_predecessor():
+    L = t_learner()
+    L.observe(3, 0, 5, 2.0, True)
+    assert L.t_values[3, 5] == pytest.approx(1.0)  # 0 + 0.5 * (2 - 0)
+    L.observe(1, 2, 3, 0.0, False)
+    assert L.t_values[1, 3] == pytest.approx(0.425)  # 0 + 0.5 * (0 + 0.85 * 1.0 - 0)
+    L.observe(1, 2, 3, 0.0, False)
+    assert L.t_values[1, 3] == pytest.approx(0.6375)  # 0.425 + 0.5 * (0.85 - 0.425)
+    L.observe(3, 1, 5, 2.0, True)
+    assert L.t_values[3, 5] == pytest.approx(1.5)  # 1 + 0.5 * (2 - 1)
+    assert L.seen[3, 5] and L.seen[1, 3] and not L.seen[3, 6]
+    # counts (Algorithm 1, line 2)
+    assert L.c_sas[1, 2, 3] == 2 and L.c_sa[1, 2] == 2
+    assert L.c_sas[3, 0, 5] == 1 and L.c_sas[3, 1, 5] == 1 and L.c_sa[3].sum() == 2
+
+
+def test_t_terminal_target_is_reward_alone():
+    L = t_learner()
+    # something "after" 5 with a large value must not leak into a terminal backup
+    L.observe(5, 0, 6, 10.0, True)  # T(5, 6) = 5
+    L.observe(3, 0, 5, 2.0, True)
+    assert L.t_values[3, 5] == pytest.approx(1.0)  # 0.5 * 2, not 0.5 * (2 + 0.85 * 5)
+
+
+def test_t_max_is_over_observed_successors_only():
+    L = t_learner(n_states=4, n_actions=2)
+    L.observe(2, 0, 3, -1.0, True)  # T(2, 3) = 0.5 * (-1) = -0.5, the only successor of 2
+    L.observe(1, 0, 2, 0.0, False)
+    # target = 0 + 0.85 * max over observed {T(2,3) = -0.5} = -0.425; T(1,2) = 0.5 * -0.425
+    # (an unobserved T(2, 4) = 0 taken into the max would leave T(1, 2) at 0)
+    assert L.t_values[1, 2] == pytest.approx(-0.2125)
+
+
+def test_t_max_with_no_observed_successor_is_zero():
+    L = t_learner()
+    L.observe(1, 0, 2, 0.3, False)
+    assert L.t_values[1, 2] == pytest.approx(0.15)  # 0.5 * (0.3 + 0.85 * 0)
+
+
+def test_t_max_takes_the_best_of_several_successors():
+    L = t_learner()
+    L.observe(3, 0, 5, 2.0, True)   # T(3,5) = 1.0
+    L.observe(3, 0, 6, 0.0, True)   # T(3,6) = 0.0
+    L.observe(1, 3, 3, 0.0, False)  # 0.5 * 0.85 * max(1.0, 0.0)
+    assert L.t_values[1, 3] == pytest.approx(0.425)
+
+
+def test_report_walkthrough_figure_1a_t_prefers_3_before_a_star_is_tried():
+    """Section 3.2: the first time 3 -> 5 is made, with any action, a later backup of 1 -> 3
+    makes T(1, 3) > T(1, 2), even though 1 -> 2 -> 4 was seen (twice) before, and before
+    a* was ever taken in state 3."""
+    n = 2
+    mdp = two_path(n)
+    a_star = mdp.a_star
+    L = TLearner(mdp.n_states, mdp.n_actions, rng=np.random.default_rng(0))
+    for _ in range(2):  # two episodes 1 -> 2 -> 4 with action a_1
+        L.observe(1, 0, 2, 0.0, False)
+        L.observe(2, 0, 4, 1.1, True)
+    # T(2,4): 0.55, then 0.825; T(1,2): 0.5*0.85*0 = 0, then 0.5*(0.85*0.55) = 0.23375
+    assert L.t_values[2, 4] == pytest.approx(0.825)
+    assert L.t_values[1, 2] == pytest.approx(0.23375)
+    # one episode 1 -> 3 -> 5 with the unskilled action a_{n+1} = 2 (lucky coin flip)
+    L.observe(1, n, 3, 0.0, False)   # 3 has no observed successor yet: T(1,3) = 0
+    L.observe(3, n, 5, 2.0, True)    # T(3,5) = 1.0
+    assert L.t_values[1, 3] == 0.0 and L.t_values[1, 3] < L.t_values[1, 2]
+    # the next backup of 1 -> 3 flips the preference
+    L.observe(1, n, 3, 0.0, False)   # T(1,3) = 0.5 * 0.85 * 1.0 = 0.425
+    assert L.t_values[1, 3] == pytest.approx(0.425)
+    assert L.t_values[1, 3] > L.t_values[1, 2]
+    assert L.prefers(1, 3, 2)
+    assert L.c_sa[3, a_star] == 0  # a* never taken in state 3
+    # and the policy now heads for 3: lookahead values at state 1
+    #   a_1 (tried, 1 -> 2 twice): T(1,2) = 0.23375
+    #   a_{n+1} (tried, 1 -> 3 twice): T(1,3) = 0.425
+    #   untried: 0.75 * 0.425 + 0.25 / 2 * 0.23375 = 0.34796875
+    values = L.action_values(1)
+    assert values[0] == pytest.approx(0.23375)
+    assert values[n] == pytest.approx(0.425)
+    assert values[[1, 3, 4]] == pytest.approx([0.34796875] * 3)
+    assert list(np.flatnonzero(L.greedy_actions(1))) == [n]
+    assert L.goal_state(1) == 3
+
+
+# -- the on-policy rule (section 3.1) ------------------------------------------------------
+
+
+def test_on_policy_backs_up_with_the_next_observed_transition_not_the_max():
+    L = t_learner(on_policy=True)
+    L.observe(3, 0, 5, 2.0, True)   # terminal: T(3,5) = 0.5 * 2 = 1.0 at once
+    L.observe(3, 0, 6, 0.0, True)   # T(3,6) = 0
+    assert L.t_values[3, 5] == pytest.approx(1.0)
+    L.observe(1, 2, 3, 0.0, False)  # waits for the next transition
+    assert L.t_values[1, 3] == 0.0
+    L.observe(3, 0, 6, 0.0, True)   # next observed is 3 -> 6: target 0 + 0.85 * T(3,6) = 0
+    assert L.t_values[1, 3] == 0.0  # (T-learning proper would give 0.5 * 0.85 * 1.0 = 0.425)
+    L.end_episode()
+    L.observe(1, 2, 3, 0.0, False)
+    L.observe(3, 0, 5, 2.0, True)
+    # target uses T(3,5) *before* its own update: 0 + 0.85 * 1.0; T(1,3) = 0.5 * 0.85 = 0.425
+    assert L.t_values[1, 3] == pytest.approx(0.425)
+    assert L.t_values[3, 5] == pytest.approx(1.5)  # then 1 + 0.5 * (2 - 1)
+
+
+def test_on_policy_non_terminal_chain_by_hand():
+    L = t_learner(n_states=16, n_actions=3, on_policy=True)
+    L.observe(12, 0, 14, 1.0, True)  # T(12,14) = 0.5
+    L.observe(10, 0, 12, 0.0, False)
+    L.observe(12, 0, 14, 1.0, True)  # T(10,12) = 0.5 * 0.85 * 0.5 = 0.2125; T(12,14) = 0.75
+    assert L.t_values[10, 12] == pytest.approx(0.2125)
+    assert L.t_values[12, 14] == pytest.approx(0.75)
+    # a pending backup is done with the reward of *its own* transition
+    L.observe(8, 0, 10, 0.4, False)
+    L.observe(10, 0, 12, 0.0, False)  # T(8,10) = 0.5 * (0.4 + 0.85 * 0.2125) = 0.2903125
+    assert L.t_values[8, 10] == pytest.approx(0.2903125)
+    assert L.t_values[10, 12] == pytest.approx(0.2125)  # still waiting for its successor
+
+
+def test_on_policy_pending_backup_is_dropped_at_end_episode():
+    L = t_learner(on_policy=True)
+    L.observe(3, 0, 5, 2.0, True)  # T(3,5) = 1
+    L.observe(1, 2, 3, 0.0, False)
+    L.end_episode()                # e.g. the episode was cut short
+    L.observe(3, 0, 5, 2.0, True)
+    assert L.t_values[1, 3] == 0.0
+
+
+def test_on_policy_pending_backup_needs_a_connected_transition():
+    L = t_learner(on_policy=True)
+    L.observe(3, 0, 5, 2.0, True)  # T(3,5) = 1
+    L.observe(1, 2, 3, 0.0, False)
+    L.observe(2, 0, 4, 1.1, True)  # does not start at 3: 1 -> 3's backup is dropped
+    assert L.t_values[1, 3] == 0.0
+    assert L.t_values[2, 4] == pytest.approx(0.55)
+
+
+# -- Algorithm 1: the one-step lookahead ----------------------------------------------------
+
+
+def loaded_t_learner(t_entries, counts, n_states=6, n_actions=5, kappa=KAPPA):
+    """A TLearner whose tables are set by load_tables: ``t_entries`` {(s, s2): T} (all seen),
+    ``counts`` {(s, a, s2): C}."""
+    L = TLearner(n_states, n_actions, TConfig(kappa=kappa), rng=np.random.default_rng(0))
+    tables = {name: v.copy() for name, v in L.tables.items()}
+    for (s, s2), value in t_entries.items():
+        tables["t_values"][s, s2] = value
+        tables["seen"][s, s2] = True
+    for (s, a, s2), c in counts.items():
+        tables["c_sas"][s, a, s2] = c
+        tables["seen"][s, s2] = True
+    tables["c_sa"] = tables["c_sas"].sum(axis=2)
+    L.load_tables(tables)
+    return L
+
+
+def test_algorithm_1_untried_and_tried_values_by_hand():
+    L = loaded_t_learner({(1, 2): 0.4, (1, 3): 1.2},
+                         {(1, 0, 2): 3, (1, 1, 3): 1, (1, 1, 2): 1})
+    v = L.action_values(1)
+    assert v[0] == pytest.approx(0.4)                 # 3/3 * T(1,2)
+    assert v[1] == pytest.approx((1.2 + 0.4) / 2)     # 1/2 * 1.2 + 1/2 * 0.4 = 0.8
+    # untried (a = 2, 3, 4): kappa * max T + (1 - kappa) / n * others, n = 2 seen successors
+    untried = 0.75 * 1.2 + 0.25 / 2 * 0.4              # = 0.95
+    assert v[2:] == pytest.approx([untried] * 3)
+    g = L.greedy_actions(1)
+    assert list(np.flatnonzero(g)) == [2, 3, 4]        # the three untried tie for best
+
+
+def test_algorithm_1_untried_value_with_three_seen_successors():
+    L = loaded_t_learner({(1, 2): 0.4, (1, 3): 1.2, (1, 4): -1.0}, {})
+    # n = 3: 0.75 * 1.2 + 0.25 / 3 * (0.4 - 1.0) = 0.9 - 0.05 = 0.85
+    assert L.action_values(1) == pytest.approx([0.85] * 5)
+
+
+def test_algorithm_1_uses_the_configured_kappa():
+    L = loaded_t_learner({(1, 2): 0.4, (1, 3): 1.2}, {}, kappa=0.6)
+    # 0.6 * 1.2 + 0.4 / 2 * 0.4 = 0.72 + 0.08 = 0.8
+    assert L.action_values(1) == pytest.approx([0.8] * 5)
+
+
+def test_algorithm_1_no_successor_seen_gives_zero_for_all():
+    L = t_learner()
+    assert np.array_equal(L.action_values(1), np.zeros(5))
+    assert L.greedy_actions(1).all()
+
+
+def test_algorithm_1_reliable_tried_action_beats_untried_once_it_is_the_best():
+    # the beam after a* was found at 3: C(3, a*, 5) = 2 -> value T(3,5) = 1.7 > untried
+    # 0.75 * 1.7 + 0.125 * 0 = 1.275; an unskilled tried action: (1 * 1.7 + 1 * 0) / 2 = 0.85
+    L = loaded_t_learner({(3, 5): 1.7, (3, 6): 0.0}, {(3, 4, 5): 2, (3, 0, 5): 1, (3, 0, 6): 1})
+    v = L.action_values(3)
+    assert v[4] == pytest.approx(1.7) and v[0] == pytest.approx(0.85)
+    assert v[1:4] == pytest.approx([1.275] * 3)
+    assert list(np.flatnonzero(L.greedy_actions(3))) == [4]
+
+
+def test_greedy_actions_reports_every_tie():
+    L = loaded_t_learner({(1, 2): 0.5, (1, 3): 0.5}, {(1, 0, 2): 1, (1, 2, 3): 1})
+    v = L.action_values(1)
+    assert v[0] == v[2] == 0.5
+    g = L.greedy_actions(1)
+    assert g.dtype == np.bool_ and np.array_equal(g, v == v.max())
+
+
+def test_action_values_returns_a_copy():
+    L = loaded_t_learner({(1, 2): 0.5}, {(1, 0, 2): 1})
+    v = L.action_values(1)
+    v[:] = 99.0
+    assert L.action_values(1)[0] == 0.5
+
+
+def test_goal_state_is_argmax_over_observed_successors():
+    L = t_learner()
+    assert L.goal_state(1) == -1  # nothing observed
+    L.observe(3, 0, 6, 0.0, True)
+    assert L.goal_state(3) == 6   # the only observed successor, even with T = 0
+    L.observe(3, 0, 5, 2.0, True)
+    assert L.goal_state(3) == 5
+    states, values = L.successors(3)
+    assert list(states) == [5, 6] and values == pytest.approx([1.0, 0.0])
+
+
+def test_goal_state_ignores_unobserved_zero_and_breaks_ties_low():
+    L = loaded_t_learner({(1, 3): -0.5, (1, 2): -0.7}, {})
+    assert L.goal_state(1) == 3  # not 4, 5 or 6 whose unobserved T is 0
+    L2 = loaded_t_learner({(1, 3): 0.5, (1, 2): 0.5}, {})
+    assert L2.goal_state(1) == 2
+
+
+# -- a pure-Python reference of T-learning and Algorithm 1 (property tests) -----------------
+
+transition = st.tuples(st.integers(1, 4), st.integers(0, 2), st.integers(1, 4),
+                       st.sampled_from([-1.0, 0.0, 0.5, 2.0]), st.booleans())
+
+
+def reference_t(transitions, alpha, gamma):
+    T, seen = {}, set()
+    for s, _, s2, r, terminal in transitions:
+        seen.add((s, s2))
+        if terminal:
+            target = r
+        else:
+            succ = [T.get((x, y), 0.0) for (x, y) in seen if x == s2]
+            target = r + gamma * (max(succ) if succ else 0.0)
+        old = T.get((s, s2), 0.0)
+        T[(s, s2)] = old + alpha * (target - old)
+    return T, seen
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(transition, max_size=30), st.sampled_from([0.1, 0.5, 1.0]),
+       st.sampled_from([0.0, 0.85, 0.99]))
+def test_t_learning_matches_a_python_reference(transitions, alpha, gamma):
+    L = TLearner(4, 3, TConfig(alpha=alpha, gamma=gamma), rng=np.random.default_rng(0))
+    for s, a, s2, r, terminal in transitions:
+        L.observe(s, a, s2, r, terminal)
+    T, seen = reference_t(transitions, alpha, gamma)
+    want = np.zeros((5, 5))
+    for key, value in T.items():
+        want[key] = value
+    assert np.allclose(L.t_values, want, rtol=1e-12, atol=1e-12)
+    assert {tuple(x) for x in np.argwhere(L.seen)} == seen
+
+
+def reference_algorithm_1(T, seen, counts, s, n_actions, kappa):
+    succ = [y for (x, y) in seen if x == s]
+    n = len(succ)
+    out = []
+    for a in range(n_actions):
+        c_sa = sum(c for (x, b, _), c in counts.items() if x == s and b == a)
+        if c_sa == 0:
+            if n == 0:
+                out.append(0.0)
+                continue
+            best = max(T[(s, y)] for y in succ)
+            # Algorithm 1: p = kappa where T(s, s') is the maximum, (1 - kappa) / n elsewhere
+            out.append(sum((kappa if T[(s, y)] == best else (1 - kappa) / n) * T[(s, y)]
+                           for y in succ))
+        else:
+            out.append(sum(c * T[(s, y)] for (x, b, y), c in counts.items()
+                           if x == s and b == a) / c_sa)
+    return out
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.dictionaries(st.integers(2, 5), st.sampled_from([-1.0, -0.3, 0.0, 0.4, 1.2, 2.0]),
+                       max_size=4),
+       st.lists(st.tuples(st.integers(0, 3), st.integers(1, 4)), max_size=8),
+       st.sampled_from([0.0, 0.5, 0.75, 1.0]))
+def test_algorithm_1_matches_a_python_reference(row, tries, kappa):
+    succ = sorted(row)
+    t_entries = {(1, y): v for y, v in row.items()}
+    counts = {}
+    if succ:
+        for a, c in tries:
+            key = (1, a, succ[c % len(succ)])
+            counts[key] = counts.get(key, 0) + c
+    L = loaded_t_learner(t_entries, counts, kappa=kappa, n_actions=4)
+    want = reference_algorithm_1({k: v for k, v in t_entries.items()},
+                                 set(t_entries), counts, 1, 4, kappa)
+    assert L.action_values(1) == pytest.approx(want, rel=1e-12, abs=1e-12)
+
+
+# -- Q-learning, Dyna-Q, TD(0) ---------------------------------------------------------------
+
+
+def test_q_backup_by_hand():
+    L = QLearner(6, 5, rng=np.random.default_rng(0))
+    L.observe(3, 4, 5, 2.0, True)
+    assert L.q_values[3, 4] == pytest.approx(1.0)     # 0.5 * (2 - 0)
+    L.observe(1, 2, 3, 0.0, False)
+    assert L.q_values[1, 2] == pytest.approx(0.425)   # 0.5 * (0 + 0.85 * max Q(3,.) = 1)
+    L.observe(3, 0, 6, 0.0, True)
+    assert L.q_values[3, 0] == 0.0
+    L.observe(1, 2, 3, 0.0, False)
+    assert L.q_values[1, 2] == pytest.approx(0.6375)  # 0.425 + 0.5 * (0.85 - 0.425)
+    assert np.count_nonzero(L.q_values) == 2
+
+
+def test_q_terminal_target_is_reward_and_q_init_is_the_start():
+    L = QLearner(6, 5, QConfig(q_init=1.0), rng=np.random.default_rng(0))
+    assert np.all(L.q_values == 1.0)
+    L.observe(3, 0, 6, 0.0, True)
+    # target r = 0, not 0 + 0.85 * max Q(6, .) = 0.85: Q = 1 + 0.5 * (0 - 1) = 0.5
+    assert L.q_values[3, 0] == pytest.approx(0.5)
+    L.observe(3, 4, 5, 2.0, True)
+    assert L.q_values[3, 4] == pytest.approx(1.5)   # 1 + 0.5 * (2 - 1)
+    L.observe(1, 0, 2, 0.0, False)
+    assert L.q_values[1, 0] == pytest.approx(0.925)  # 1 + 0.5 * (0 + 0.85 * 1 - 1)
+    assert list(np.flatnonzero(L.greedy_actions(3))) == [4]
+    # the optimistic start makes the untried actions at 1 look better than the tried one
+    assert list(np.flatnonzero(L.greedy_actions(1))) == [1, 2, 3, 4]
+
+
+def test_dyna_planning_backups_by_hand():
+    L = DynaQLearner(6, 5, DynaQConfig(planning_steps=3), rng=np.random.default_rng(0))
+    L.observe(3, 4, 5, 2.0, True)
+    # real backup 0 -> 1.0, then 3 planning backups of the only tried pair (3, a*) -> 5:
+    # 1.5, 1.75, 1.875
+    assert L.q_values[3, 4] == pytest.approx(1.875)
+    assert L.n_pairs[0] == 1 and list(L.pairs[0]) == [3, 4]
+    assert L.terminal_seen[5] and L.r_sas[3, 4, 5] == 2.0
+
+
+def test_dyna_with_zero_planning_steps_equals_q_learning_exactly():
+    seed, steps = 31, 3000
+    runs = []
+    for learner_cls, cfg in ((QLearner, QConfig()), (DynaQLearner, DynaQConfig(planning_steps=0))):
+        g = np.random.default_rng(seed)
+        mdp = balance_beam(2, rng=g)
+        L = learner_cls(mdp.n_states, mdp.n_actions, cfg, rng=g)
+        actions = []
+        s, _ = mdp.reset()
+        for _ in range(steps):
+            a = L.select_action(s)
+            actions.append(a)
+            s2, r, terminal, _, _ = mdp.step(a)
+            L.observe(s, a, s2, r, terminal)
+            s = mdp.reset()[0] if terminal else s2
+        runs.append((actions, L.q_values.copy()))
+    assert runs[0][0] == runs[1][0]
+    assert np.array_equal(runs[0][1], runs[1][1])
+
+
+def test_td0_backup_and_lookahead_by_hand():
+    L = TD0Learner(6, 5, rng=np.random.default_rng(0))
+    L.observe(3, 0, 5, 2.0, True)
+    assert L.v_values[3] == pytest.approx(1.0)      # 0.5 * (2 - 0)
+    L.observe(1, 1, 3, 0.0, False)
+    assert L.v_values[1] == pytest.approx(0.425)    # 0.5 * (0 + 0.85 * 1.0)
+    v1 = L.action_values(1)
+    assert v1[1] == pytest.approx(0.85)             # R^ = 0, + 0.85 * V(3)
+    assert v1[[0, 2, 3, 4]] == pytest.approx([0.0] * 4)  # untried: 0
+    assert L.action_values(3)[0] == pytest.approx(2.0)   # R^ = 2, 5 ended an episode: no V(5)
+    L.observe(3, 0, 6, 0.0, True)
+    assert L.v_values[3] == pytest.approx(0.5)      # 1 + 0.5 * (0 - 1)
+    assert L.action_values(3)[0] == pytest.approx(1.0)   # (1 * 2 + 1 * 0) / 2
+    assert L.action_values(1)[1] == pytest.approx(0.425)  # 0.85 * V(3) = 0.85 * 0.5
+
+
+def test_td0_terminal_target_is_reward_alone():
+    L = TD0Learner(6, 5, rng=np.random.default_rng(0))
+    L.v_values[5] = 3.0  # never updated in practice; must not leak into a terminal backup
+    L.observe(3, 0, 5, 2.0, True)
+    assert L.v_values[3] == pytest.approx(1.0)
+
+
+# -- observe() input checks --------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("args,match", [
+    ((0, 0, 2, 0.0, False), "state 0 is out of range; allowed: 1..6"),
+    ((1, 0, 7, 0.0, False), "state 7 is out of range"),
+    ((1, 5, 2, 0.0, False), "action 5 is out of range; allowed: 0..4"),
+    ((1, -1, 2, 0.0, False), "action -1 is out of range"),
+    ((1, True, 2, 0.0, False), "action True is out of range"),
+    ((1, 0, 2, float("nan"), False), "reward must be a finite number"),
+])
+@pytest.mark.parametrize("cls", [TLearner, QLearner, DynaQLearner, TD0Learner])
+def test_observe_rejects_bad_input(cls, args, match):
+    L = cls(6, 5, rng=np.random.default_rng(0))
+    before = {name: v.copy() for name, v in L.tables.items()}
+    with pytest.raises(ValueError, match=match):
+        L.observe(*args)
+    for name, v in before.items():
+        assert np.array_equal(L.tables[name], v)
+
+
+@pytest.mark.parametrize("n_states,n_actions", [(0, 3), (3, 0), (True, 3), (2.0, 3)])
+def test_learner_rejects_bad_sizes(n_states, n_actions):
+    with pytest.raises(ValueError, match="must be a whole number >= 1"):
+        TLearner(n_states, n_actions)
+
+
+def test_learner_rejects_config_of_another_learner():
+    with pytest.raises(TypeError, match="config must be a TConfig"):
+        TLearner(6, 5, QConfig())
+
+
+# -- action selection: ties and epsilon ---------------------------------------------------------
+
+
+def test_random_argmax_breaks_ties_uniformly():
+    g = np.random.default_rng(2011)
+    values = np.array([1.0, 0.0, 1.0, 1.0, 0.5, 1.0])
+    counts = np.zeros(6, dtype=int)
+    for _ in range(4000):
+        counts[k.random_argmax(values, g)] += 1
+    assert counts[1] == 0 and counts[4] == 0  # never a non-best index
+    assert chi_square(counts[[0, 2, 3, 5]], [0.25] * 4) < CHI2_999[3]
+
+
+def test_random_argmax_single_best_draws_nothing():
+    g = np.random.default_rng(5)
+    state = g.bit_generator.state
+    assert k.random_argmax(np.array([0.0, 3.0, 1.0]), g) == 1
+    assert g.bit_generator.state == state
+
+
+def test_select_action_without_exploration_is_uniform_over_ties():
+    L = QLearner(6, 5, QConfig(epsilon=0.0), rng=np.random.default_rng(17))
+    L.q_values[1] = [0.2, 0.7, 0.7, 0.1, 0.7]
+    counts = np.zeros(5, dtype=int)
+    for _ in range(3000):
+        counts[L.select_action(1)] += 1
+    assert counts[0] == counts[3] == 0
+    assert chi_square(counts[[1, 2, 4]], [1 / 3] * 3) < CHI2_999[2]
+
+
+def test_epsilon_zero_never_explores():
+    L = QLearner(6, 5, QConfig(epsilon=0.0), rng=np.random.default_rng(3))
+    L.q_values[1, 2] = 1.0
+    assert {L.select_action(1) for _ in range(2000)} == {2}
+
+
+def test_explore_false_is_greedy_even_with_epsilon_one():
+    L = QLearner(6, 5, QConfig(epsilon=1.0), rng=np.random.default_rng(3))
+    L.q_values[1, 2] = 1.0
+    assert {L.select_action(1, explore=False) for _ in range(2000)} == {2}
+
+
+def test_epsilon_one_is_uniform_over_all_actions():
+    L = QLearner(6, 5, QConfig(epsilon=1.0), rng=np.random.default_rng(4))
+    L.q_values[1, 2] = 1.0
+    counts = np.zeros(5, dtype=int)
+    for _ in range(5000):
+        counts[L.select_action(1)] += 1
+    assert chi_square(counts, [0.2] * 5) < CHI2_999[4]
+
+
+def test_epsilon_point_one_explores_about_a_tenth_of_the_time():
+    L = QLearner(6, 5, rng=np.random.default_rng(6))  # default epsilon 0.1
+    L.q_values[1, 2] = 1.0
+    draws = 10000
+    other = sum(L.select_action(1) != 2 for _ in range(draws))
+    # P(non-greedy) = 0.1 * 4/5 = 0.08; sd = sqrt(0.08 * 0.92 / 10000) ~ 0.0027
+    assert abs(other / draws - 0.08) < 0.015
+
+
+def test_kernel_select_action_epsilon_zero_and_one():
+    g = np.random.default_rng(8)
+    values = np.array([0.0, 0.0, 5.0])
+    assert {int(k.select_action(values, 0.0, g)) for _ in range(500)} == {2}
+    counts = np.zeros(3, dtype=int)
+    for _ in range(3000):
+        counts[k.select_action(values, 1.0, g)] += 1
+    assert chi_square(counts, [1 / 3] * 3) < CHI2_999[2]
+
+
+def test_greedy_within_checks_every_tied_best():
+    allowed = np.array([False, True, True])
+    assert k.greedy_within(np.array([0.0, 1.0, 1.0]), allowed)
+    assert not k.greedy_within(np.array([1.0, 1.0, 0.0]), allowed)
+    assert k.greedy_within(np.array([0.0, 0.5, 1.0]), allowed)
