@@ -57,22 +57,25 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--n", type=int, default=2, help="2n + 1 actions (default 2: 5 actions)")
     p.add_argument("--budget", type=int, default=100_000,
                    help="steps per agent before it is stopped unconverged")
+    p.add_argument("--after", type=int, default=300,
+                   help="episodes each agent goes on after its policy converged, to show "
+                        "the payoff (default 300)")
     p.add_argument("--timeout", type=float, default=600.0, help="seconds for the whole run")
     p.add_argument("--seed", type=int, default=1, help="seed of the envs and learners")
     p.add_argument("--executor", default="single", choices=ros_io.EXECUTORS)
     p.add_argument("--out", type=Path, default=Path("results/run"), help="output folder")
     args = p.parse_args(argv)
-    if args.n < 1 or args.budget < 1 or args.timeout <= 0:
-        p.error("--n and --budget must be >= 1 and --timeout > 0")
+    if args.n < 1 or args.budget < 1 or args.timeout <= 0 or args.after < 0:
+        p.error("--n and --budget must be >= 1, --after >= 0 and --timeout > 0")
     return args
 
 
-def goal_terminal(model: str, n: int) -> int:
-    """The terminal state with the largest reward into it (15 on the balance beam)."""
+def terminals_by_reward(model: str, n: int) -> list[int]:
+    """Terminal states, the most rewarding first (15, 14, 16 on the balance beam)."""
     mdp = make(model, n)
-    best = max((r, s2) for row in mdp.P.values() for outs in row.values()
-               for _, s2, r, term in outs if term)
-    return best[1]
+    reward = {s2: r for s, row in mdp.P.items() if not mdp.is_terminal(s)
+              for outs in row.values() for _, s2, r, term in outs if term}
+    return sorted(reward, key=lambda s: -reward[s])
 
 
 def start_pairs(args, logs: Path) -> dict:
@@ -88,8 +91,9 @@ def start_pairs(args, logs: Path) -> dict:
     return procs
 
 
-def monitor(args, progress: dict[str, Progress], procs: dict, goal: int) -> str:
-    """Spin a monitor node until both agents are done; returns why it stopped."""
+def monitor(args, progress: dict[str, Progress], procs: dict, goal: int, codes: dict) -> str:
+    """Spin a monitor node until both agents are done; returns why it stopped. A pair whose
+    agent is done is stopped at once (its exit status goes into ``codes``)."""
     node = Node("tlearn_monitor")
     for ns, _, _ in AGENTS:
         def on_stats(msg: EpisodeStats, p=progress[ns]):
@@ -111,11 +115,14 @@ def monitor(args, progress: dict[str, Progress], procs: dict, goal: int) -> str:
                 bars[ns].n = min(p.total_steps, args.budget)
                 conv = (f"converged at episode {p.converged_at[0]:,}" if p.converged_at
                         else "learning")
-                bars[ns].set_postfix_str(f"episodes {len(p.episodes):,}, success "
+                bars[ns].set_postfix_str(f"episodes {p.episodes[-1][0] if p.episodes else 0:,}, success "
                                          f"{p.success_rate(goal):.0%}, {conv}", refresh=False)
                 bars[ns].refresh()
-                if p.finished is None and (p.converged_at or p.total_steps >= args.budget):
+                done = p.converged_at and p.episodes[-1][0] >= p.converged_at[0] + args.after
+                if p.finished is None and (done or p.total_steps >= args.budget):
                     p.finished = time.monotonic()
+                    for name in [name for name in procs if name.startswith(f"{ns}/")]:
+                        codes[name] = processes.stop(procs.pop(name))  # frees the cores
             if all(p.finished for p in progress.values()):
                 if not all(p.converged_at for p in progress.values()):
                     reason = "step budget spent"
@@ -147,7 +154,7 @@ def table(progress: dict[str, Progress], goal: int) -> str:
         wall = (p.finished or time.monotonic()) - p.started
         return f"{p.total_steps / wall:,.0f}" if wall > 0 else "-"
 
-    rows += [("episodes", *col(lambda p: f"{len(p.episodes):,}")),
+    rows += [("episodes", *col(lambda p: f"{p.episodes[-1][0]:,}" if p.episodes else "0")),
              ("steps", *col(lambda p: f"{p.total_steps:,}")),
              ("converged at episode", *col(lambda p: conv(p, 0))),
              ("converged at step", *col(lambda p: conv(p, 1))),
@@ -157,32 +164,35 @@ def table(progress: dict[str, Progress], goal: int) -> str:
     return "\n".join("  ".join(c.ljust(w) for c, w in zip(r, widths)) for r in rows)
 
 
-def learning_curve(progress: dict[str, Progress], goal: int, path: Path) -> None:
+def learning_curve(progress: dict[str, Progress], terminals: list[int], path: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import numpy as np
 
-    fig, ax = plt.subplots(figsize=(7.5, 4.2))
+    goal, safe = terminals[0], terminals[1]
+    fig, ax = plt.subplots(figsize=(8, 4.5))
     for (ns, _, label), color in zip(AGENTS, ("tab:blue", "tab:red")):
         p = progress[ns]
         if not p.episodes:
             continue
         steps = np.array([e[1] for e in p.episodes])
-        hit = np.array([e[3] == goal for e in p.episodes], dtype=float)
-        w = min(100, len(hit))
-        smooth = np.convolve(hit, np.ones(w) / w, mode="valid")
-        ax.plot(steps[w - 1:], smooth, color=color, label=f"{label} (success, mean of {w})")
+        w = min(100, len(steps))
+        for hits, style, what in (
+                ([e[3] == goal for e in p.episodes], "-", f"reached {goal}"),
+                ([e[3] != safe for e in p.episodes], ":", f"took the risky path (not {safe})")):
+            smooth = np.convolve(np.array(hits, float), np.ones(w) / w, mode="valid")
+            ax.plot(steps[w - 1:], smooth, style, color=color, label=f"{label}: {what}")
         if p.converged_at:
-            ax.axvline(p.converged_at[1], color=color, ls="--",
-                       label=f"{label} converged ({p.converged_at[1]:,} steps)")
+            ax.axvline(p.converged_at[1], color=color, ls="--", lw=1,
+                       label=f"{label}: policy converged ({p.converged_at[1]:,} steps)")
     ax.set_xscale("log")
     ax.set_ylim(0, 1)
     ax.set_xlabel("steps (actions executed over ROS topics)")
-    ax.set_ylabel(f"share of episodes reaching state {goal}")
+    ax.set_ylabel(f"share of the last {100} episodes")
     ax.set_title("Learning over ROS 2: T-learning vs Q-learning")
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="upper left")
     with atomic_write(path) as handle:
         fig.savefig(handle, format="png", dpi=120, bbox_inches="tight")
     plt.close(fig)
@@ -196,19 +206,21 @@ def main(argv=None) -> int:
     for old in logs.glob("*.log"):
         old.unlink()
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    goal = goal_terminal(args.model, args.n)
+    terminals = terminals_by_reward(args.model, args.n)
+    goal = terminals[0]
     print(f"{args.model} n={args.n} ({2 * args.n + 1} actions): T and Q, each with its own "
           f"env, as separate processes; budget {args.budget:,} steps each; logs in {logs}/",
           flush=True)
     procs = start_pairs(args, logs)
     rclpy.init()
     progress = {ns: Progress(label) for ns, _, label in AGENTS}
+    codes: dict[str, int] = {}
     try:
-        reason = monitor(args, progress, procs, goal)
+        reason = monitor(args, progress, procs, goal, codes)
     except KeyboardInterrupt:
         reason = "interrupted"
     finally:
-        codes = {name: processes.stop(proc) for name, proc in procs.items()}
+        codes.update({name: processes.stop(proc) for name, proc in procs.items()})
         rclpy.try_shutdown()
     print(f"\nstopped: {reason}\n")
     print(table(progress, goal))
@@ -221,7 +233,7 @@ def main(argv=None) -> int:
     for ns, _, label in AGENTS:
         writer.writerows((label, *e) for e in progress[ns].episodes)
     write_text(args.out / "episodes.csv", out.getvalue())
-    learning_curve(progress, goal, args.out / "learning_curve.png")
+    learning_curve(progress, terminals, args.out / "learning_curve.png")
     print(f"\nwrote {args.out}/learning_curve.png and episodes.csv")
     ok = reason in ("both policies converged", "step budget spent") and not bad
     return 0 if ok else 1

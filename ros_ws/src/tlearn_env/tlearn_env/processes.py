@@ -54,6 +54,7 @@ def start(package: str, name: str, namespace: str = "", params: dict | None = No
     child_env = dict(os.environ if env is None else env)
     child_env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     child_env.setdefault("PYTHONUNBUFFERED", "1")
+    child_env.setdefault("PYTHONFAULTHANDLER", "1")  # a crash leaves a Python traceback
     out = open(log_path, "ab") if log_path else None  # noqa: SIM115 (closed by the child)
     try:
         return subprocess.Popen(
