@@ -35,6 +35,14 @@ STEP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
 EXECUTORS = ("single", "events")
 
 
+class StartupError(Exception):
+    """A parameter or setting that stops a node from starting (message says which)."""
+
+    def __init__(self, node: str, message: str):
+        super().__init__(message)
+        self.node = node
+
+
 # -- conversions ---------------------------------------------------------------------------
 
 def obs_to_msg(obs: Obs, node: Node) -> Observation:
@@ -195,14 +203,6 @@ def run(make_node: Callable[[], Node], args=None) -> int:
             node.destroy_node()
         rclpy.try_shutdown()
     return 0
-
-
-class StartupError(Exception):
-    """A parameter or setting that stops a node from starting (message says which)."""
-
-    def __init__(self, node: str, message: str):
-        super().__init__(message)
-        self.node = node
 
 
 def declare_executor(node: Node) -> str:

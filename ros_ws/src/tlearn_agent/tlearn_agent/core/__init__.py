@@ -8,7 +8,8 @@ from .learners import (LEARNERS, DynaQLearner, Learner, QLearner, SkillControlle
 from .trial import ALGORITHMS, CONFIGS, TrialResult, run_trial
 
 __all__ = [
-    "AgentLoop", "EpisodeSummary", "Reply", "SkillConfig", "SkillController",
-    "policy_converged", "ALGORITHMS", "CONFIGS", "DynaQConfig", "DynaQLearner", "LEARNERS", "Learner", "QConfig",
-    "QLearner", "TConfig", "TD0Config", "TD0Learner", "TLearner", "TrialResult", "run_trial",
+    "ALGORITHMS", "CONFIGS", "AgentLoop", "DynaQConfig", "DynaQLearner", "EpisodeSummary",
+    "LEARNERS", "Learner", "QConfig", "QLearner", "Reply", "SkillConfig", "SkillController",
+    "TConfig", "TD0Config", "TD0Learner", "TLearner", "TrialResult", "policy_converged",
+    "run_trial",
 ]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import matplotlib
+import matplotlib.ticker
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
@@ -33,7 +34,8 @@ def _series(summary: dict, algorithm: str, key: str):
 def _log2_actions_axis(ax, xs) -> None:
     ax.set_xscale("log", base=2)
     ax.set_xticks(xs)
-    ax.set_xticklabels([str(x) for x in xs])
+    ax.set_xticklabels([str(x) for x in xs], rotation=45)
+    ax.minorticks_off()
     ax.set_xlabel("number of actions (2n + 1)")
 
 
@@ -67,6 +69,9 @@ def episodes_vs_actions(summary: dict, path) -> None:
             f = summary["ratio_growth"]["factor_per_doubling"]
             bx.set_title(f"Q/T ratio of episodes (ours: x{f:.2f} per doubling)")
         bx.set_yscale("log")
+        bx.yaxis.set_major_locator(matplotlib.ticker.LogLocator(base=10, subs=(1, 2, 5)))
+        bx.yaxis.set_major_formatter(matplotlib.ticker.FormatStrFormatter("%g"))
+        bx.yaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
         bx.set_ylabel("Q / T episodes (95% CI)")
         _log2_actions_axis(bx, list(x))
         bx.legend()

@@ -173,7 +173,7 @@ def main(argv=None) -> int:
     behaviour_actions = 101 if 101 in args.actions else max(args.actions)
     chosen = [r for r in results if r.n_actions == behaviour_actions]
     with atomic_write(args.out / "visits.npz") as handle:
-        np.savez(handle, **{f"{r.algorithm}_{r.trial}": r.visits for r in chosen},
+        np.savez_compressed(handle, **{f"{r.algorithm}_{r.trial}": r.visits for r in chosen},
                  visit_states=np.array(VISIT_STATES), window=np.array(args.window))
     pictures = []
     if not args.no_figures:
