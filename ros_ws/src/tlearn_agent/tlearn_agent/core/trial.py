@@ -16,6 +16,7 @@ that episode.
 from __future__ import annotations
 
 import time
+from collections import namedtuple
 from dataclasses import asdict, dataclass
 
 import numba
@@ -31,15 +32,99 @@ CONFIGS = {"t": TConfig, "q": QConfig, "dyna": DynaQConfig, "td0": TD0Config}
 _T, _Q, _DYNA, _TD0 = 0, 1, 2, 3
 
 
+#: Every learner's tables for the compiled code (a few kB); each algorithm uses its own.
+Tables = namedtuple("Tables", "t_values seen c_sas c_sa pending pending_reward q_values "
+                              "v_values r_sas terminal_seen pairs n_pairs")
+
+
 @numba.njit(cache=True, nogil=True)
-def _fill_values(algo, s, kappa, gamma, t_values, seen, c_sas, c_sa, q_values, v_values,
-                 r_sas, terminal_seen, out):
+def new_tables(n_states1, n_actions, q_init):
+    return Tables(np.zeros((n_states1, n_states1)),
+                  np.zeros((n_states1, n_states1), dtype=np.bool_),
+                  np.zeros((n_states1, n_actions, n_states1), dtype=np.int64),
+                  np.zeros((n_states1, n_actions), dtype=np.int64),
+                  np.zeros(3, dtype=np.int64), np.zeros(1),
+                  np.full((n_states1, n_actions), q_init), np.zeros(n_states1),
+                  np.zeros((n_states1, n_actions, n_states1)),
+                  np.zeros(n_states1, dtype=np.bool_),
+                  np.zeros((n_states1 * n_actions, 2), dtype=np.int64),
+                  np.zeros(1, dtype=np.int64))
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def fill_values(algo, t_values, seen, c_sas, c_sa, pending, pending_reward, q_values, v_values,
+                r_sas, terminal_seen, pairs, n_pairs, s, kappa, gamma, out):
+    """``Learner.action_values`` of each algorithm."""
     if algo == _T:
         k.t_action_values(t_values, seen, c_sas, c_sa, s, kappa, out)
     elif algo == _TD0:
-        k.td0_action_values(v_values, c_sas, c_sa, r_sas, terminal_seen, s, gamma, out)
+        k.td0_action_values(v_values, c_sas, c_sa, r_sas, terminal_seen, s,
+                            gamma, out)
     else:
         out[:] = q_values[s]
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def act(algo, t_values, seen, c_sas, c_sa, pending, pending_reward, q_values, v_values, r_sas,
+        terminal_seen, pairs, n_pairs, s, epsilon, kappa, gamma, values, rng):
+    """``Learner.select_action``: epsilon-greedy, ties broken at random."""
+    if epsilon > 0.0 and rng.random() < epsilon:
+        return rng.integers(0, values.shape[0])
+    fill_values(algo, t_values, seen, c_sas, c_sa, pending, pending_reward, q_values, v_values,
+                r_sas, terminal_seen, pairs, n_pairs, s, kappa, gamma, values)
+    return k.random_argmax(values, rng)
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def learn(algo, t_values, seen, c_sas, c_sa, pending, pending_reward, q_values, v_values, r_sas,
+          terminal_seen, pairs, n_pairs, s, a, s2, r, terminal, alpha, gamma, on_policy,
+          planning_steps, rng):
+    """``Learner.observe`` of each algorithm."""
+    if algo == _T:
+        k.count_transition(c_sas, c_sa, s, a, s2)
+        k.t_learn(t_values, seen, pending, pending_reward, s, s2, r, terminal,
+                  alpha, gamma, on_policy)
+    elif algo == _Q:
+        k.q_learn(q_values, s, a, s2, r, terminal, alpha, gamma)
+    elif algo == _DYNA:
+        k.q_learn(q_values, s, a, s2, r, terminal, alpha, gamma)
+        k.model_record(c_sas, c_sa, r_sas, terminal_seen, pairs, n_pairs,
+                       s, a, s2, r, terminal)
+        k.dyna_plan(q_values, c_sas, c_sa, r_sas, terminal_seen, pairs,
+                    n_pairs, planning_steps, alpha, gamma, rng)
+    else:
+        k.td0_learn(v_values, s, s2, r, terminal, alpha, gamma)
+        k.model_record(c_sas, c_sa, r_sas, terminal_seen, pairs, n_pairs,
+                       s, a, s2, r, terminal)
+    if terminal:
+        pending[0] = 0  # Learner.end_episode
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def converged(algo, t_values, seen, c_sas, c_sa, pending, pending_reward, q_values, v_values,
+              r_sas, terminal_seen, pairs, n_pairs, check_states, optimal, kappa, gamma, values):
+    """The convergence test: in every check state every tied-best action is optimal."""
+    for i in range(check_states.shape[0]):
+        cs = check_states[i]
+        fill_values(algo, t_values, seen, c_sas, c_sa, pending, pending_reward, q_values, v_values,
+                    r_sas, terminal_seen, pairs, n_pairs, cs, kappa, gamma, values)
+        if not k.greedy_within(values, optimal[cs]):
+            return False
+    return True
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def prefers(algo, t_values, seen, c_sas, c_sa, pending, pending_reward, q_values, v_values, r_sas,
+            terminal_seen, pairs, n_pairs, shift_s, shift_to, shift_alt, to_actions, alt_actions,
+            kappa, gamma,
+            values):
+    """The behaviour shift: T(1, 3) > T(1, 2); for the others the best 1 -> 3 action value
+    above the best 1 -> 2 one."""
+    if algo == _T:
+        return t_values[shift_s, shift_to] > t_values[shift_s, shift_alt]
+    fill_values(algo, t_values, seen, c_sas, c_sa, pending, pending_reward, q_values, v_values,
+                r_sas, terminal_seen, pairs, n_pairs, shift_s, kappa, gamma, values)
+    return values[to_actions].max() > values[alt_actions].max()
 
 
 @numba.njit(cache=True, nogil=True)
@@ -47,23 +132,10 @@ def _run(algo, out_prob, out_next, out_reward, out_terminal, n_out, start,
          alpha, gamma, epsilon, kappa, q_init, planning_steps, on_policy,
          rng, max_steps, check_states, optimal, shift_s, shift_to, shift_alt,
          to_actions, alt_actions, window, visit_states):
-    n_states1 = n_out.shape[0]
     n_actions = n_out.shape[1]
-    # every learner's tables (a few kB); each algorithm uses its own
-    t_values = np.zeros((n_states1, n_states1))
-    seen = np.zeros((n_states1, n_states1), dtype=np.bool_)
-    c_sas = np.zeros((n_states1, n_actions, n_states1), dtype=np.int64)
-    c_sa = np.zeros((n_states1, n_actions), dtype=np.int64)
-    pending = np.zeros(3, dtype=np.int64)
-    pending_reward = np.zeros(1)
-    q_values = np.full((n_states1, n_actions), q_init)
-    v_values = np.zeros(n_states1)
-    r_sas = np.zeros((n_states1, n_actions, n_states1))
-    terminal_seen = np.zeros(n_states1, dtype=np.bool_)
-    pairs = np.zeros((n_states1 * n_actions, 2), dtype=np.int64)
-    n_pairs = np.zeros(1, dtype=np.int64)
+    (t_values, seen, c_sas, c_sa, pending, pending_reward, q_values, v_values, r_sas,
+     terminal_seen, pairs, n_pairs) = new_tables(n_out.shape[0], n_actions, q_init)
     values = np.zeros(n_actions)
-
     n_visit = visit_states.shape[0]
     visits = np.zeros((64, n_visit), dtype=np.int64)
     visited = np.zeros(n_visit, dtype=np.bool_)
@@ -71,38 +143,18 @@ def _run(algo, out_prob, out_next, out_reward, out_terminal, n_out, start,
     steps = 0
     episodes = 0
     shift_episode = -1
-    converged = False
+    is_converged = False
     s = start
     while steps < max_steps:
-        # act: Learner.select_action
-        if epsilon > 0.0 and rng.random() < epsilon:
-            a = rng.integers(0, n_actions)
-        else:
-            _fill_values(algo, s, kappa, gamma, t_values, seen, c_sas, c_sa, q_values,
-                         v_values, r_sas, terminal_seen, values)
-            a = k.random_argmax(values, rng)
+        a = act(algo, t_values, seen, c_sas, c_sa, pending, pending_reward, q_values, v_values,
+                r_sas, terminal_seen, pairs, n_pairs, s, epsilon, kappa, gamma, values, rng)
         # the environment: TabularMDP.step
         o = sample_outcome(out_prob, n_out, s, a, rng)
         s2 = out_next[s, a, o]
-        r = out_reward[s, a, o]
         terminal = out_terminal[s, a, o]
-        # learn: Learner.observe
-        if algo == _T:
-            k.count_transition(c_sas, c_sa, s, a, s2)
-            k.t_learn(t_values, seen, pending, pending_reward, s, s2, r, terminal, alpha,
-                      gamma, on_policy)
-        elif algo == _Q:
-            k.q_learn(q_values, s, a, s2, r, terminal, alpha, gamma)
-        elif algo == _DYNA:
-            k.q_learn(q_values, s, a, s2, r, terminal, alpha, gamma)
-            k.model_record(c_sas, c_sa, r_sas, terminal_seen, pairs, n_pairs, s, a, s2, r,
-                           terminal)
-            k.dyna_plan(q_values, c_sas, c_sa, r_sas, terminal_seen, pairs, n_pairs,
-                        planning_steps, alpha, gamma, rng)
-        else:
-            k.td0_learn(v_values, s, s2, r, terminal, alpha, gamma)
-            k.model_record(c_sas, c_sa, r_sas, terminal_seen, pairs, n_pairs, s, a, s2, r,
-                           terminal)
+        learn(algo, t_values, seen, c_sas, c_sa, pending, pending_reward, q_values, v_values,
+              r_sas, terminal_seen, pairs, n_pairs, s, a, s2, out_reward[s, a, o], terminal,
+              alpha, gamma, on_policy, planning_steps, rng)
         steps += 1
         for i in range(n_visit):
             if s2 == visit_states[i]:
@@ -112,7 +164,6 @@ def _run(algo, out_prob, out_next, out_reward, out_terminal, n_out, start,
             continue
 
         # the end of an episode: record, then check the behaviour shift and convergence
-        pending[0] = 0
         w = episodes // window
         if w >= visits.shape[0]:
             grown = np.zeros((visits.shape[0] * 2, n_visit), dtype=np.int64)
@@ -123,28 +174,20 @@ def _run(algo, out_prob, out_next, out_reward, out_terminal, n_out, start,
                 visits[w, i] += 1
             visited[i] = False
         episodes += 1
-        if shift_episode < 0 and shift_s > 0:
-            if algo == _T:
-                prefers = t_values[shift_s, shift_to] > t_values[shift_s, shift_alt]
-            else:
-                _fill_values(algo, shift_s, kappa, gamma, t_values, seen, c_sas, c_sa,
-                             q_values, v_values, r_sas, terminal_seen, values)
-                prefers = values[to_actions].max() > values[alt_actions].max()
-            if prefers:
-                shift_episode = episodes
-        converged = True
-        for i in range(check_states.shape[0]):
-            cs = check_states[i]
-            _fill_values(algo, cs, kappa, gamma, t_values, seen, c_sas, c_sa, q_values,
-                         v_values, r_sas, terminal_seen, values)
-            if not k.greedy_within(values, optimal[cs]):
-                converged = False
-                break
-        if converged:
+        if shift_episode < 0 and shift_s > 0 and prefers(
+                algo, t_values, seen, c_sas, c_sa, pending, pending_reward, q_values, v_values,
+                    r_sas, terminal_seen, pairs, n_pairs, shift_s, shift_to, shift_alt, to_actions,
+                    alt_actions, kappa, gamma,
+                values):
+            shift_episode = episodes
+        is_converged = converged(algo, t_values, seen, c_sas, c_sa, pending, pending_reward,
+                                 q_values, v_values, r_sas, terminal_seen, pairs, n_pairs,
+                                 check_states, optimal, kappa, gamma, values)
+        if is_converged:
             break
         s = start
     n_windows = (episodes + window - 1) // window
-    return (steps, episodes, shift_episode, converged, visits[:n_windows].copy(),
+    return (steps, episodes, shift_episode, is_converged, visits[:n_windows].copy(),
             t_values, q_values, v_values)
 
 
