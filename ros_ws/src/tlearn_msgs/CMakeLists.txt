@@ -8,6 +8,9 @@ find_package(std_msgs REQUIRED)
 
 rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/Action.msg"
+  "msg/BatchAction.msg"
+  "msg/BatchEpisodeStats.msg"
+  "msg/BatchObservation.msg"
   "msg/EnvSpec.msg"
   "msg/EpisodeStats.msg"
   "msg/GoalState.msg"

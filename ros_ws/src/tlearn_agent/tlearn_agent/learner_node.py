@@ -15,11 +15,13 @@ import time
 import numpy as np
 from rclpy.node import Node
 from tlearn_env import ros_io
+from tlearn_env.batch_io import BatchLearnerIO
 from tlearn_env.models import MODELS, make, solve
 from tlearn_msgs.msg import Action, EnvSpec, EpisodeStats, Observation
 from tlearn_msgs.srv import LoadTable, SaveTable
 
-from .core import AgentLoop, storage
+from .core import ALGORITHMS, AgentLoop, storage
+from .core.batch import BatchLearner
 
 
 class LearnerNode(Node):
@@ -39,6 +41,12 @@ class LearnerNode(Node):
         self.env_timeout = ros_io.declare(self, "env_timeout", 5.0, ros_io.descriptor(
             "seconds without an observation before the env is reported silent",
             (0.1, 3600.0)), "0.1 .. 3600")
+        self.batch = ros_io.declare(self, "batch", 1, ros_io.descriptor(
+            "independent learners in this node, one per copy of a batch env (batch:=K on "
+            "the env too); above 1 they talk on observation_batch / action_batch",
+            (1, 10_000), read_only=True, kind=int), "1 .. 10000")
+        if self.batch > 1 and self.learner_class.algorithm not in ALGORITHMS:
+            raise ros_io.StartupError(name, f"parameter batch: {name} runs one learner only")
         self.executor_name = ros_io.declare_executor(self)
         self.answers = self.declare_answers()
         self.add_on_set_parameters_callback(
@@ -94,24 +102,42 @@ class LearnerNode(Node):
         if self.learner is not None:
             self.get_logger().warning(f"env changed from {self.spec_text} to {spec_text}: "
                                       "starting with fresh tables")
-        self.learner = self.learner_class(msg.n_states, msg.n_actions, self.config, self.rng)
-        optimal = check = None
+        optimal = check = shift = None
         if msg.model in MODELS:
             mdp = make(msg.model, msg.n)
             if (mdp.n_states, mdp.n_actions) == (msg.n_states, msg.n_actions):
                 solution = solve(mdp, gamma=getattr(self.config, "gamma", 0.85))
                 optimal, check = solution.optimal, solution.check_states
+                if mdp.shift:
+                    s, to, alt = mdp.shift
+                    shift = (mdp.shift, mdp.actions_reaching(s, to),
+                             mdp.actions_reaching(s, alt))
+        self.spec_text = spec_text
+        if self.batch > 1:
+            if self.loop is not None:
+                self.destroy_subscription(self.loop.sub)
+            self.learner = BatchLearner(self.learner_class.algorithm, msg.n_states,
+                                        msg.n_actions, self.batch, self.config, self.rng,
+                                        optimal, check, shift)
+            self.loop = BatchLearnerIO(self, self.learner)
+            self.get_logger().info(f"env {spec_text}: {self.batch} learners on "
+                                   f"{self.resolve_topic_name('observation_batch')}")
+            return
+        self.learner = self.learner_class(msg.n_states, msg.n_actions, self.config, self.rng)
         self.loop = AgentLoop(self.learner, answers=self.answers, defer=self.defer,
                               optimal=optimal, check_states=check)
-        self.spec_text = spec_text
         self.get_logger().info(f"env {spec_text}: {msg.n_states} states, {msg.n_actions} "
                                f"actions; {'answering' if self.answers else 'not answering'}")
 
-    def _on_observation(self, msg: Observation) -> None:
+    def saw_observation(self) -> None:
+        """Note that the env is alive (for the silence warning)."""
         self.last_obs_time = time.monotonic()
         if self.env_silent:
             self.env_silent = False
             self.get_logger().info("observations again: carrying on")
+
+    def _on_observation(self, msg: Observation) -> None:
+        self.saw_observation()
         if self.loop is None:
             self.ignored_no_spec += 1
             self.get_logger().warning("observation before env_spec: ignored until the env "
@@ -145,6 +171,9 @@ class LearnerNode(Node):
     # -- services ---------------------------------------------------------------------------------
 
     def _on_save(self, request: SaveTable.Request, response: SaveTable.Response):
+        if self.batch > 1:
+            response.success, response.message = False, "not available with batch > 1"
+            return response
         if self.learner is None:
             response.success, response.message = False, "no table yet: no env_spec received"
             return response
@@ -157,6 +186,9 @@ class LearnerNode(Node):
         return response
 
     def _on_load(self, request: LoadTable.Request, response: LoadTable.Response):
+        if self.batch > 1:
+            response.success, response.message = False, "not available with batch > 1"
+            return response
         if self.learner is None:
             response.success, response.message = False, "no env_spec received yet: load later"
             return response

@@ -17,6 +17,7 @@ from tlearn_msgs.msg import Action, EnvSpec, Observation
 from tlearn_msgs.srv import Reset
 
 from . import ros_io
+from .batch_io import BatchEnvIO
 from .lockstep import IGNORED_KINDS, LockStepEnv
 from .models import MODELS, make
 
@@ -37,22 +38,30 @@ class EnvNode(Node):
         self.resend_period = ros_io.declare(self, "resend_period", 0.5, ros_io.descriptor(
             "seconds without an answer before the current observation is sent again",
             (0.01, 60.0), read_only=True), "0.01 .. 60")
+        batch = ros_io.declare(self, "batch", 1, ros_io.descriptor(
+            "independent copies of the env in this node; above 1 they talk on "
+            "observation_batch / action_batch instead of observation / action", (1, 10_000),
+            read_only=True, kind=int), "1 .. 10000")
         self.executor_name = ros_io.declare_executor(self)
         if model not in MODELS:
             raise ros_io.StartupError(self.get_name(), f"parameter model: unknown model "
                                       f"{model!r}; allowed: {', '.join(sorted(MODELS))}")
         mdp = make(model, n, rng=np.random.default_rng(None if seed < 0 else seed))
         self.model = model
-        self.env = LockStepEnv(mdp)
         self.spec = ros_io.spec_to_msg(mdp, model)
-
         self.spec_pub = self.create_publisher(EnvSpec, "env_spec", ros_io.LATCHED_QOS)
+        self.spec_pub.publish(self.spec)
+        if batch > 1:
+            self.batch = BatchEnvIO(self, mdp, batch, self.resend_period)
+            self.get_logger().info(f"{model} n={n}: {batch} copies on "
+                                   f"{self.resolve_topic_name('observation_batch')}")
+            return
+        self.env = LockStepEnv(mdp)
         self.obs_pub = self.create_publisher(Observation, "observation", ros_io.STEP_QOS)
         self.create_subscription(Action, "action", self._on_action, ros_io.STEP_QOS)
         self.create_service(Reset, "reset", self._on_reset)
         self.create_timer(self.resend_period / 2, self._on_timer)
         self.silent_resends = 0
-        self.spec_pub.publish(self.spec)
         self._publish()
         self.get_logger().info(
             f"{model} n={n}: {mdp.n_states} states, {mdp.n_actions} actions; waiting for "

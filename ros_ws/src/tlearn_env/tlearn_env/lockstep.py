@@ -12,7 +12,9 @@ from __future__ import annotations
 from collections import Counter
 from dataclasses import dataclass
 
-from .models import TabularMDP
+import numpy as np
+
+from .models import TabularMDP, step_many
 
 NO_STATE = -1
 NO_ACTION = -1
@@ -90,3 +92,82 @@ class LockStepEnv:
     def release_owner(self) -> None:
         """Let any agent answer (the node calls this when the owner has gone silent)."""
         self.owner = ""
+
+
+class BatchLockStepEnv:
+    """K independent copies of a ``TabularMDP`` behind one lock-step protocol: one round of
+    K observations, one answer of K actions. A copy at a terminal state takes
+    ``END_OF_EPISODE`` and starts its next episode; the others apply their action. An answer
+    for another round, of the wrong length, or with an action out of range is ignored whole
+    (counted by kind), so no copy moves twice or misses a step. The copies' outcomes come from
+    the model's one generator, in copy order."""
+
+    def __init__(self, mdp: TabularMDP, copies: int):
+        if copies < 1:
+            raise ValueError(f"copies must be >= 1, got {copies}")
+        self.mdp = mdp
+        self.copies = copies
+        self.counts: Counter[str] = Counter()
+        self.round = 0
+        k = copies
+        self.episode = np.zeros(k, dtype=np.uint32)
+        self.step = np.zeros(k, dtype=np.uint32)
+        self.state = np.full(k, mdp.start_state, dtype=np.int32)
+        self.reward = np.zeros(k)
+        self.terminal = np.ones(k, dtype=bool)  # so that the first round starts episode 1
+        self.previous_state = np.full(k, NO_STATE, dtype=np.int32)
+        self.action = np.full(k, NO_ACTION, dtype=np.int32)
+        self._next = (np.zeros(k, dtype=np.int64), np.zeros(k), np.zeros(k, dtype=bool))
+        self.reset()
+
+    def reset(self, seed: int | None = None) -> None:
+        """Start a new episode in every copy."""
+        self.mdp.reset(seed)
+        self.terminal[:] = True
+        self._advance(np.full(self.copies, END_OF_EPISODE))
+
+    def answer(self, round_: int, actions, agent: str = "") -> str:
+        """Take one answer: ``"applied"`` or why not (stale, future, wrong_size,
+        out_of_range, not_end_of_episode)."""
+        verdict = self._judge(round_, actions)
+        if verdict == "applied":
+            self._advance(np.asarray(actions))
+        self.counts[verdict] += 1
+        return verdict
+
+    def _judge(self, round_: int, actions) -> str:
+        if round_ != self.round:
+            return "stale" if round_ < self.round else "future"
+        actions = np.asarray(actions)
+        if actions.shape != (self.copies,):
+            return "wrong_size"
+        live = ~self.terminal
+        if np.any(actions[self.terminal] != END_OF_EPISODE):
+            return "not_end_of_episode"
+        if np.any((actions[live] < 0) | (actions[live] >= self.mdp.n_actions)):
+            return "out_of_range"
+        return "applied"
+
+    def _advance(self, actions: np.ndarray) -> None:
+        live = ~self.terminal
+        t = self.mdp.table
+        s2, r, term = self._next
+        step_many(t.out_prob, t.out_next, t.out_reward, t.out_terminal, t.n_out,
+                  self.state.astype(np.int64), actions.astype(np.int64), live, self.mdp.rng,
+                  s2, r, term)
+        ended = self.terminal.copy()
+        self.previous_state[live] = self.state[live]
+        self.action[live] = actions[live]
+        self.state[live] = s2[live]
+        self.reward[live] = r[live]
+        self.step[live] += 1
+        self.terminal[live] = term[live]
+        # copies whose episode ended start the next one
+        self.episode[ended] += 1
+        self.step[ended] = 0
+        self.state[ended] = self.mdp.start_state
+        self.reward[ended] = 0.0
+        self.previous_state[ended] = NO_STATE
+        self.action[ended] = NO_ACTION
+        self.terminal[ended] = False
+        self.round += 1

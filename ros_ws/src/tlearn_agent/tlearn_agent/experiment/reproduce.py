@@ -105,6 +105,11 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--set", action="append", default=[], metavar="ALG.FIELD=VALUE",
                    help="change a hyperparameter, e.g. --set q.q_init=1 --set t.kappa=0.5")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    p.add_argument("--over-ros", action="store_true",
+                   help="run the trials through the real nodes: per group one env_node "
+                        "batch:=TRIALS and one learner node batch:=TRIALS (t and q only)")
+    p.add_argument("--executor", default="single", choices=("single", "events"),
+                   help="with --over-ros: the rclpy executor of the nodes")
     p.add_argument("--check", action="store_true",
                    help="exit with status 1 if a target of the report is missed")
     args = p.parse_args(argv)
@@ -116,6 +121,12 @@ def parse_args(argv=None) -> argparse.Namespace:
     for n in args.actions:
         if n < 3 or n % 2 == 0:
             p.error(f"--actions: the balance beam has 2n + 1 actions (odd, >= 3); got {n}")
+    if args.over_ros:
+        bad = [a for a in args.algorithms if a not in ("t", "q")]
+        if bad:
+            p.error(f"--over-ros runs the t and q learner nodes only; not {','.join(bad)}")
+        if args.set:
+            p.error("--over-ros runs the nodes with their default parameters; drop --set")
     return args
 
 
@@ -131,6 +142,21 @@ def _machine() -> dict:
     return {"platform": platform.platform(), "python": platform.python_version(),
             "processor": platform.processor() or platform.machine(),
             "cpus": os.cpu_count()}
+
+
+def _over_ros(args, bar):
+    """Each group through the nodes, one group at a time; yields its trials at its end."""
+    from .over_ros import run_group
+
+    logs = args.out / "logs"
+    logs.mkdir(exist_ok=True)
+    for n_actions in args.actions:
+        for algorithm in args.algorithms:
+            def progress(done, steps, a=algorithm, n=n_actions):
+                bar.set_postfix_str(f"{a}/{n} over ROS: {done}/{args.trials} done, "
+                                    f"{steps:,} steps", refresh=True)
+            yield from run_group(algorithm, n_actions, args.trials, args.seed, args.max_steps,
+                                 args.executor, logs=logs, on_progress=progress)
 
 
 def main(argv=None) -> int:
@@ -150,7 +176,7 @@ def main(argv=None) -> int:
             tqdm(total=len(specs), unit="trial", dynamic_ncols=True) as bar:
         writer = csv.DictWriter(handle, fieldnames=COLUMNS, extrasaction="ignore")
         writer.writeheader()
-        for result in run_all(specs, args.workers):
+        for result in (_over_ros(args, bar) if args.over_ros else run_all(specs, args.workers)):
             results.append(result)
             writer.writerow(result.row())
             handle.flush()
@@ -164,6 +190,7 @@ def main(argv=None) -> int:
 
     summary = summarise(results, seed=args.seed)
     summary.update({
+        "over_ros": args.over_ros, "executor": args.executor if args.over_ros else None,
         "command": "scripts/reproduce " + " ".join(sys.argv[1:] if argv is None else argv),
         "wall_seconds": wall, "workers": args.workers, "machine": _machine(),
         "configs": used, "max_steps": args.max_steps, "window": args.window,
@@ -180,9 +207,10 @@ def main(argv=None) -> int:
         pictures.append(("Episodes to convergence and the Q/T ratio (report figure 2)",
                          "episodes_vs_actions.png"))
         figures.episodes_vs_actions(summary, args.out / pictures[-1][1])
-        pictures.append((f"Behaviour during learning, {behaviour_actions} actions "
-                         "(report figure 3a)", f"behaviour_{behaviour_actions}.png"))
-        figures.behaviour(chosen, args.window, VISIT_STATES, args.out / pictures[-1][1])
+        if not args.over_ros:  # the nodes do not count visits per window
+            pictures.append((f"Behaviour during learning, {behaviour_actions} actions "
+                             "(report figure 3a)", f"behaviour_{behaviour_actions}.png"))
+            figures.behaviour(chosen, args.window, VISIT_STATES, args.out / pictures[-1][1])
         pictures.append(("Behaviour shift and convergence (report figure 3b)",
                          "shift_vs_actions.png"))
         figures.shift_vs_actions(summary, args.out / pictures[-1][1])

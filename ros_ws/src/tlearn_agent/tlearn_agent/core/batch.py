@@ -1,0 +1,116 @@
+"""K independent learners of one algorithm, stepped together: what a learner node with
+``batch:=K`` holds. No ROS in here.
+
+Each copy has its own tables (stacked on a leading axis of length K); one compiled call per
+round learns from every copy's transition and picks every copy's action with the same
+``learn`` / ``act`` / ``converged`` / ``prefers`` pieces the trial loop uses, so a batched
+learner and a trial compute the same thing (the copies share one random generator).
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from .trial import ALGORITHMS, CONFIGS, act, converged, learn, new_tables, prefers
+
+END_OF_EPISODE = -1
+
+
+@numba.njit(cache=True, nogil=True)
+def _round(algo, t_values, seen, c_sas, c_sa, pending, pending_reward, q_values, v_values,
+           r_sas, terminal_seen, pairs, n_pairs, has_transition, previous_state, action, state,
+           reward, terminal, alpha, gamma, epsilon, kappa, on_policy, planning_steps, rng,
+           values, check_states, optimal, shift_s, shift_to, shift_alt, to_actions,
+           alt_actions, out_action, out_converged, out_prefers):
+    for c in range(state.shape[0]):
+        if has_transition[c]:
+            learn(algo, t_values[c], seen[c], c_sas[c], c_sa[c], pending[c], pending_reward[c],
+                  q_values[c], v_values[c], r_sas[c], terminal_seen[c], pairs[c], n_pairs[c],
+                  previous_state[c], action[c], state[c], reward[c], terminal[c], alpha, gamma,
+                  on_policy, planning_steps, rng)
+        if terminal[c]:
+            out_action[c] = END_OF_EPISODE
+            out_converged[c] = check_states.shape[0] > 0 and converged(
+                algo, t_values[c], seen[c], c_sas[c], c_sa[c], pending[c], pending_reward[c],
+                q_values[c], v_values[c], r_sas[c], terminal_seen[c], pairs[c], n_pairs[c],
+                check_states, optimal, kappa, gamma, values)
+            out_prefers[c] = shift_s > 0 and prefers(
+                algo, t_values[c], seen[c], c_sas[c], c_sa[c], pending[c], pending_reward[c],
+                q_values[c], v_values[c], r_sas[c], terminal_seen[c], pairs[c], n_pairs[c],
+                shift_s, shift_to, shift_alt, to_actions, alt_actions, kappa, gamma, values)
+        else:
+            if not has_transition[c]:
+                pending[c][0] = 0  # a fresh episode: nothing waits for a backup
+            out_action[c] = act(algo, t_values[c], seen[c], c_sas[c], c_sa[c], pending[c],
+                                pending_reward[c], q_values[c], v_values[c], r_sas[c],
+                                terminal_seen[c], pairs[c], n_pairs[c], state[c], epsilon,
+                                kappa, gamma, values, rng)
+
+
+class BatchLearner:
+    """K learners of ``algorithm`` ("t", "q", "dyna", "td0") on an MDP with ``n_states``
+    states and ``n_actions`` actions.
+
+    ``optimal`` / ``check_states`` (from ``solve``) enable the convergence flag; ``shift``
+    ``(s, to, alt)`` with the masks of the actions reaching ``to`` and ``alt`` enables the
+    behaviour-shift flag.
+    """
+
+    def __init__(self, algorithm: str, n_states: int, n_actions: int, copies: int,
+                 config=None, rng: np.random.Generator | None = None,
+                 optimal: np.ndarray | None = None, check_states=None, shift=None):
+        if algorithm not in ALGORITHMS:
+            raise ValueError(f"unknown algorithm {algorithm!r}; allowed: {', '.join(ALGORITHMS)}")
+        if copies < 1:
+            raise ValueError(f"copies must be >= 1, got {copies}")
+        self.algorithm = algorithm
+        self.code = ALGORITHMS[algorithm]
+        self.n_states, self.n_actions, self.copies = n_states, n_actions, copies
+        self.config = config if config is not None else CONFIGS[algorithm]()
+        self.rng = rng if rng is not None else np.random.default_rng()
+        one = new_tables(n_states + 1, n_actions, float(getattr(self.config, "q_init", 0.0)))
+        self.tables = tuple(np.stack([t] * copies) for t in one)
+        self.values = np.zeros(n_actions)
+        self.optimal = optimal if optimal is not None else np.zeros((n_states + 1, n_actions),
+                                                                    dtype=bool)
+        self.check_states = (np.asarray(check_states, dtype=np.int64) if check_states is not None
+                             else np.zeros(0, dtype=np.int64))
+        if shift is not None:
+            (self.shift_s, self.shift_to, self.shift_alt), to_mask, alt_mask = shift
+            self.to_actions = np.flatnonzero(to_mask)
+            self.alt_actions = np.flatnonzero(alt_mask)
+        else:
+            self.shift_s = self.shift_to = self.shift_alt = 0
+            self.to_actions = self.alt_actions = np.zeros(1, dtype=np.int64)
+        self._out = (np.zeros(copies, dtype=np.int64), np.zeros(copies, dtype=bool),
+                     np.zeros(copies, dtype=bool))
+
+    def step(self, previous_state, action, state, reward, terminal, step):
+        """One round: learn from each copy's transition (where ``step > 0``) and answer
+        each copy. Returns (actions, converged, prefers) arrays of length K; the flags are
+        set for copies at a terminal state. Inputs are validated first."""
+        k, n_states, n_actions = self.copies, self.n_states, self.n_actions
+        arrays = [np.asarray(x) for x in (previous_state, action, state, reward, terminal,
+                                          step)]
+        if any(x.shape != (k,) for x in arrays):
+            raise ValueError(f"every field must have {k} entries (one per copy)")
+        previous_state, action, state, reward, terminal, step = arrays
+        moved = step > 0
+        if np.any((state < 1) | (state > n_states)):
+            raise ValueError(f"a state is out of range 1..{n_states}")
+        if np.any(moved & ((previous_state < 1) | (previous_state > n_states)
+                           | (action < 0) | (action >= n_actions))):
+            raise ValueError("a previous_state or action is out of range")
+        if not np.all(np.isfinite(reward)):
+            raise ValueError("a reward is NaN or infinite")
+        c = self.config
+        out_action, out_conv, out_pref = self._out
+        _round(self.code, *self.tables, moved, previous_state.astype(np.int64),
+               action.astype(np.int64), state.astype(np.int64), reward.astype(np.float64),
+               terminal.astype(np.bool_), float(c.alpha), float(c.gamma), float(c.epsilon),
+               float(getattr(c, "kappa", 0.0)), bool(getattr(c, "on_policy", False)),
+               int(getattr(c, "planning_steps", 0)), self.rng, self.values, self.check_states,
+               self.optimal, self.shift_s, self.shift_to, self.shift_alt, self.to_actions,
+               self.alt_actions, out_action, out_conv, out_pref)
+        return out_action.copy(), out_conv.copy(), out_pref.copy()

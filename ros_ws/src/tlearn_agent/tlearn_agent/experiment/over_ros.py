@@ -1,0 +1,114 @@
+"""``scripts/reproduce --over-ros``: the same experiment through the real nodes.
+
+For each (algorithm, number of actions) it starts ``env_node batch:=K`` and the learner node
+with ``batch:=K`` (K = trials) as separate processes, and reads ``episode_stats_batch``: copy k
+of the env with learner k is trial k. A trial's ``steps`` and ``episodes`` are those at the end
+of the first episode after which its policy had converged (the same test as in-process), its
+``shift_episode`` the first episode after which it preferred 1 -> 3. The K copies of a node
+share one random generator (seeded from the base seed), so a single trial cannot be re-run
+alone; the group can.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ..core.trial import TrialResult
+from .runner import n_from_actions, trial_seed
+
+LEARNER_EXECUTABLES = {"t": "t_learner", "q": "q_learner"}
+
+
+def run_group(algorithm: str, n_actions: int, trials: int, base_seed: int, max_steps: int,
+              executor: str = "single", timeout: float = 3600.0, logs: Path | None = None,
+              on_progress=None) -> list[TrialResult]:
+    """Run ``trials`` copies of one (algorithm, n_actions) group over ROS."""
+    import rclpy
+    from rclpy.node import Node
+    from tlearn_env import processes, ros_io
+    from tlearn_msgs.msg import BatchEpisodeStats
+
+    if algorithm not in LEARNER_EXECUTABLES:
+        raise ValueError(f"--over-ros runs {', '.join(LEARNER_EXECUTABLES)}; not {algorithm!r}")
+    n = n_from_actions(n_actions)
+    seed = trial_seed(base_seed, algorithm, n_actions, 0) % 2**31  # within the nodes' range
+    logs = logs or Path(tempfile.mkdtemp(prefix="tlearn-over-ros-"))
+    env = dict(os.environ)
+    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    ns = f"/reproduce_{algorithm}_{n_actions}"
+    common = {"batch": trials, "executor": executor}
+    procs = [processes.start("tlearn_env", "env_node", namespace=ns, env=env,
+                             log_path=logs / f"{algorithm}_{n_actions}_env.log",
+                             params={"model": "balance_beam", "n": n, "seed": seed, **common}),
+             processes.start("tlearn_agent", LEARNER_EXECUTABLES[algorithm], namespace=ns,
+                             env=env, log_path=logs / f"{algorithm}_{n_actions}_learner.log",
+                             params={"seed": seed + 1, **common})]
+    steps = np.full(trials, -1, dtype=np.int64)
+    episodes = np.full(trials, -1, dtype=np.int64)
+    shift = np.full(trials, -1, dtype=np.int64)
+    latest = np.zeros(trials, dtype=np.int64)
+    last_episode = np.zeros(trials, dtype=np.int64)
+    started = time.monotonic()
+
+    def on_stats(msg):
+        c = np.asarray(msg.copy, dtype=np.int64)
+        if c.size == 0 or c.max() >= trials:
+            return
+        ep = np.asarray(msg.episode, dtype=np.int64)
+        total = np.asarray(msg.total_steps, dtype=np.int64)
+        conv = np.asarray(msg.policy_converged, dtype=bool)
+        pref = np.asarray(msg.prefers_shift, dtype=bool)
+        for i in range(c.size):  # in order: the first event of each copy wins
+            k = c[i]
+            latest[k], last_episode[k] = total[i], ep[i]
+            if pref[i] and shift[k] < 0:
+                shift[k] = ep[i]
+            if conv[i] and steps[k] < 0:
+                steps[k], episodes[k] = total[i], ep[i]
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = Node("tlearn_reproduce", context=context)
+    node.create_subscription(BatchEpisodeStats, f"{ns}/episode_stats_batch", on_stats,
+                             ros_io.STEP_QOS)
+    executor_ = rclpy.executors.SingleThreadedExecutor(context=context)
+    executor_.add_node(node)
+    shown = 0.0
+    try:
+        while True:
+            executor_.spin_once(timeout_sec=0.1)
+            done = (steps >= 0) | (latest >= max_steps)
+            if on_progress and time.monotonic() - shown >= 0.5:
+                shown = time.monotonic()
+                on_progress(int(done.sum()), int(latest.sum()))
+            if done.all():
+                break
+            dead = [p for p in procs if p.poll() is not None]
+            if dead:
+                raise RuntimeError(f"a node exited early (status {dead[0].returncode}); "
+                                   f"logs in {logs}")
+            if time.monotonic() - started > timeout:
+                break
+    finally:
+        executor_.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+        for p in procs:
+            processes.stop(p)
+    seconds = time.monotonic() - started
+    empty = np.zeros((0, 3), dtype=np.int64)
+    results = []
+    for k in range(trials):
+        converged = steps[k] >= 0
+        results.append(TrialResult(
+            algorithm=algorithm, n_actions=n_actions, trial=k, seed=seed,
+            steps=int(steps[k] if converged else latest[k]),
+            episodes=int(episodes[k] if converged else last_episode[k]),
+            shift_episode=int(shift[k]), converged=bool(converged), seconds=seconds,
+            visits=empty, t_values=np.zeros(0), q_values=np.zeros(0), v_values=np.zeros(0)))
+    return results
