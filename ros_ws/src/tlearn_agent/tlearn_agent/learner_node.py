@@ -81,6 +81,9 @@ class LearnerNode(Node):
     # -- parameters ---------------------------------------------------------------------------
 
     def _after_set(self, params) -> None:
+        for p in params:
+            if p.name == "env_timeout":
+                self.env_timeout = p.value
         names = {f.name for f in dataclasses.fields(self.config)}
         changes = {p.name: p.value for p in params if p.name in names}
         if changes:

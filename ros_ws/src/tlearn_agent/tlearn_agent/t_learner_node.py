@@ -20,6 +20,9 @@ class TLearnerNode(LearnerNode):
 
     def __init__(self, **kwargs):
         super().__init__("t_learner", **kwargs)
+        self.publish_goals = ros_io.declare(self, "publish_goals", True, ros_io.descriptor(
+            "publish goal_state for every observation (off: only for benchmarks)",
+            read_only=True), "true or false")
         self.goal_pub = self.create_publisher(GoalState, "goal_state", ros_io.STEP_QOS)
 
     def declare_answers(self) -> bool:
@@ -28,6 +31,8 @@ class TLearnerNode(LearnerNode):
             read_only=True), "true or false")
 
     def after_observation(self, obs) -> None:
+        if not self.publish_goals:
+            return
         states, values = self.learner.successors(obs.state)
         goal = self.learner.goal_state(obs.state)
         self.goal_pub.publish(ros_io.goal_to_msg(obs, goal, states, values, self))

@@ -8,6 +8,7 @@ models and the learning core never do.
 from __future__ import annotations
 
 import dataclasses
+import signal
 import sys
 from collections.abc import Callable
 
@@ -17,6 +18,7 @@ from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescr
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from tlearn_msgs.msg import EnvSpec, EpisodeStats, GoalState, Observation
 
@@ -160,24 +162,24 @@ def config_validator(node: Node, config_class, current: Callable[[], object]):
 
 # -- running a node ------------------------------------------------------------------------
 
-def make_executor(name: str):
+def make_executor(name: str, context=None):
     if name == "events":
         from rclpy.experimental import EventsExecutor
 
-        return EventsExecutor()
+        return EventsExecutor(context=context)
     if name == "single":
-        return SingleThreadedExecutor()
+        return SingleThreadedExecutor(context=context)
     raise ValueError(f"executor must be one of {', '.join(EXECUTORS)}, got {name!r}")
 
 
-def spin(node: Node, executor_name: str = "single") -> None:
-    """Spin until shutdown. A loop of ``spin_once`` with a timeout, not ``spin()``: the
-    EventsExecutor's ``spin()`` in the PyPI wheels busy-waits and ignores SIGINT/SIGTERM;
-    this loop idles and stops on a signal with either executor."""
-    executor = make_executor(executor_name)
+def spin(node: Node, executor_name: str = "single", stopping=lambda: False) -> None:
+    """Spin until shutdown or ``stopping()``. A loop of ``spin_once`` with a timeout, not
+    ``spin()``: the EventsExecutor's ``spin()`` in the PyPI wheels busy-waits and ignores
+    SIGINT/SIGTERM; this loop idles and stops on a signal with either executor."""
+    executor = make_executor(executor_name, node.context)
     executor.add_node(node)
     try:
-        while rclpy.ok():
+        while rclpy.ok(context=node.context) and not stopping():
             executor.spin_once(timeout_sec=0.2)
     finally:
         executor.remove_node(node)
@@ -186,13 +188,21 @@ def spin(node: Node, executor_name: str = "single") -> None:
 
 def run(make_node: Callable[[], Node], args=None) -> int:
     """``main()`` of every executable, after ros2/examples' talker: init, build the node,
-    spin, and tear down on Ctrl-C or SIGTERM without a traceback. A bad parameter at
-    start-up prints what was wrong and exits with status 2."""
-    rclpy.init(args=args)
+    spin, and tear down on Ctrl-C or SIGTERM without a traceback, exit status 0. A bad
+    parameter at start-up prints what was wrong and exits with status 2.
+
+    rclpy's own signal handlers are off: they shut the context down in the middle of a
+    callback (then a publish fails) or raise KeyboardInterrupt inside native code. Ours only
+    note the signal; the callback running finishes, the spin loop ends, the node is torn
+    down in order."""
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop = []
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda number, frame: stop.append(number))
     node = None
     try:
         node = make_node()
-        spin(node, node.executor_name)
+        spin(node, node.executor_name, lambda: bool(stop))
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except StartupError as err:
@@ -207,9 +217,8 @@ def run(make_node: Callable[[], Node], args=None) -> int:
 
 def declare_executor(node: Node) -> str:
     """The ``executor`` parameter (read only): which rclpy executor spins this node."""
-    name = node.declare_parameter(
-        "executor", "single",
-        descriptor(f"rclpy executor: {' or '.join(EXECUTORS)}", read_only=True)).value
+    name = declare(node, "executor", "single", descriptor(
+        f"rclpy executor: {' or '.join(EXECUTORS)}", read_only=True), " or ".join(EXECUTORS))
     if name not in EXECUTORS:
         raise StartupError(node.get_name(), f"parameter executor must be one of "
                                             f"{', '.join(EXECUTORS)}, got {name!r}")

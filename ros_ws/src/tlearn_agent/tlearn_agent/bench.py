@@ -1,0 +1,263 @@
+"""``scripts/bench``: how fast the loop runs, measured in one run on one machine.
+
+- the ceiling: a raw rclpy ping-pong between two processes (Observation out, Action back,
+  the loop's QoS and executor), in round trips a second;
+- the env <-> learner lock-step loop for T and for Q as separate processes (steps a second),
+  its ratio to the ceiling, and the T loop without goal_state publishing;
+- the batched loop (env and T-learner with batch:=50, 101 actions), transitions a second;
+- the in-process core: steps a second of the compiled trial loop per learner, and the wall
+  time of ``scripts/reproduce --actions 101 --trials 50``.
+
+A benchmark, not a test: it asserts nothing. Discovery stays on this host.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+BATCH = 50
+
+
+def _context_node(name: str):
+    import rclpy
+    from rclpy.node import Node
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    return context, Node(name, context=context)
+
+
+def _spin_for(executor, seconds: float, until=None) -> None:
+    end = time.monotonic() + seconds
+    while time.monotonic() < end and not (until and until()):
+        executor.spin_once(timeout_sec=0.05)
+
+
+def pong(executor_name: str) -> int:
+    """The child of the ping-pong: answers each ``ping`` Observation with a ``pong`` Action."""
+    import rclpy
+    from tlearn_env import ros_io
+    from tlearn_msgs.msg import Action, Observation
+
+    rclpy.init()
+    node = rclpy.create_node("bench_pong")
+    pub = node.create_publisher(Action, "pong", ros_io.STEP_QOS)
+
+    def on_ping(msg: Observation) -> None:
+        answer = Action()
+        answer.episode, answer.step, answer.action = msg.episode, msg.step, 0
+        answer.agent = "bench_pong"
+        pub.publish(answer)
+
+    node.create_subscription(Observation, "ping", on_ping, ros_io.STEP_QOS)
+    try:
+        ros_io.spin(node, executor_name)
+    except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+def pingpong(executor_name: str, seconds: float) -> float:
+    """Round trips a second between this process and a ``pong`` child."""
+    from tlearn_env import ros_io
+    from tlearn_env.lockstep import Obs
+    from tlearn_msgs.msg import Action, Observation
+
+    child = subprocess.Popen([sys.executable, "-m", "tlearn_agent.bench", "--pong",
+                              "--executor", executor_name], start_new_session=True)
+    context, node = _context_node("bench_ping")
+    try:
+        pub = node.create_publisher(Observation, "ping", ros_io.STEP_QOS)
+        count = [0]
+        template = ros_io.obs_to_msg(Obs(1, 0, 1), node)
+
+        def on_pong(msg: Action) -> None:
+            count[0] += 1
+            template.step = count[0]
+            pub.publish(template)
+
+        sub = node.create_subscription(Action, "pong", on_pong, ros_io.STEP_QOS)
+        executor = ros_io.make_executor(executor_name, context)
+        executor.add_node(node)
+        _spin_for(executor, 20.0, lambda: pub.get_subscription_count() and sub
+                  .get_publisher_count())
+        pub.publish(template)
+        _spin_for(executor, 1.0)  # warm-up
+        start, n0 = time.monotonic(), count[0]
+        _spin_for(executor, seconds)
+        rate = (count[0] - n0) / (time.monotonic() - start)
+        executor.shutdown()
+        return rate
+    finally:
+        node.destroy_node()
+        import rclpy
+        rclpy.try_shutdown(context=context)
+        child.terminate()
+        child.wait(10)
+
+
+def _measure(topic_type, topic: str, count_of, seconds: float, procs) -> float:
+    """Rate of the counter ``count_of(msg)`` (a running total) on ``topic``."""
+    from tlearn_env import ros_io
+
+    context, node = _context_node("bench_monitor")
+    latest = [0]
+    node.create_subscription(topic_type, topic, lambda m: latest.__setitem__(
+        0, count_of(m)), ros_io.STEP_QOS)
+    from rclpy.executors import SingleThreadedExecutor
+
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    try:
+        _spin_for(executor, 30.0, lambda: latest[0] > 0)
+        if latest[0] == 0:
+            raise RuntimeError(f"nothing on {topic} within 30 s; see the node logs")
+        _spin_for(executor, 1.0)  # warm-up
+        start, n0 = time.monotonic(), latest[0]
+        _spin_for(executor, seconds)
+        dead = [p.returncode for p in procs if p.poll() is not None]
+        if dead:
+            raise RuntimeError(f"a node exited during the measurement: {dead}")
+        return (latest[0] - n0) / (time.monotonic() - start)
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        import rclpy
+        rclpy.try_shutdown(context=context)
+
+
+def lockstep(learner: str, executor_name: str, seconds: float, n: int, logs: Path,
+             learner_params: dict | None = None) -> float:
+    """Steps a second of env_node + ``learner`` as two processes."""
+    from tlearn_env import processes
+    from tlearn_msgs.msg import EpisodeStats
+
+    common = {"executor": executor_name, "seed": 1}
+    procs = [processes.start("tlearn_env", "env_node", params={"n": n, **common},
+                             log_path=logs / f"env_{learner}.log"),
+             processes.start("tlearn_agent", learner, params={**common, **(learner_params or {})},
+                             log_path=logs / f"{learner}.log")]
+    try:
+        return _measure(EpisodeStats, "episode_stats", lambda m: m.total_steps, seconds, procs)
+    finally:
+        for p in procs:
+            processes.stop(p)
+
+
+def batched(executor_name: str, seconds: float, logs: Path) -> float:
+    """Transitions a second of env_node + t_learner with batch:=50 on 101 actions."""
+    from tlearn_env import processes
+    from tlearn_msgs.msg import BatchEpisodeStats
+
+    common = {"executor": executor_name, "seed": 1, "batch": BATCH}
+    procs = [processes.start("tlearn_env", "env_node", params={"n": 50, **common},
+                             log_path=logs / "env_batch.log"),
+             processes.start("tlearn_agent", "t_learner", params=common,
+                             log_path=logs / "t_learner_batch.log")]
+    totals = np.zeros(BATCH, dtype=np.int64)
+
+    def running_total(msg) -> int:
+        totals[np.asarray(msg.copy, dtype=np.int64)] = np.asarray(msg.total_steps)
+        return int(totals.sum())
+
+    try:
+        return _measure(BatchEpisodeStats, "episode_stats_batch", running_total, seconds, procs)
+    finally:
+        for p in procs:
+            processes.stop(p)
+
+
+def core_speed(seconds: float) -> dict[str, float]:
+    """Steps a second of the compiled trial loop, per learner, on 101 actions."""
+    from tlearn_env.models import balance_beam, solve
+
+    from .core import run_trial
+
+    mdp = balance_beam(50)
+    solution = solve(mdp)
+    out = {}
+    for algorithm in ("t", "q", "dyna", "td0"):
+        run_trial(algorithm, mdp, solution, seed=0, max_steps=10)  # compile
+        steps, spent, seed = 0, 0.0, 0
+        while spent < seconds / 4:
+            r = run_trial(algorithm, mdp, solution, seed=seed, max_steps=200_000)
+            steps, spent, seed = steps + r.steps, spent + r.seconds, seed + 1
+        out[algorithm] = steps / spent
+    return out
+
+
+def reproduce_seconds() -> float:
+    from .experiment import reproduce
+
+    with tempfile.TemporaryDirectory() as out:
+        start = time.monotonic()
+        reproduce.main(["--actions", "101", "--trials", "50", "--out", out, "--no-figures"])
+        return time.monotonic() - start
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="scripts/bench", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--json", type=Path, help="write the figures to this file")
+    p.add_argument("--executor", default="single", choices=("single", "events"))
+    p.add_argument("--seconds", type=float, default=8.0, help="length of each measurement")
+    p.add_argument("--n", type=int, default=4, help="balance beam size of the lock-step runs")
+    p.add_argument("--skip-reproduce", action="store_true",
+                   help="do not time the 101-action reproduction")
+    p.add_argument("--pong", action="store_true", help=argparse.SUPPRESS)
+    args = p.parse_args(argv)
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    if args.pong:
+        return pong(args.executor)
+    logs = Path(tempfile.mkdtemp(prefix="tlearn-bench-"))
+    ex, sec = args.executor, args.seconds
+    print(f"measuring with the {ex} executor, {sec:g} s each (node logs in {logs})", flush=True)
+    r: dict = {"executor": ex, "seconds_per_measurement": sec,
+               "machine": {"platform": platform.platform(), "cpus": os.cpu_count(),
+                           "processor": platform.processor() or platform.machine()}}
+    r["pingpong_rt_per_s"] = pingpong(ex, sec)
+    print(f"  ping-pong ceiling        {r['pingpong_rt_per_s']:10,.0f} round trips/s", flush=True)
+    r["lockstep_steps_per_s"] = lockstep("t_learner", ex, sec, args.n, logs)
+    r["lockstep_q_steps_per_s"] = lockstep("q_learner", ex, sec, args.n, logs)
+    r["lockstep_t_no_goal_steps_per_s"] = lockstep("t_learner", ex, sec, args.n, logs,
+                                                   {"publish_goals": False})
+    r["lockstep_to_pingpong_ratio"] = r["lockstep_steps_per_s"] / r["pingpong_rt_per_s"]
+    r["lockstep_q_to_pingpong_ratio"] = r["lockstep_q_steps_per_s"] / r["pingpong_rt_per_s"]
+    for key, label in (("lockstep_steps_per_s", "lock-step env + T"),
+                       ("lockstep_t_no_goal_steps_per_s", "  without goal_state"),
+                       ("lockstep_q_steps_per_s", "lock-step env + Q")):
+        print(f"  {label:<24} {r[key]:10,.0f} steps/s "
+              f"({r[key] / r['pingpong_rt_per_s']:.2f} of the ceiling)", flush=True)
+    r["batched_transitions_per_s"] = batched(ex, sec, logs)
+    print(f"  batched, K={BATCH}, 101 actions {r['batched_transitions_per_s']:8,.0f} "
+          "transitions/s", flush=True)
+    core = core_speed(sec)
+    for algorithm, rate in core.items():
+        r[f"core_{algorithm}_steps_per_s"] = rate
+        print(f"  core {algorithm:<19} {rate:10,.0f} steps/s (compiled trial loop)", flush=True)
+    if not args.skip_reproduce:
+        r["reproduce_101_seconds"] = reproduce_seconds()
+        print(f"  reproduce 101 x 50 (T+Q)  {r['reproduce_101_seconds']:9.1f} s", flush=True)
+    if args.json:
+        from .core.storage import write_text
+
+        write_text(args.json, json.dumps(r, indent=2) + "\n")
+        print(f"wrote {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

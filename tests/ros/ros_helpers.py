@@ -1,0 +1,56 @@
+"""Helpers the ROS test modules share (the fixtures are in conftest.py beside this file)."""
+
+from __future__ import annotations
+
+import signal
+import time
+
+from rclpy.parameter import Parameter
+from tlearn_env import ros_io
+from tlearn_env.models import make
+
+SIGNALS = {"SIGINT": signal.SIGINT, "SIGTERM": signal.SIGTERM}
+
+
+def parameter_overrides(**values) -> list[Parameter]:
+    """``parameter_overrides=`` for a node made in this process (as ``-p name:=value``)."""
+    return [Parameter(name, value=value) for name, value in values.items()]
+
+
+def collect(node, msg_type, topic: str, qos=ros_io.STEP_QOS) -> list:
+    """Subscribe ``node`` to ``topic`` and return the list the messages are appended to
+    (``list.subscription`` is the subscription)."""
+    received = _Received()
+    received.subscription = node.create_subscription(msg_type, topic, received.append, qos)
+    return received
+
+
+class _Received(list):
+    """A list of received messages, with the time each arrived (``times``)."""
+
+    def __init__(self):
+        super().__init__()
+        self.times: list[float] = []
+        self.subscription = None
+
+    def append(self, msg) -> None:
+        self.times.append(time.monotonic())
+        super().append(msg)
+
+
+def successors(model: str, n: int) -> dict[int, set[int]]:
+    """The states each state can lead to in ``model`` (from its transition table)."""
+    mdp = make(model, n)
+    return {s: {s2 for outcomes in row.values() for p, s2, _, _ in outcomes if p > 0}
+            for s, row in mdp.P.items()}
+
+
+def key(msg) -> tuple[int, int]:
+    return (msg.episode, msg.step)
+
+
+def assert_clean_exit(proc, rc: int) -> None:
+    """Exit status 0 and no Python traceback in the process's output."""
+    log = proc.log()
+    assert rc == 0, f"{proc.label} exited with {rc}:\n{log}"
+    assert "Traceback" not in log, f"{proc.label} printed a traceback:\n{log}"

@@ -1,0 +1,224 @@
+"""The learner nodes in this process (one rclpy context per test): parameter changes through
+the parameter services (what ``ros2 param set`` calls), and the save_table / load_table
+services."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from rcl_interfaces.srv import GetParameters, SetParameters, SetParametersAtomically
+from rclpy.parameter import Parameter, parameter_value_to_python
+from ros_helpers import parameter_overrides
+from tlearn_agent.q_learner_node import QLearnerNode
+from tlearn_agent.skill_controller_node import SkillControllerNode
+from tlearn_agent.t_learner_node import TLearnerNode
+from tlearn_env import ros_io
+from tlearn_env.env_node import EnvNode
+from tlearn_env.models import make
+from tlearn_msgs.msg import EnvSpec, EpisodeStats
+from tlearn_msgs.srv import LoadTable, SaveTable
+
+pytestmark = pytest.mark.timeout(30)
+
+
+def announce_env(ros, probe, n=4, namespace=""):
+    """Publish a balance beam's env_spec (latched) as an env would."""
+    pub = probe.create_publisher(EnvSpec, f"{namespace}env_spec", ros_io.LATCHED_QOS)
+    pub.publish(ros_io.spec_to_msg(make("balance_beam", n), "balance_beam"))
+    return pub
+
+
+class ParamClient:
+    """``ros2 param set/get`` for one node, over its parameter services."""
+
+    def __init__(self, ros, probe, node_name):
+        self.ros = ros
+        self.set_one = probe.create_client(SetParameters, f"{node_name}/set_parameters")
+        self.set_all = probe.create_client(SetParametersAtomically,
+                                           f"{node_name}/set_parameters_atomically")
+        self.get = probe.create_client(GetParameters, f"{node_name}/get_parameters")
+
+    def set(self, **values):
+        request = SetParameters.Request(parameters=[Parameter(k, value=v).to_parameter_msg()
+                                                    for k, v in values.items()])
+        return self.ros.call(self.set_one, request).results
+
+    def set_atomically(self, **values):
+        request = SetParametersAtomically.Request(
+            parameters=[Parameter(k, value=v).to_parameter_msg() for k, v in values.items()])
+        return self.ros.call(self.set_all, request).result
+
+    def values(self, *names):
+        response = self.ros.call(self.get, GetParameters.Request(names=list(names)))
+        return {n: parameter_value_to_python(v) for n, v in zip(names, response.values)}
+
+
+def learner_with_env(ros, node_class=TLearnerNode, **params):
+    node = ros.add(node_class(context=ros.context,
+                              parameter_overrides=parameter_overrides(seed=1, **params)))
+    probe = ros.node("probe")
+    announce_env(ros, probe)
+    ros.spin_until(lambda: node.learner is not None, 10.0, "the learner to read env_spec")
+    return node, probe
+
+
+def test_parameter_change_takes_effect_on_the_next_step(ros):
+    node, probe = learner_with_env(ros)
+    params = ParamClient(ros, probe, "t_learner")
+    (result,) = params.set(alpha=0.3)
+    assert result.successful, result.reason
+    assert node.config.alpha == 0.3 and node.learner.config.alpha == 0.3
+    assert params.values("alpha") == {"alpha": 0.3}
+
+    (result,) = params.set(alpha=2.0)
+    assert not result.successful
+    assert "alpha" in result.reason and "0.0" in result.reason and "1.0" in result.reason, \
+        result.reason
+    assert node.config.alpha == 0.3 and node.learner.config.alpha == 0.3
+    assert params.values("alpha") == {"alpha": 0.3}
+
+
+def test_a_batch_with_one_bad_value_changes_nothing(ros):
+    node, probe = learner_with_env(ros)
+    params = ParamClient(ros, probe, "t_learner")
+    before = node.config
+    for bad in ({"alpha": 0.2, "gamma": 5.0}, {"alpha": 0.2, "kappa": "high"},
+                {"alpha": 0.2, "on_policy": 1}):
+        result = params.set_atomically(**bad)
+        assert not result.successful, bad
+        assert result.reason, bad
+        assert node.config == before and node.learner.config == before, bad
+        assert params.values("alpha", "gamma", "kappa") == {
+            "alpha": before.alpha, "gamma": before.gamma, "kappa": before.kappa}
+    result = params.set_atomically(alpha=0.2, gamma=0.9, on_policy=True)
+    assert result.successful, result.reason
+    assert (node.config.alpha, node.config.gamma, node.config.on_policy) == (0.2, 0.9, True)
+    assert node.learner.config == node.config
+
+
+def test_read_only_parameters_are_refused(ros):
+    node, probe = learner_with_env(ros)
+    params = ParamClient(ros, probe, "t_learner")
+    for name, value in (("seed", 5), ("act", False), ("executor", "events")):
+        (result,) = params.set(**{name: value})
+        assert not result.successful and "read" in result.reason.lower(), (name, result.reason)
+    assert node.seed == 1 and node.answers is True and node.executor_name == "single"
+
+
+def test_q_learner_parameter_change(ros):
+    node, probe = learner_with_env(ros, QLearnerNode)
+    params = ParamClient(ros, probe, "q_learner")
+    (result,) = params.set(epsilon=0.0)
+    assert result.successful, result.reason
+    assert node.learner.config.epsilon == 0.0
+    (result,) = params.set(epsilon=-0.5)
+    assert not result.successful and "epsilon" in result.reason
+    assert node.learner.config.epsilon == 0.0
+
+
+def test_env_timeout_change_takes_effect(ros):
+    """env_timeout is a writable parameter: setting it must change when the learner reports
+    a silent env (here: no env at all, so within about 1 s of a 0.2 s timeout)."""
+    node, probe = learner_with_env(ros)
+    params = ParamClient(ros, probe, "t_learner")
+    (result,) = params.set(env_timeout=0.2)
+    assert result.successful, result.reason
+    ros.spin_until(lambda: node.env_silent, 3.0,
+                   f"the learner to report the env silent (it uses env_timeout "
+                   f"{node.env_timeout} s; the parameter is 0.2 s)")
+
+
+def test_skill_controller_goal_timeout_is_read_only(ros):
+    # its timer is built with the node; a change at run time is refused, not ignored
+    node, probe = learner_with_env(ros, SkillControllerNode)
+    params = ParamClient(ros, probe, "skill_controller")
+    before = node.goal_timeout
+    (result,) = params.set(goal_timeout=1.5)
+    assert not result.successful
+    assert "read-only" in result.reason or "read only" in result.reason, result.reason
+    assert node.goal_timeout == before
+
+
+# -- save_table / load_table ------------------------------------------------------------------
+
+def tables_equal(a, b) -> bool:
+    return set(a) == set(b) and all(np.array_equal(a[k], b[k]) for k in a)
+
+
+def copy_tables(learner):
+    return {k: v.copy() for k, v in learner.tables.items()}
+
+
+def trained_learner(ros):
+    env = ros.add(EnvNode(context=ros.context,
+                          parameter_overrides=parameter_overrides(n=4, seed=5)))
+    learner = ros.add(TLearnerNode(context=ros.context,
+                                   parameter_overrides=parameter_overrides(seed=5)))
+    stats = []
+    probe = ros.node("probe")
+    probe.create_subscription(EpisodeStats, "episode_stats", stats.append, ros_io.STEP_QOS)
+    ros.spin_until(lambda: len(stats) >= 20, 20.0, "20 episodes")
+    ros.remove(env)  # no more steps: the tables stay as they are
+    return learner, probe
+
+
+def fresh_learner(ros, probe, namespace, n=4):
+    node = ros.add(TLearnerNode(context=ros.context, namespace=namespace,
+                                parameter_overrides=parameter_overrides(seed=9)))
+    announce_env(ros, probe, n=n, namespace=f"{namespace}/")
+    ros.spin_until(lambda: node.learner is not None, 10.0, f"{namespace}/t_learner's spec")
+    return node
+
+
+def test_save_then_load_into_a_fresh_learner(ros, tmp_path):
+    trained, probe = trained_learner(ros)
+    assert trained.learner.c_sa.sum() > 0
+    path = tmp_path / "t_table.npz"
+    save = probe.create_client(SaveTable, "save_table")
+    response = ros.call(save, SaveTable.Request(path=str(path)))
+    assert response.success, response.message
+    assert path.is_file() and str(path) in response.message
+
+    fresh = fresh_learner(ros, probe, "/fresh")
+    assert not tables_equal(fresh.learner.tables, trained.learner.tables)
+    load = probe.create_client(LoadTable, "/fresh/load_table")
+    response = ros.call(load, LoadTable.Request(path=str(path)))
+    assert response.success, response.message
+    assert tables_equal(fresh.learner.tables, trained.learner.tables)
+    for s in range(1, 14):
+        assert fresh.learner.goal_state(s) == trained.learner.goal_state(s)
+
+
+def test_load_refuses_missing_garbage_and_foreign_files(ros, tmp_path):
+    trained, probe = trained_learner(ros)
+    good = tmp_path / "good.npz"
+    save = probe.create_client(SaveTable, "save_table")
+    assert ros.call(save, SaveTable.Request(path=str(good))).success
+
+    fresh = fresh_learner(ros, probe, "/fresh")
+    load = probe.create_client(LoadTable, "/fresh/load_table")
+    before = copy_tables(fresh.learner)
+    garbage = tmp_path / "garbage.npz"
+    garbage.write_bytes(b"PK\x03\x04 this is not a zip file" + bytes(range(256)))
+    for path, words in ((tmp_path / "missing.npz", "no table file"),
+                        (garbage, "not a readable table file")):
+        response = ros.call(load, LoadTable.Request(path=str(path)))
+        assert not response.success, path
+        assert words in response.message and str(path) in response.message, response.message
+        assert tables_equal(fresh.learner.tables, before), f"{path} changed the table"
+
+    other = fresh_learner(ros, probe, "/other", n=2)  # 5 actions: the file has 9
+    load_other = probe.create_client(LoadTable, "/other/load_table")
+    before = copy_tables(other.learner)
+    response = ros.call(load_other, LoadTable.Request(path=str(good)))
+    assert not response.success and "actions" in response.message, response.message
+    assert tables_equal(other.learner.tables, before)
+
+
+def test_save_refused_into_a_missing_folder(ros, tmp_path):
+    trained, probe = trained_learner(ros)
+    save = probe.create_client(SaveTable, "save_table")
+    path = tmp_path / "no" / "such" / "table.npz"
+    response = ros.call(save, SaveTable.Request(path=str(path)))
+    assert not response.success and "does not exist" in response.message, response.message
+    assert not path.exists()

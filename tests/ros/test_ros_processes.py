@@ -1,0 +1,63 @@
+"""The installed executables as separate processes: a bad parameter stops them at start-up
+with a message naming it; SIGINT and SIGTERM end a running node cleanly and quickly."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+from ros_helpers import SIGNALS, assert_clean_exit, collect
+from tlearn_msgs.msg import Action, Observation
+
+BAD_PARAMETERS = [
+    ("tlearn_agent", "t_learner", "alpha", 2.0),
+    ("tlearn_env", "env_node", "model", "nope"),
+    ("tlearn_env", "env_node", "n", 0),
+    ("tlearn_env", "env_node", "seed", 1.5),
+    ("tlearn_agent", "q_learner", "epsilon", -1.0),
+    ("tlearn_agent", "skill_controller", "kappa", 1.5),
+    ("tlearn_agent", "t_learner", "act", "maybe"),
+    ("tlearn_env", "env_node", "executor", "nope"),
+    ("tlearn_env", "env_node", "executor", 3),
+    ("tlearn_agent", "t_learner", "executor", 3),
+]
+
+
+@pytest.mark.timeout(30)
+@pytest.mark.parametrize("package,executable,name,value", BAD_PARAMETERS,
+                         ids=[f"{e}-{n}={v}" for _, e, n, v in BAD_PARAMETERS])
+def test_bad_parameter_stops_start_up_with_a_message(procs, package, executable, name, value):
+    proc = procs.start(package, executable, params={name: value})
+    started = time.monotonic()
+    rc = proc.wait(10.0)
+    log = proc.log()
+    assert rc != 0, f"{executable} -p {name}:={value} exited with 0:\n{log}"
+    assert time.monotonic() - started < 10.0
+    assert name in log, f"the message does not name the parameter {name!r}:\n{log}"
+    assert "cannot start" in log and "Traceback" not in log, \
+        f"expected a one-line 'cannot start' message, got:\n{log}"
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("executor", ["single", "events"])
+@pytest.mark.parametrize("signal_name", list(SIGNALS))
+def test_signal_ends_running_nodes_cleanly(ros, procs, signal_name, executor):
+    env = procs.start("tlearn_env", "env_node", params={"n": 4, "seed": 1,
+                                                        "executor": executor})
+    learner = procs.start("tlearn_agent", "t_learner", params={"seed": 1,
+                                                               "executor": executor})
+    probe = ros.node("watcher")
+    observations = collect(probe, Observation, "observation")
+    actions = collect(probe, Action, "action")
+    # both spin: the env publishes observations and the learner answers them
+    ros.spin_until(lambda: len(observations) >= 20 and len(actions) >= 20, 30.0,
+                   "env_node and t_learner to exchange 20 steps")
+
+    for proc in (env, learner):
+        assert proc.running(), proc.log()
+        proc.signal(SIGNALS[signal_name])
+    signalled = time.monotonic()
+    for proc in (env, learner):
+        rc = proc.wait(5.0 - (time.monotonic() - signalled) + 0.01)
+        assert_clean_exit(proc, rc)
+    assert time.monotonic() - signalled <= 5.0

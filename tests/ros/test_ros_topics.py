@@ -1,0 +1,143 @@
+"""The ``ros2 topic echo`` contract: a plain rclpy subscriber (which is what ``topic echo``
+is) reads every topic of a running env_node + t_learner pair, and what it reads makes sense
+for the balance beam with n = 4 (16 states, 9 actions, a* = 8)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from ros_helpers import collect, key, successors
+from tlearn_env import ros_io
+from tlearn_msgs.msg import Action, EnvSpec, EpisodeStats, GoalState, Observation
+
+N = 4
+N_ACTIONS = 2 * N + 1
+TERMINAL = {14, 15, 16}
+#: Reward of the transition into each terminal state (balance beam).
+FINAL_RETURN = {14: 1.0, 15: 2.0, 16: 0.0}
+
+
+def start_pair(procs, seed=11, **env_params):
+    procs.start("tlearn_env", "env_node", params={"n": N, "seed": seed, **env_params})
+    procs.start("tlearn_agent", "t_learner", params={"seed": seed})
+
+
+@pytest.mark.timeout(60)
+def test_topic_echo_reads_every_topic(ros, procs):
+    start_pair(procs)
+    probe = ros.node("echo")
+    observations = collect(probe, Observation, "observation")
+    actions = collect(probe, Action, "action")
+    goals = collect(probe, GoalState, "goal_state")
+    stats = collect(probe, EpisodeStats, "episode_stats")
+
+    # env_spec is latched: a subscriber that comes after the env started still gets it.
+    ros.spin_until(lambda: observations, 20.0, "a first observation (the env is running)")
+    specs = collect(probe, EnvSpec, "env_spec", ros_io.LATCHED_QOS)
+    ros.spin_until(lambda: specs, 10.0, "the latched env_spec")
+    ros.spin_until(lambda: len(stats) >= 5 and len(observations) >= 200
+                   and len(actions) >= 200 and len(goals) >= 200, 30.0,
+                   "5 episode_stats and 200 observations, actions and goal states")
+    for proc in procs.started:
+        assert proc.running(), proc.log()
+
+    spec = specs[0]
+    assert (spec.model, spec.n, spec.n_states, spec.n_actions) == ("balance_beam", N, 16, 9)
+    assert spec.a_star == 2 * N
+    assert spec.start_state == 1
+    assert set(spec.terminal_states) == TERMINAL
+    assert len(spec.state_labels) == spec.n_states
+
+    check_observations(observations)
+    check_actions(actions, observations)
+    check_goals(goals)
+    check_stats(stats)
+
+
+def check_observations(observations):
+    keys = [key(m) for m in observations]
+    assert keys == sorted(keys), "observation (episode, step) went backwards"
+    for m in observations:
+        assert 1 <= m.state <= 16, m
+        assert m.terminal == (m.state in TERMINAL), m
+        if m.step == 0:
+            assert (m.state, m.reward, m.previous_state, m.action) == (1, 0.0, -1, -1), m
+        else:
+            assert 1 <= m.previous_state <= 16 and m.previous_state not in TERMINAL, m
+            assert 0 <= m.action < N_ACTIONS, m
+            assert m.state in successors("balance_beam", N)[m.previous_state], m
+        if m.terminal:
+            assert m.reward == FINAL_RETURN[m.state], m
+    assert any(m.terminal for m in observations)
+
+
+def check_actions(actions, observations):
+    terminal_at = {key(m): m.terminal for m in observations}
+    keys = [key(m) for m in actions]
+    assert keys == sorted(keys), "action (episode, step) went backwards"
+    checked = 0
+    for m in actions:
+        assert m.agent == "t_learner", m
+        assert m.action == Action.END_OF_EPISODE or 0 <= m.action < N_ACTIONS, m
+        if key(m) in terminal_at:
+            checked += 1
+            assert (m.action == Action.END_OF_EPISODE) == terminal_at[key(m)], m
+    # a subscriber that falls behind may miss messages (KEEP_LAST 10): check those it got
+    assert checked >= 50, f"only {checked} of {len(actions)} actions answer an observation " \
+        f"seen here ({len(observations)} observations)"
+    assert any(m.action == Action.END_OF_EPISODE for m in actions)
+
+
+def check_goals(goals):
+    succ = successors("balance_beam", N)
+    keys = [key(m) for m in goals]
+    assert keys == sorted(keys) and len(set(keys)) == len(keys), \
+        "goal_state is published once per new observation, in order"
+    for m in goals:
+        assert 1 <= m.state <= 16, m
+        assert len(m.successors) == len(m.successor_values), m
+        assert set(m.successors) <= succ[m.state], m
+        if m.goal_state == GoalState.NO_STATE:
+            assert list(m.successors) == [] and m.t_value == 0.0, m
+            continue
+        assert m.goal_state in m.successors, m
+        values = np.asarray(m.successor_values)
+        assert m.t_value == values.max(), m
+        # argmax over the observed successors, the lowest state on a tie
+        assert m.goal_state == min(s for s, v in zip(m.successors, values) if v == values.max())
+    assert any(m.goal_state != GoalState.NO_STATE for m in goals)
+
+
+def check_stats(stats):
+    episodes = [m.episode for m in stats]
+    totals = [m.total_steps for m in stats]
+    assert episodes == sorted(set(episodes)), "EpisodeStats.episode is increasing"
+    assert totals == sorted(set(totals)), "EpisodeStats.total_steps is increasing"
+    for prev, m in zip(stats, stats[1:]):
+        if m.episode == prev.episode + 1:
+            assert m.total_steps == prev.total_steps + m.steps, (prev, m)
+    for m in stats:
+        assert m.agent == "t_learner"
+        assert m.final_state in TERMINAL, m
+        assert m.episode_return == FINAL_RETURN[m.final_state], m
+        assert 2 <= m.steps <= 7, m  # 7 steps to 14 or 15; falls to 16 after 2 .. 7
+        assert m.header.stamp.sec > 0
+
+
+@pytest.mark.timeout(60)
+def test_messages_print_as_yaml(ros, procs):
+    """``ros2 topic echo`` prints messages with rosidl_runtime_py.message_to_yaml."""
+    convert = pytest.importorskip(
+        "rosidl_runtime_py.convert",
+        reason="rosidl_runtime_py is not installed (not in the pinned wheel set)")
+    start_pair(procs)
+    probe = ros.node("echo")
+    topics = {"observation": Observation, "action": Action, "goal_state": GoalState,
+              "episode_stats": EpisodeStats}
+    received = {topic: collect(probe, t, topic) for topic, t in topics.items()}
+    received["env_spec"] = collect(probe, EnvSpec, "env_spec", ros_io.LATCHED_QOS)
+    ros.spin_until(lambda: all(received.values()), 30.0, "a message on every topic")
+    for topic, msgs in received.items():
+        text = convert.message_to_yaml(msgs[0])
+        for field in msgs[0].get_fields_and_field_types():
+            assert f"{field}:" in text, (topic, text)
