@@ -82,7 +82,7 @@ def test_env_applies_only_the_answer_to_the_current_observation(ros):
     nxt = agent.step(Action.END_OF_EPISODE)
     assert (nxt.episode, nxt.step, nxt.state, nxt.previous_state) == (2, 0, 1, -1)
 
-    assert env.ignored_counts() == {"stale": 2, "future": 2, "out_of_range": 2,
+    assert dict(env.kinds.counts) == {"stale": 2, "future": 2, "out_of_range": 2,
                                     "other_agent": 1, "not_end_of_episode": 1}
     assert env.env.counts["applied"] == 7 and env.env.counts["next_episode"] == 1
     ros.spin_until(lambda: any(key(m) == (2, 0) for m in agent.observations), 5.0,
@@ -212,7 +212,7 @@ def test_env_and_learner_in_one_executor_lose_no_step(ros):
     ros.remove(env)  # freeze the env: nothing more is applied
     ros.spin_until(lambda: learner.loop.last_key == env.env.current.key, 5.0,
                    "the learner to take the env's last observation")
-    assert env.ignored_counts() == {}, env.ignored_counts()
+    assert dict(env.kinds.counts) == {}, env.ignored_counts()
     assert learner.loop.total_steps == env.env.counts["applied"]
     assert learner.learner.c_sa.sum() == env.env.counts["applied"]
     assert learner.loop.counts["stale"] == learner.loop.counts["invalid"] == 0

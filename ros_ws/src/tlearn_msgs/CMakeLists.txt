@@ -12,6 +12,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/BatchEpisodeStats.msg"
   "msg/BatchObservation.msg"
   "msg/EnvSpec.msg"
+  "msg/EnvStats.msg"
   "msg/EpisodeStats.msg"
   "msg/GoalState.msg"
   "msg/Observation.msg"

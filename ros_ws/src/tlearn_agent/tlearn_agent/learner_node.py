@@ -47,6 +47,18 @@ class LearnerNode(Node):
             (1, 10_000), read_only=True, kind=int), "1 .. 10000")
         if self.batch > 1 and self.learner_class.algorithm not in ALGORITHMS:
             raise ros_io.StartupError(name, f"parameter batch: {name} runs one learner only")
+        self.load_path = ros_io.declare(self, "load_path", "", ros_io.descriptor(
+            "table file (.npz) to start from when the env announces itself; a missing file "
+            "means a fresh start (so it can be the checkpoint_path)", read_only=True),
+            "a path or empty")
+        self.checkpoint_path = ros_io.declare(self, "checkpoint_path", "", ros_io.descriptor(
+            "table file written every checkpoint_every episodes and at shutdown (atomic)",
+            read_only=True), "a path or empty")
+        self.checkpoint_every = ros_io.declare(self, "checkpoint_every", 0, ros_io.descriptor(
+            "episodes between checkpoints; 0: only at shutdown", (0, 10**9), read_only=True,
+            kind=int), "0 .. 1e9")
+        if self.batch > 1 and (self.load_path or self.checkpoint_path):
+            raise ros_io.StartupError(name, "load_path and checkpoint_path are for batch:=1")
         self.executor_name = ros_io.declare_executor(self)
         self.answers = self.declare_answers()
         self.add_on_set_parameters_callback(
@@ -61,11 +73,15 @@ class LearnerNode(Node):
         self.last_obs_time = time.monotonic()
         self.env_silent = False
 
-        self.action_pub = self.create_publisher(Action, "action", ros_io.STEP_QOS)
+        self.kinds = ros_io.KindLog(self)
+        self.action_pub = self.create_publisher(
+            Action, "action", ros_io.STEP_QOS,
+            event_callbacks=ros_io.qos_events(self, "action", self.kinds, True))
         self.stats_pub = self.create_publisher(EpisodeStats, "episode_stats", ros_io.STEP_QOS)
         self.create_subscription(EnvSpec, "env_spec", self._on_spec, ros_io.LATCHED_QOS)
-        self.create_subscription(Observation, "observation", self._on_observation,
-                                 ros_io.STEP_QOS)
+        self.create_subscription(
+            Observation, "observation", self._on_observation, ros_io.STEP_QOS,
+            event_callbacks=ros_io.qos_events(self, "observation", self.kinds, False))
         self.create_service(SaveTable, "save_table", self._on_save)
         self.create_service(LoadTable, "load_table", self._on_load)
         self.create_timer(1.0, self._watch_env)
@@ -127,6 +143,8 @@ class LearnerNode(Node):
                                    f"{self.resolve_topic_name('observation_batch')}")
             return
         self.learner = self.learner_class(msg.n_states, msg.n_actions, self.config, self.rng)
+        if self.load_path:
+            self._load_at_start()
         self.loop = AgentLoop(self.learner, answers=self.answers, defer=self.defer,
                               optimal=optimal, check_states=check)
         self.get_logger().info(f"env {spec_text}: {msg.n_states} states, {msg.n_actions} "
@@ -143,14 +161,17 @@ class LearnerNode(Node):
         self.saw_observation()
         if self.loop is None:
             self.ignored_no_spec += 1
-            self.get_logger().warning("observation before env_spec: ignored until the env "
-                                      "announces itself", throttle_duration_sec=5.0)
+            self.kinds.warn("no_spec", "observation before env_spec: ignored until the env "
+                                       "announces itself")
             return
         obs = ros_io.msg_to_obs(msg)
         verdict, reply, summary = self.loop.on_observation(obs)
         if verdict == "invalid":
-            self.get_logger().warning(f"ignored an invalid observation: "
-                                      f"{self.loop.problem(obs)}", throttle_duration_sec=5.0)
+            self.kinds.warn("invalid", f"ignored an invalid observation (episode {obs.episode} "
+                                       f"step {obs.step}): {self.loop.problem(obs)}")
+        elif verdict == "stale":
+            self.kinds.warn("stale", f"ignored an old observation: episode {obs.episode} step "
+                                     f"{obs.step}")
         if reply is not None:
             self.send(reply)
         if verdict == "new":
@@ -158,6 +179,35 @@ class LearnerNode(Node):
         if summary is not None:
             counts = dict(self.loop.counts, no_spec=self.ignored_no_spec)
             self.stats_pub.publish(ros_io.summary_to_msg(summary, self.get_name(), counts, self))
+            if self.checkpoint_every and summary.episode % self.checkpoint_every == 0:
+                self.checkpoint()
+
+    def checkpoint(self) -> bool:
+        """Save the tables to ``checkpoint_path`` (atomically); False if it failed."""
+        if not self.checkpoint_path or self.learner is None or self.batch > 1:
+            return False
+        try:
+            storage.save_tables(self.checkpoint_path, self.learner, self.spec_text)
+        except OSError as err:
+            self.kinds.warn("checkpoint_failed", f"cannot write the checkpoint "
+                                                 f"{self.checkpoint_path!r}: {err}")
+            return False
+        return True
+
+    def _load_at_start(self) -> None:
+        try:
+            storage.load_tables(self.load_path, self.learner, self.spec_text)
+        except FileNotFoundError:
+            self.get_logger().info(f"no table at {self.load_path!r} yet: starting fresh")
+        except (OSError, ValueError) as err:
+            self.get_logger().error(f"not loading {self.load_path!r}: {err}; starting fresh")
+        else:
+            self.get_logger().info(f"carrying on from {self.load_path!r}")
+
+    def destroy_node(self) -> None:
+        if self.checkpoint_path and self.checkpoint():
+            self.get_logger().info(f"tables saved to {self.checkpoint_path!r}")
+        super().destroy_node()
 
     def send(self, reply) -> None:
         msg = Action()

@@ -32,7 +32,6 @@ class SkillControllerNode(LearnerNode):
         self.create_timer(self.goal_timeout, self._on_goal_timeout)
         self.waiting_since = None
         self.goal_key = (0, -1)  # (episode, step) of the last goal_state received
-        self.goals_late = 0
 
     def after_observation(self, obs) -> None:
         if self.loop.last_reply is not None or obs.terminal:
@@ -43,11 +42,13 @@ class SkillControllerNode(LearnerNode):
             self.waiting_since = time.monotonic()
 
     def _on_goal(self, msg: GoalState) -> None:
-        if self.learner is None or not 1 <= msg.state <= self.learner.n_states:
+        if self.learner is None:
             return
-        if msg.goal_state != GoalState.NO_STATE and not 1 <= msg.goal_state <= self.learner.n_states:
-            self.get_logger().warning(f"ignored goal_state {msg.goal_state}: out of range",
-                                      throttle_duration_sec=5.0)
+        n = self.learner.n_states
+        if not 1 <= msg.state <= n or (msg.goal_state != GoalState.NO_STATE
+                                       and not 1 <= msg.goal_state <= n):
+            self.kinds.warn("invalid_goal", f"ignored a goal_state: state {msg.state} goal "
+                                            f"{msg.goal_state}; allowed: 1..{n}")
             return
         self.learner.set_goal(msg.state, msg.goal_state)
         self.goal_key = (msg.episode, msg.step)
@@ -58,10 +59,9 @@ class SkillControllerNode(LearnerNode):
     def _on_goal_timeout(self) -> None:
         if self.waiting_since is not None \
                 and time.monotonic() - self.waiting_since > self.goal_timeout:
-            self.goals_late += 1
-            self.get_logger().warning("no goal_state for the current observation in time: "
-                                      "acting on the last known goal (is t_learner running?)",
-                                      throttle_duration_sec=5.0)
+            self.kinds.warn("late_goal", "no goal_state for the current observation in time: "
+                                         "acting on the last known goal (is t_learner "
+                                         "running?)")
             self._act()
 
     def _act(self) -> None:

@@ -15,8 +15,6 @@ from . import ros_io
 from .lockstep import BatchLockStepEnv
 from .models import TabularMDP
 
-BATCH_KINDS = ("stale", "future", "wrong_size", "out_of_range", "not_end_of_episode")
-
 
 def batch_obs_to_msg(env: BatchLockStepEnv, node: Node) -> BatchObservation:
     msg = BatchObservation()
@@ -63,11 +61,9 @@ class BatchEnvIO:
     def _on_action(self, msg: BatchAction) -> None:
         verdict = self.env.answer(msg.round, np.asarray(msg.action, dtype=np.int64), msg.agent)
         if verdict != "applied":
-            counts = {k: self.env.counts[k] for k in BATCH_KINDS if self.env.counts[k]}
-            self.node.get_logger().warning(
-                f"ignored an action_batch ({verdict}) for round {msg.round} from "
-                f"{msg.agent!r}; waiting for round {self.env.round} (counts: {counts})",
-                throttle_duration_sec=5.0)
+            self.node.kinds.warn(verdict, f"ignored an action_batch for round {msg.round} "
+                                          f"from {msg.agent!r}; waiting for round "
+                                          f"{self.env.round}")
             return
         self.publish()
 

@@ -13,7 +13,7 @@ import time
 
 import numpy as np
 from rclpy.node import Node
-from tlearn_msgs.msg import Action, EnvSpec, Observation
+from tlearn_msgs.msg import Action, EnvSpec, EnvStats, Observation
 from tlearn_msgs.srv import Reset
 
 from . import ros_io
@@ -43,22 +43,31 @@ class EnvNode(Node):
             "observation_batch / action_batch instead of observation / action", (1, 10_000),
             read_only=True, kind=int), "1 .. 10000")
         self.executor_name = ros_io.declare_executor(self)
+        self.batch_copies = batch
         if model not in MODELS:
             raise ros_io.StartupError(self.get_name(), f"parameter model: unknown model "
                                       f"{model!r}; allowed: {', '.join(sorted(MODELS))}")
         mdp = make(model, n, rng=np.random.default_rng(None if seed < 0 else seed))
         self.model = model
+        self.kinds = ros_io.KindLog(self)
         self.spec = ros_io.spec_to_msg(mdp, model)
         self.spec_pub = self.create_publisher(EnvSpec, "env_spec", ros_io.LATCHED_QOS)
         self.spec_pub.publish(self.spec)
+        self.stats_pub = self.create_publisher(EnvStats, "env_stats", ros_io.STEP_QOS)
+        self.create_timer(1.0, self._publish_stats)
         if batch > 1:
             self.batch = BatchEnvIO(self, mdp, batch, self.resend_period)
+            self.env = self.batch.env
             self.get_logger().info(f"{model} n={n}: {batch} copies on "
                                    f"{self.resolve_topic_name('observation_batch')}")
             return
         self.env = LockStepEnv(mdp)
-        self.obs_pub = self.create_publisher(Observation, "observation", ros_io.STEP_QOS)
-        self.create_subscription(Action, "action", self._on_action, ros_io.STEP_QOS)
+        self.obs_pub = self.create_publisher(
+            Observation, "observation", ros_io.STEP_QOS,
+            event_callbacks=ros_io.qos_events(self, "observation", self.kinds, True))
+        self.create_subscription(
+            Action, "action", self._on_action, ros_io.STEP_QOS,
+            event_callbacks=ros_io.qos_events(self, "action", self.kinds, False))
         self.create_service(Reset, "reset", self._on_reset)
         self.create_timer(self.resend_period / 2, self._on_timer)
         self.silent_resends = 0
@@ -75,16 +84,22 @@ class EnvNode(Node):
         verdict, _ = self.env.answer(msg.episode, msg.step, msg.action, msg.agent)
         if verdict in IGNORED_KINDS:
             cur = self.env.current
-            self.get_logger().warning(
-                f"ignored an action ({verdict}): episode {msg.episode} step {msg.step} action "
-                f"{msg.action} from {msg.agent!r}; waiting for episode {cur.episode} step "
-                f"{cur.step} (counts: {self.ignored_counts()})", throttle_duration_sec=5.0)
+            self.kinds.warn(verdict, f"ignored an action: episode {msg.episode} step "
+                                     f"{msg.step} action {msg.action} from {msg.agent!r}; "
+                                     f"waiting for episode {cur.episode} step {cur.step}")
             return
         self.silent_resends = 0
         self._publish()
 
-    def ignored_counts(self) -> dict[str, int]:
-        return {k: self.env.counts[k] for k in IGNORED_KINDS if self.env.counts[k]}
+    def _publish_stats(self) -> None:
+        if self.batch_copies > 1:
+            episode, step = int(self.env.episode[0]), int(self.env.step[0])
+        else:
+            episode, step = self.env.current.episode, self.env.current.step
+        counts = dict(self.env.counts, incompatible_qos=self.kinds.counts["incompatible_qos"])
+        self.stats_pub.publish(ros_io.env_stats_to_msg(
+            self.batch_copies, episode, step, counts, (*IGNORED_KINDS, "incompatible_qos"),
+            self))
 
     def _on_timer(self) -> None:
         if time.monotonic() - self.last_sent < self.resend_period:

@@ -38,8 +38,9 @@ class Obs:
         return (self.episode, self.step)
 
 
-#: Why an answer was not applied (the counter names in diagnostics and logs).
-IGNORED_KINDS = ("stale", "future", "out_of_range", "not_end_of_episode", "other_agent")
+#: Why an answer was not applied (the counter names in env_stats and logs).
+IGNORED_KINDS = ("stale", "future", "out_of_range", "not_end_of_episode", "other_agent",
+                 "wrong_size")
 
 
 class LockStepEnv:
@@ -57,6 +58,7 @@ class LockStepEnv:
         """Start the next episode (re-seeding the model's generator if ``seed`` is given)."""
         state, _ = self.mdp.reset(seed)
         self.episode += 1
+        self.counts["episodes"] += 1
         self.owner = ""
         self.current = Obs(self.episode, 0, state)
         return self.current
@@ -132,7 +134,8 @@ class BatchLockStepEnv:
         verdict = self._judge(round_, actions)
         if verdict == "applied":
             self._advance(np.asarray(actions))
-        self.counts[verdict] += 1
+        else:
+            self.counts[verdict] += 1
         return verdict
 
     def _judge(self, round_: int, actions) -> str:
@@ -156,6 +159,8 @@ class BatchLockStepEnv:
                   self.state.astype(np.int64), actions.astype(np.int64), live, self.mdp.rng,
                   s2, r, term)
         ended = self.terminal.copy()
+        self.counts["applied"] += int(live.sum())
+        self.counts["episodes"] += int(ended.sum())
         self.previous_state[live] = self.state[live]
         self.action[live] = actions[live]
         self.state[live] = s2[live]

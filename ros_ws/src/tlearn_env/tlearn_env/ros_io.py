@@ -10,17 +10,20 @@ from __future__ import annotations
 import dataclasses
 import signal
 import sys
+import time
+from collections import Counter
 from collections.abc import Callable
 
 import rclpy
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from tlearn_msgs.msg import EnvSpec, EpisodeStats, GoalState, Observation
+from tlearn_msgs.msg import EnvSpec, EnvStats, EpisodeStats, GoalState, Observation
 
 from .lockstep import Obs
 from .models import TabularMDP
@@ -85,6 +88,20 @@ def goal_to_msg(obs: Obs, goal: int, states, values, node: Node) -> GoalState:
     msg.successors = [int(s) for s in states]
     msg.successor_values = [float(v) for v in values]
     msg.t_value = float(values[list(states).index(goal)]) if goal != GoalState.NO_STATE else 0.0
+    return msg
+
+
+def env_stats_to_msg(copies: int, episode: int, step: int, counts, ignored_kinds,
+                     node: Node) -> EnvStats:
+    msg = EnvStats()
+    msg.header.stamp = node.get_clock().now().to_msg()
+    msg.copies, msg.episode, msg.step = int(copies), int(episode), int(step)
+    msg.applied_steps = int(counts.get("applied", 0))
+    msg.episodes_started = int(counts.get("episodes", 0))
+    msg.resent = int(counts.get("resent", 0))
+    kinds = [k for k in ignored_kinds if counts.get(k, 0)]
+    msg.ignored_kinds = kinds
+    msg.ignored_counts = [int(counts[k]) for k in kinds]
     return msg
 
 
@@ -158,6 +175,53 @@ def config_validator(node: Node, config_class, current: Callable[[], object]):
         return SetParametersResult(successful=True)
 
     return validate
+
+
+# -- faults the user should hear about -----------------------------------------------------
+
+class KindLog:
+    """Warnings about ignored input, rate-limited per kind: the first of each kind is logged
+    at once, later ones are counted and summed up at most every ``period`` seconds, so a
+    flood of one kind neither floods the log nor hides the first of another."""
+
+    def __init__(self, node: Node, period: float = 10.0):
+        self.node = node
+        self.period = period
+        self.counts: Counter[str] = Counter()
+        self._last: dict[str, float] = {}
+        self._unlogged: Counter[str] = Counter()
+
+    def warn(self, kind: str, text: str) -> None:
+        self.counts[kind] += 1
+        now = time.monotonic()
+        if kind not in self._last:
+            self.node.get_logger().warning(f"{text} [{kind}; first of its kind]")
+            self._last[kind] = now
+        elif now - self._last[kind] >= self.period:
+            more = self._unlogged[kind]
+            self.node.get_logger().warning(
+                f"{text} [{kind}; {more + 1} since the last report, {self.counts[kind]} in all]")
+            self._last[kind] = now
+            self._unlogged[kind] = 0
+        else:
+            self._unlogged[kind] += 1
+
+
+def qos_events(node: Node, topic: str, log: KindLog, publisher: bool):
+    """Event callbacks that report a QoS mismatch on ``topic`` (e.g. a best-effort
+    publisher on a reliable topic: no message would ever arrive) instead of a silent stall."""
+    def incompatible(info) -> None:
+        policy = getattr(info.last_policy_kind, "name", str(info.last_policy_kind))
+        other = "subscription" if publisher else "publisher"
+        log.warn("incompatible_qos",
+                 f"a {other} on {node.resolve_topic_name(topic)} has incompatible QoS "
+                 f"({policy}; {info.total_count} so far): no messages will flow between "
+                 f"them; this node uses {STEP_QOS.reliability.name} / "
+                 f"{STEP_QOS.durability.name}")
+
+    if publisher:
+        return PublisherEventCallbacks(incompatible_qos=incompatible)
+    return SubscriptionEventCallbacks(incompatible_qos=incompatible)
 
 
 # -- running a node ------------------------------------------------------------------------
