@@ -74,6 +74,7 @@ class LearnerNode(Node):
         self.env_silent = False
 
         self.kinds = ros_io.KindLog(self)
+        self._action_msg = Action(agent=self.get_name())
         self.action_pub = self.create_publisher(
             Action, "action", ros_io.STEP_QOS,
             event_callbacks=ros_io.qos_events(self, "action", self.kinds, True))
@@ -210,9 +211,8 @@ class LearnerNode(Node):
         super().destroy_node()
 
     def send(self, reply) -> None:
-        msg = Action()
+        msg = self._action_msg  # one message object, refilled: publish copies it out
         msg.episode, msg.step, msg.action = reply.episode, reply.step, reply.action
-        msg.agent = self.get_name()
         self.action_pub.publish(msg)
 
     def _watch_env(self) -> None:

@@ -31,7 +31,9 @@ class TLearnerNode(LearnerNode):
             read_only=True), "true or false")
 
     def after_observation(self, obs) -> None:
-        if not self.publish_goals:
+        # nobody listening (no skill controller, no topic echo): skip building the message;
+        # it cost the loop about a fifth of its speed
+        if not self.publish_goals or self.goal_pub.get_subscription_count() == 0:
             return
         states, values = self.learner.successors(obs.state)
         goal = self.learner.goal_state(obs.state)
