@@ -223,32 +223,27 @@ class LearnerNode(Node):
 
     # -- services ---------------------------------------------------------------------------------
 
-    def _on_save(self, request: SaveTable.Request, response: SaveTable.Response):
+    def _table_service(self, response, what: str, action) -> object:
+        """Run ``action()`` (a save or a load) for a service; the answer says what happened."""
         if self.batch > 1:
             response.success, response.message = False, "not available with batch > 1"
-            return response
-        if self.learner is None:
+        elif self.learner is None:
             response.success, response.message = False, "no table yet: no env_spec received"
-            return response
-        try:
-            storage.save_tables(request.path, self.learner, self.spec_text)
-        except OSError as err:
-            response.success, response.message = False, f"cannot save to {request.path!r}: {err}"
         else:
-            response.success, response.message = True, f"saved to {request.path!r}"
+            try:
+                action()
+            except (OSError, ValueError) as err:
+                response.success, response.message = False, f"not {what}: {err}"
+            else:
+                response.success, response.message = True, what
         return response
 
+    def _on_save(self, request: SaveTable.Request, response: SaveTable.Response):
+        return self._table_service(
+            response, f"saved to {request.path!r}",
+            lambda: storage.save_tables(request.path, self.learner, self.spec_text))
+
     def _on_load(self, request: LoadTable.Request, response: LoadTable.Response):
-        if self.batch > 1:
-            response.success, response.message = False, "not available with batch > 1"
-            return response
-        if self.learner is None:
-            response.success, response.message = False, "no env_spec received yet: load later"
-            return response
-        try:
-            storage.load_tables(request.path, self.learner, self.spec_text)
-        except (OSError, ValueError) as err:
-            response.success, response.message = False, f"not loaded: {err}"
-        else:
-            response.success, response.message = True, f"loaded {request.path!r}"
-        return response
+        return self._table_service(
+            response, f"loaded {request.path!r}",
+            lambda: storage.load_tables(request.path, self.learner, self.spec_text))

@@ -47,58 +47,56 @@ def check_value(name: str, value, bounds, kind) -> None:
         raise ValueError(f"{name} must be in [{low}, {high}], got {value!r}")
 
 
-_ALPHA = ("learning rate alpha", 0.5)
-_GAMMA = ("discount factor gamma", 0.85)
-_EPSILON = ("exploration rate epsilon: probability of a uniformly random action", 0.1)
+def _epsilon():
+    return hyper(0.1, 0.0, 1.0, "exploration rate epsilon: probability of a uniformly random "
+                                "action")
+
+
+def _kappa():
+    return hyper(0.75, 0.0, 1.0,
+                 "kappa: probability an untried action is assumed to reach the goal state")
 
 
 @dataclass(frozen=True)
-class TConfig(_Validated):
+class _TDConfig(_Validated):
+    """What every temporal-difference learner here takes."""
+
+    alpha: float = hyper(0.5, 0.0, 1.0, "learning rate alpha")
+    gamma: float = hyper(0.85, 0.0, 1.0, "discount factor gamma")
+    epsilon: float = _epsilon()
+
+
+@dataclass(frozen=True)
+class TConfig(_TDConfig):
     """T-learning (section 3.2) with Algorithm 1's action selection."""
 
-    alpha: float = hyper(_ALPHA[1], 0.0, 1.0, _ALPHA[0])
-    gamma: float = hyper(_GAMMA[1], 0.0, 1.0, _GAMMA[0])
-    epsilon: float = hyper(_EPSILON[1], 0.0, 1.0, _EPSILON[0])
-    kappa: float = hyper(0.75, 0.0, 1.0,
-                         "kappa: probability an untried action is assumed to reach the goal state")
+    kappa: float = _kappa()
     on_policy: bool = hyper(False, False, True,
                             "use the on-policy rule of section 3.1 instead of T-learning proper")
 
 
 @dataclass(frozen=True)
-class QConfig(_Validated):
+class QConfig(_TDConfig):
     """Epsilon-greedy Q-learning, the report's baseline."""
 
-    alpha: float = hyper(_ALPHA[1], 0.0, 1.0, _ALPHA[0])
-    gamma: float = hyper(_GAMMA[1], 0.0, 1.0, _GAMMA[0])
-    epsilon: float = hyper(_EPSILON[1], 0.0, 1.0, _EPSILON[0])
     q_init: float = hyper(0.0, -1e6, 1e6, "initial Q value (above 0: optimistic start)")
 
 
 @dataclass(frozen=True)
-class DynaQConfig(_Validated):
+class DynaQConfig(QConfig):
     """Dyna-Q: Q-learning plus ``planning_steps`` model-based backups per real step."""
 
-    alpha: float = hyper(_ALPHA[1], 0.0, 1.0, _ALPHA[0])
-    gamma: float = hyper(_GAMMA[1], 0.0, 1.0, _GAMMA[0])
-    epsilon: float = hyper(_EPSILON[1], 0.0, 1.0, _EPSILON[0])
-    q_init: float = hyper(0.0, -1e6, 1e6, "initial Q value (above 0: optimistic start)")
     planning_steps: int = hyper(10, 0, 10_000, "planning backups per real step")
 
 
 @dataclass(frozen=True)
-class TD0Config(_Validated):
+class TD0Config(_TDConfig):
     """TD(0) state values with a one-step lookahead over a learned model for control."""
-
-    alpha: float = hyper(_ALPHA[1], 0.0, 1.0, _ALPHA[0])
-    gamma: float = hyper(_GAMMA[1], 0.0, 1.0, _GAMMA[0])
-    epsilon: float = hyper(_EPSILON[1], 0.0, 1.0, _EPSILON[0])
 
 
 @dataclass(frozen=True)
 class SkillConfig(_Validated):
     """The downstream skill controller: Algorithm 1 aimed at a goal state given from outside."""
 
-    epsilon: float = hyper(_EPSILON[1], 0.0, 1.0, _EPSILON[0])
-    kappa: float = hyper(0.75, 0.0, 1.0,
-                         "kappa: probability an untried action is assumed to reach the goal state")
+    epsilon: float = _epsilon()
+    kappa: float = _kappa()
