@@ -2,8 +2,8 @@
 
 - the ceiling: a raw rclpy ping-pong between two processes (Observation out, Action back,
   the loop's QoS and executor), in round trips a second;
-- the env <-> learner lock-step loop for T and for Q as separate processes (steps a second),
-  its ratio to the ceiling, and the T loop without goal_state publishing;
+- the env <-> learner lock-step loop for T (with a goal_state subscriber) and for Q as
+  separate processes (steps a second), its ratio to the ceiling, and T without goal_state;
 - the batched loop (env and T-learner with batch:=50, 101 actions), transitions a second;
 - the in-process core: steps a second of the compiled trial loop per learner, and the wall
   time of ``scripts/reproduce --actions 101 --trials 50``.
@@ -109,21 +109,26 @@ def pingpong(executor_name: str, seconds: float) -> float:
         child.wait(10)
 
 
-def _measure(topic_type, topic: str, count_of, seconds: float, procs) -> float:
-    """Rate of the counter ``count_of(msg)`` (a running total) on ``topic``."""
+def _measure(topic_type, topic: str, count_of, seconds: float, procs,
+             listen: tuple = ()) -> float:
+    """Rates of the counters ``count_of(msg)`` (running totals: steps, episodes) on ``topic``;
+    also subscribes
+    to each (type, topic) in ``listen``, as a downstream user would."""
     from tlearn_env import ros_io
 
     context, node = _context_node("bench_monitor")
-    latest = [0]
+    latest = [np.zeros(2)]
     node.create_subscription(topic_type, topic, lambda m: latest.__setitem__(
-        0, count_of(m)), ros_io.STEP_QOS)
+        0, np.asarray(count_of(m), dtype=float)), ros_io.STEP_QOS)
+    for other_type, other_topic in listen:
+        node.create_subscription(other_type, other_topic, lambda m: None, ros_io.STEP_QOS)
     from rclpy.executors import SingleThreadedExecutor
 
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
     try:
-        _spin_for(executor, 30.0, lambda: latest[0] > 0)
-        if latest[0] == 0:
+        _spin_for(executor, 30.0, lambda: latest[0][0] > 0)
+        if latest[0][0] == 0:
             raise RuntimeError(f"nothing on {topic} within 30 s; see the node logs")
         _spin_for(executor, 1.0)  # warm-up
         start, n0 = time.monotonic(), latest[0]
@@ -140,10 +145,12 @@ def _measure(topic_type, topic: str, count_of, seconds: float, procs) -> float:
 
 
 def lockstep(learner: str, executor_name: str, seconds: float, n: int, logs: Path,
-             learner_params: dict | None = None) -> float:
-    """Steps a second of env_node + ``learner`` as two processes."""
+             learner_params: dict | None = None, goals: bool = False) -> np.ndarray:
+    """Steps a second of env_node + ``learner`` as two processes (with a subscriber on
+    ``goal_state`` if ``goals``: the T-learner publishes it only when someone listens), and
+    episodes a second: each episode adds one round trip, the END_OF_EPISODE answer."""
     from tlearn_env import processes
-    from tlearn_msgs.msg import EpisodeStats
+    from tlearn_msgs.msg import EpisodeStats, GoalState
 
     common = {"executor": executor_name, "seed": 1}
     procs = [processes.start("tlearn_env", "env_node", params={"n": n, **common},
@@ -151,7 +158,9 @@ def lockstep(learner: str, executor_name: str, seconds: float, n: int, logs: Pat
              processes.start("tlearn_agent", learner, params={**common, **(learner_params or {})},
                              log_path=logs / f"{learner}.log")]
     try:
-        return _measure(EpisodeStats, "episode_stats", lambda m: m.total_steps, seconds, procs)
+        return _measure(EpisodeStats, "episode_stats", lambda m: (m.total_steps, m.episode),
+                        seconds, procs,
+                        ((GoalState, "goal_state"),) if goals else ())
     finally:
         for p in procs:
             processes.stop(p)
@@ -171,10 +180,11 @@ def batched(executor_name: str, seconds: float, logs: Path) -> float:
 
     def running_total(msg) -> int:
         totals[np.asarray(msg.copy, dtype=np.int64)] = np.asarray(msg.total_steps)
-        return int(totals.sum())
+        return int(totals.sum()), 0
 
     try:
-        return _measure(BatchEpisodeStats, "episode_stats_batch", running_total, seconds, procs)
+        return _measure(BatchEpisodeStats, "episode_stats_batch", running_total, seconds,
+                        procs)[0]
     finally:
         for p in procs:
             processes.stop(p)
@@ -230,14 +240,19 @@ def main(argv=None) -> int:
                            "processor": platform.processor() or platform.machine()}}
     r["pingpong_rt_per_s"] = pingpong(ex, sec)
     print(f"  ping-pong ceiling        {r['pingpong_rt_per_s']:10,.0f} round trips/s", flush=True)
-    r["lockstep_steps_per_s"] = lockstep("t_learner", ex, sec, args.n, logs)
-    r["lockstep_q_steps_per_s"] = lockstep("q_learner", ex, sec, args.n, logs)
+    steps, episodes = lockstep("t_learner", ex, sec, args.n, logs, goals=True)
+    r["lockstep_steps_per_s"] = steps
+    r["lockstep_round_trips_per_s"] = steps + episodes  # with the END_OF_EPISODE answers
+    r["lockstep_q_steps_per_s"] = lockstep("q_learner", ex, sec, args.n, logs)[0]
     r["lockstep_t_no_goal_steps_per_s"] = lockstep("t_learner", ex, sec, args.n, logs,
-                                                   {"publish_goals": False})
+                                                   {"publish_goals": False})[0]
+    r["lockstep_round_trips_to_pingpong_ratio"] = (r["lockstep_round_trips_per_s"]
+                                                   / r["pingpong_rt_per_s"])
     r["lockstep_to_pingpong_ratio"] = r["lockstep_steps_per_s"] / r["pingpong_rt_per_s"]
     r["lockstep_q_to_pingpong_ratio"] = r["lockstep_q_steps_per_s"] / r["pingpong_rt_per_s"]
     for key, label in (("lockstep_steps_per_s", "lock-step env + T"),
-                       ("lockstep_t_no_goal_steps_per_s", "  without goal_state"),
+                       ("lockstep_round_trips_per_s", "  T round trips (+ends)"),
+                       ("lockstep_t_no_goal_steps_per_s", "  T without goal_state"),
                        ("lockstep_q_steps_per_s", "lock-step env + Q")):
         print(f"  {label:<24} {r[key]:10,.0f} steps/s "
               f"({r[key] / r['pingpong_rt_per_s']:.2f} of the ceiling)", flush=True)
