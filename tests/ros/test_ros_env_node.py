@@ -157,12 +157,13 @@ def test_learner_takes_a_repeated_observation_once(ros):
     send(1, 1, 3, previous_state=1, action=A_STAR, expect_answers=2)
     send(1, 1, 3, previous_state=1, action=A_STAR, expect_answers=3)
     before = dict(learner.loop.counts)
-    send(1, 0, 1)  # older than (1, 1): ignored, not answered
+    send(1, 0, 2)  # older than (1, 1) and never taken: ignored, not answered
     ros.spin_until(lambda: learner.loop.counts["stale"] > before.get("stale", 0), 5.0,
                    "the stale observation to be counted")
-    assert [key(m) for m in actions] == [(1, 0), (1, 1), (1, 1)]
-    assert actions[1].action == actions[2].action
-    assert learner.loop.counts["duplicate"] == 1 and learner.loop.counts["taken"] == 2
+    send(1, 0, 1, expect_answers=4)  # taken before: known by its content, answered alike
+    assert [key(m) for m in actions] == [(1, 0), (1, 1), (1, 1), (1, 0)]
+    assert actions[1].action == actions[2].action and actions[3].action == actions[0].action
+    assert learner.loop.counts["duplicate"] == 2 and learner.loop.counts["taken"] == 2
     assert learner.learner.c_sa[1, A_STAR] == 1 and learner.learner.c_sa.sum() == 1
 
 

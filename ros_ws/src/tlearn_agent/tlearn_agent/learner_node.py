@@ -24,6 +24,9 @@ from .core import ALGORITHMS, AgentLoop, storage
 from .core.batch import BatchLearner
 
 
+ENV_TIMEOUT = (0.1, 3600.0)  # seconds
+
+
 class LearnerNode(Node):
     """Base of ``t_learner``, ``q_learner`` and ``skill_controller``."""
 
@@ -40,7 +43,7 @@ class LearnerNode(Node):
             kind=int, read_only=True), "-1 .. 2^62")
         self.env_timeout = ros_io.declare(self, "env_timeout", 5.0, ros_io.descriptor(
             "seconds without an observation before the env is reported silent",
-            (0.1, 3600.0)), "0.1 .. 3600")
+            ENV_TIMEOUT, dynamic=True), "0.1 .. 3600")
         self.batch = ros_io.declare(self, "batch", 1, ros_io.descriptor(
             "independent learners in this node, one per copy of a batch env (batch:=K on "
             "the env too); above 1 they talk on observation_batch / action_batch",
@@ -61,8 +64,10 @@ class LearnerNode(Node):
             raise ros_io.StartupError(name, "load_path and checkpoint_path are for batch:=1")
         self.executor_name = ros_io.declare_executor(self)
         self.answers = self.declare_answers()
-        self.add_on_set_parameters_callback(
-            ros_io.config_validator(self, config_class, lambda: self.config))
+        floats = [f.name for f in dataclasses.fields(config_class) if type(f.default) is float]
+        self.add_pre_set_parameters_callback(ros_io.integers_as_floats([*floats, "env_timeout"]))
+        self.add_on_set_parameters_callback(ros_io.config_validator(
+            self, config_class, lambda: self.config, {"env_timeout": ENV_TIMEOUT}))
         self.add_post_set_parameters_callback(self._after_set)
 
         self.rng = np.random.default_rng(None if self.seed < 0 else self.seed)
@@ -74,15 +79,19 @@ class LearnerNode(Node):
         self.env_silent = False
 
         self.kinds = ros_io.KindLog(self)
-        self._action_msg = Action(agent=self.get_name())
-        self.action_pub = self.create_publisher(
-            Action, "action", ros_io.STEP_QOS,
-            event_callbacks=ros_io.qos_events(self, "action", self.kinds, True))
-        self.stats_pub = self.create_publisher(EpisodeStats, "episode_stats", ros_io.STEP_QOS)
         self.create_subscription(EnvSpec, "env_spec", self._on_spec, ros_io.LATCHED_QOS)
-        self.create_subscription(
-            Observation, "observation", self._on_observation, ros_io.STEP_QOS,
-            event_callbacks=ros_io.qos_events(self, "observation", self.kinds, False))
+        if self.batch > 1:  # the batch topics only, from the start (a driver can wait on them)
+            self.batch_io = BatchLearnerIO(self, self.batch)
+        else:
+            self._action_msg = Action(agent=self.get_name())
+            self.action_pub = self.create_publisher(
+                Action, "action", ros_io.STEP_QOS,
+                event_callbacks=ros_io.qos_events(self, "action", self.kinds, True))
+            self.stats_pub = self.create_publisher(EpisodeStats, "episode_stats",
+                                                   ros_io.STEP_QOS)
+            self.create_subscription(
+                Observation, "observation", self._on_observation, ros_io.STEP_QOS,
+                event_callbacks=ros_io.qos_events(self, "observation", self.kinds, False))
         self.create_service(SaveTable, "save_table", self._on_save)
         self.create_service(LoadTable, "load_table", self._on_load)
         self.create_timer(1.0, self._watch_env)
@@ -134,12 +143,10 @@ class LearnerNode(Node):
                              mdp.actions_reaching(s, alt))
         self.spec_text = spec_text
         if self.batch > 1:
-            if self.loop is not None:
-                self.destroy_subscription(self.loop.sub)
             self.learner = BatchLearner(self.learner_class.algorithm, msg.n_states,
                                         msg.n_actions, self.batch, self.config, self.rng,
                                         optimal, check, shift)
-            self.loop = BatchLearnerIO(self, self.learner)
+            self.loop = self.batch_io.attach(self.learner)
             self.get_logger().info(f"env {spec_text}: {self.batch} learners on "
                                    f"{self.resolve_topic_name('observation_batch')}")
             return

@@ -78,14 +78,11 @@ class BatchLearnerIO:
     once per round (a re-sent round gets the same answer), and publishes
     ``episode_stats_batch`` for the copies whose episode ended."""
 
-    def __init__(self, node: Node, learner):
+    def __init__(self, node: Node, copies: int):
         self.node = node
-        self.learner = learner
-        self.last_round = 0
-        self.last_answer: BatchAction | None = None
-        self.total_steps = np.zeros(learner.copies, dtype=np.int64)
-        self.returns = np.zeros(learner.copies)
-        self.counts = {"duplicate": 0, "stale": 0, "invalid": 0}
+        self.copies = copies
+        self.learner = None
+        self.counts = {"duplicate": 0, "stale": 0, "invalid": 0, "no_spec": 0}
         self.pub = node.create_publisher(BatchAction, "action_batch", ros_io.STEP_QOS)
         self.stats_pub = node.create_publisher(BatchEpisodeStats, "episode_stats_batch",
                                                ros_io.STEP_QOS)
@@ -96,12 +93,27 @@ class BatchLearnerIO:
         self._flushed = time.monotonic()
         node.create_timer(self.stats_period, self.flush_stats)
 
+    def attach(self, learner) -> "BatchLearnerIO":
+        """Start answering with ``learner`` (fresh tables: the env announced itself)."""
+        self.learner = learner
+        self.last_round = 0
+        self.last_answer: BatchAction | None = None
+        self.total_steps = np.zeros(learner.copies, dtype=np.int64)
+        self.returns = np.zeros(learner.copies)
+        self._ended.clear()
+        return self
+
     def env_restarted(self) -> None:
         self.last_round = 0
         self.last_answer = None
 
     def _on_observation(self, msg: BatchObservation) -> None:
         self.node.saw_observation()
+        if self.learner is None:
+            self.counts["no_spec"] += 1
+            self.node.kinds.warn("no_spec", "observation_batch before env_spec: ignored until "
+                                            "the env announces itself")
+            return
         if msg.round == self.last_round and self.last_answer is not None:
             self.counts["duplicate"] += 1
             self.pub.publish(self.last_answer)

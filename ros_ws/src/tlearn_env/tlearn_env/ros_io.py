@@ -21,11 +21,13 @@ from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallba
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from tlearn_msgs.msg import EnvSpec, EnvStats, EpisodeStats, GoalState, Observation
 
 from .lockstep import Obs
+from .validation import check_value
 from .models import TabularMDP
 
 #: Latched facts (``env_spec``): a late subscriber still gets the last one.
@@ -120,9 +122,12 @@ def summary_to_msg(summary, agent: str, counts, node: Node) -> EpisodeStats:
 
 # -- parameters ----------------------------------------------------------------------------
 
-def descriptor(doc: str, bounds=None, read_only: bool = False, kind=float) -> ParameterDescriptor:
-    """A parameter descriptor with a description and, for numbers, an inclusive range."""
-    d = ParameterDescriptor(description=doc, read_only=read_only)
+def descriptor(doc: str, bounds=None, read_only: bool = False, kind=float,
+               dynamic: bool = False) -> ParameterDescriptor:
+    """A parameter descriptor with a description and, for numbers, an inclusive range.
+    ``dynamic``: rclpy does not check the type (our validator does, naming the parameter,
+    where rclpy's own message would not)."""
+    d = ParameterDescriptor(description=doc, read_only=read_only, dynamic_typing=dynamic)
     if bounds is not None and kind is float:
         d.floating_point_range = [FloatingPointRange(from_value=float(bounds[0]),
                                                      to_value=float(bounds[1]), step=0.0)]
@@ -141,7 +146,7 @@ def declare_config(node: Node, config_class) -> object:
         low, high = f.metadata["range"]
         kind = type(f.default)
         d = descriptor(f.metadata["doc"] + f" (allowed: {low} .. {high})",
-                       None if kind is bool else (low, high), kind=kind)
+                       None if kind is bool else (low, high), kind=kind, dynamic=True)
         values[f.name] = declare(node, f.name, f.default, d, f"{low} .. {high}")
     try:
         return config_class(**values)
@@ -159,22 +164,40 @@ def declare(node: Node, name: str, default, d: ParameterDescriptor, allowed: str
                                             f"({type(default).__name__})") from None
 
 
-def config_validator(node: Node, config_class, current: Callable[[], object]):
+def config_validator(node: Node, config_class, current: Callable[[], object],
+                     extra: dict | None = None):
     """An on-set-parameters callback that accepts a batch only if the config it makes is
-    valid; a rejected batch changes nothing and ``ros2 param set`` prints the reason."""
+    valid (and each of ``extra``, name -> (low, high), is a number in range); a rejected
+    batch changes nothing and ``ros2 param set`` prints the reason."""
     names = {f.name for f in dataclasses.fields(config_class)}
+    extra = extra or {}
 
     def validate(params) -> SetParametersResult:
         changes = {p.name: p.value for p in params if p.name in names}
-        if not changes:
-            return SetParametersResult(successful=True)
         try:
-            dataclasses.replace(current(), **changes)
+            for p in params:
+                if p.name in extra:
+                    check_value(p.name, p.value, extra[p.name], float)
+            if changes:
+                dataclasses.replace(current(), **changes)
         except (ValueError, TypeError) as err:
             return SetParametersResult(successful=False, reason=str(err))
         return SetParametersResult(successful=True)
 
     return validate
+
+
+def integers_as_floats(names):
+    """A pre-set-parameters callback: ``ros2 param set alpha 1`` sends an integer; for a
+    float parameter take it as 1.0 instead of refusing it."""
+    names = set(names)
+
+    def convert(params):
+        return [Parameter(p.name, Parameter.Type.DOUBLE, float(p.value))
+                if p.name in names and p.type_ == Parameter.Type.INTEGER else p
+                for p in params]
+
+    return convert
 
 
 # -- faults the user should hear about -----------------------------------------------------

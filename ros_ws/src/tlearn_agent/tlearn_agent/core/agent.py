@@ -10,7 +10,7 @@ is not learned twice; an older one is ignored.
 from __future__ import annotations
 
 import math
-from collections import Counter
+from collections import Counter, OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
@@ -40,6 +40,9 @@ class EpisodeSummary:
     policy_converged: bool
 
 
+#: How many observations taken lately an agent remembers, to know them when re-sent.
+RECENT = 32
+
 #: Why an observation was not taken (counter names).
 OBS_IGNORED = ("duplicate", "stale", "invalid")
 
@@ -68,6 +71,10 @@ class AgentLoop:
         self.last_key: tuple[int, int] = (0, -1)
         self.last_reply: Reply | None = None
         self.current: Obs | None = None
+        # the observations taken lately, with the answer each got: a re-sent one is known by
+        # its content, whatever happened to the ordering since (a stray, an env restart)
+        self.recent: OrderedDict[Obs, Reply | None] = OrderedDict()
+        self._stale: Obs | None = None
         self.total_steps = 0
         self._episode = 0
         self._steps = 0
@@ -76,8 +83,7 @@ class AgentLoop:
     def env_restarted(self) -> None:
         """A (new) env announced itself: its episode and step numbers start afresh."""
         self.last_key = (0, -1)
-        self.last_reply = None
-        self.current = None
+        self._stale = None
 
     def problem(self, obs: Obs) -> str | None:
         """Why ``obs`` cannot be a valid observation for this learner, or None."""
@@ -94,15 +100,20 @@ class AgentLoop:
         return None
 
     def classify(self, obs: Obs) -> str:
-        """``"new"``, ``"duplicate"``, ``"stale"`` or ``"invalid"``."""
+        """``"new"``, ``"duplicate"`` (taken before: answered alike, not learned again),
+        ``"stale"`` or ``"invalid"``.
+
+        An observation older than the last one taken is stale, unless it comes again: only
+        the env re-sends, and only the observation it waits for, so then it is the env's
+        current one and the newer one was a stray (from another publisher, say)."""
         if self.problem(obs):
             return "invalid"
-        if obs.key == self.last_key:
+        if obs in self.recent:
             return "duplicate"
         restarted = obs.step == 0 and obs.episode != self.last_key[0]
-        if obs.key < self.last_key and not restarted:
-            return "stale"
-        return "new"
+        if obs.key > self.last_key or restarted or obs == self._stale:
+            return "new"
+        return "stale"
 
     def on_observation(self, obs: Obs) -> tuple[str, Reply | None, EpisodeSummary | None]:
         """Take one observation: (verdict, reply to send or None, summary if it ended an
@@ -110,8 +121,12 @@ class AgentLoop:
         verdict = self.classify(obs)
         if verdict != "new":
             self.counts[verdict] += 1
-            return verdict, (self.last_reply if verdict == "duplicate" else None), None
+            if verdict == "stale":
+                self._stale = obs
+            return verdict, (self.recent[obs] if verdict == "duplicate" else None), None
         self.counts["taken"] += 1
+        self._stale = None
+        self._remember(obs, None)
         if obs.episode != self._episode:  # a new episode (or one joined midway)
             if self._steps:
                 self.learner.end_episode()  # the last one was cut short (a reset)
@@ -133,6 +148,7 @@ class AgentLoop:
             self._steps = 0
             if self.answers:
                 self.last_reply = Reply(obs.episode, obs.step, END_OF_EPISODE)
+                self._remember(obs, self.last_reply)
             return verdict, self.last_reply, summary
         if self.answers and not self.defer:
             return verdict, self.act_now(), summary
@@ -144,7 +160,14 @@ class AgentLoop:
         if obs is None or obs.terminal or self.last_reply is not None:
             return None
         self.last_reply = Reply(obs.episode, obs.step, self.learner.select_action(obs.state))
+        self._remember(obs, self.last_reply)
         return self.last_reply
+
+    def _remember(self, obs: Obs, reply: Reply | None) -> None:
+        self.recent[obs] = reply
+        self.recent.move_to_end(obs)
+        while len(self.recent) > RECENT:
+            self.recent.popitem(last=False)
 
     def converged(self) -> bool:
         if self.optimal is None:

@@ -86,6 +86,12 @@ class BatchLearner:
         self._out = (np.zeros(copies, dtype=np.int64), np.zeros(copies, dtype=bool),
                      np.zeros(copies, dtype=bool))
 
+    def with_config(self, config) -> None:
+        """Use a new config from the next round on (a ROS parameter change)."""
+        if not isinstance(config, CONFIGS[self.algorithm]):
+            raise TypeError(f"config must be a {CONFIGS[self.algorithm].__name__}")
+        self.config = config
+
     def step(self, previous_state, action, state, reward, terminal, step):
         """One round: learn from each copy's transition (where ``step > 0``) and answer
         each copy. Returns (actions, converged, prefers) arrays of length K; the flags are

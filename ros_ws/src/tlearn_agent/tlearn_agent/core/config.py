@@ -7,8 +7,9 @@ limits live only here.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field, fields
+
+from tlearn_env.validation import check_value
 
 
 def hyper(default, low, high, doc):
@@ -25,26 +26,13 @@ class _Validated:
             if "range" not in f.metadata:
                 continue
             check_value(f.name, value, f.metadata["range"], type(f.default))
+            if type(f.default) is float and isinstance(value, int):
+                object.__setattr__(self, f.name, float(value))  # 1 means 1.0
 
     @classmethod
     def describe(cls) -> dict[str, dict]:
         """name -> {"default", "range", "doc"} for every field."""
         return {f.name: {"default": f.default, **f.metadata} for f in fields(cls)}
-
-
-def check_value(name: str, value, bounds, kind) -> None:
-    """Raise ValueError unless ``value`` is a finite ``kind`` within inclusive ``bounds``."""
-    low, high = bounds
-    if kind is bool:
-        if not isinstance(value, bool):
-            raise ValueError(f"{name} must be true or false, got {value!r}")
-        return
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ValueError(f"{name} must be a number in [{low}, {high}], got {value!r}")
-    if kind is int and not isinstance(value, int):
-        raise ValueError(f"{name} must be a whole number in [{low}, {high}], got {value!r}")
-    if not math.isfinite(value) or not low <= value <= high:
-        raise ValueError(f"{name} must be in [{low}, {high}], got {value!r}")
 
 
 def _epsilon():

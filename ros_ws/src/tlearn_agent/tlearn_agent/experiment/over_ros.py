@@ -30,9 +30,11 @@ def run_group(algorithm: str, n_actions: int, trials: int, base_seed: int, max_s
     """Run ``trials`` copies of one (algorithm, n_actions) group over ROS."""
     import rclpy
     from rclpy.node import Node
-    from tlearn_env import processes, ros_io
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from tlearn_env import processes
     from tlearn_msgs.msg import BatchEpisodeStats
 
+    keep_all = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)
     if algorithm not in LEARNER_EXECUTABLES:
         raise ValueError(f"--over-ros runs {', '.join(LEARNER_EXECUTABLES)}; not {algorithm!r}")
     n = n_from_actions(n_actions)
@@ -42,12 +44,6 @@ def run_group(algorithm: str, n_actions: int, trials: int, base_seed: int, max_s
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     ns = f"/reproduce_{algorithm}_{n_actions}"
     common = {"batch": trials, "executor": executor}
-    procs = [processes.start("tlearn_env", "env_node", namespace=ns, env=env,
-                             log_path=logs / f"{algorithm}_{n_actions}_env.log",
-                             params={"model": "balance_beam", "n": n, "seed": seed, **common}),
-             processes.start("tlearn_agent", LEARNER_EXECUTABLES[algorithm], namespace=ns,
-                             env=env, log_path=logs / f"{algorithm}_{n_actions}_learner.log",
-                             params={"seed": seed + 1, **common})]
     steps = np.full(trials, -1, dtype=np.int64)
     episodes = np.full(trials, -1, dtype=np.int64)
     shift = np.full(trials, -1, dtype=np.int64)
@@ -65,21 +61,42 @@ def run_group(algorithm: str, n_actions: int, trials: int, base_seed: int, max_s
         pref = np.asarray(msg.prefers_shift, dtype=bool)
         for i in range(c.size):  # in order: the first event of each copy wins
             k = c[i]
+            if ep[i] != last_episode[k] + 1:
+                raise RuntimeError(
+                    f"episode_stats_batch skipped episodes of copy {k} (got {ep[i]} after "
+                    f"{last_episode[k]}): the trial's numbers would be wrong")
             latest[k], last_episode[k] = total[i], ep[i]
             if pref[i] and shift[k] < 0:
                 shift[k] = ep[i]
             if conv[i] and steps[k] < 0:
                 steps[k], episodes[k] = total[i], ep[i]
 
+    # Subscribe first, keeping every report (no report may be lost: a lost first
+    # convergence would quietly give a later episode's numbers), then start the learner,
+    # wait until its episode_stats_batch publisher is matched, and only then the env.
     context = rclpy.Context()
     rclpy.init(context=context)
     node = Node("tlearn_reproduce", context=context)
-    node.create_subscription(BatchEpisodeStats, f"{ns}/episode_stats_batch", on_stats,
-                             ros_io.STEP_QOS)
+    sub = node.create_subscription(BatchEpisodeStats, f"{ns}/episode_stats_batch", on_stats,
+                                   keep_all)
     executor_ = rclpy.executors.SingleThreadedExecutor(context=context)
     executor_.add_node(node)
     shown = 0.0
+    procs = []
     try:
+        procs.append(processes.start(
+            "tlearn_agent", LEARNER_EXECUTABLES[algorithm], namespace=ns, env=env,
+            log_path=logs / f"{algorithm}_{n_actions}_learner.log",
+            params={"seed": seed + 1, **common}))
+        deadline = time.monotonic() + 60.0
+        while sub.get_publisher_count() == 0:
+            executor_.spin_once(timeout_sec=0.05)
+            if time.monotonic() > deadline or procs[0].poll() is not None:
+                raise RuntimeError(f"the learner did not come up; logs in {logs}")
+        procs.append(processes.start(
+            "tlearn_env", "env_node", namespace=ns, env=env,
+            log_path=logs / f"{algorithm}_{n_actions}_env.log",
+            params={"model": "balance_beam", "n": n, "seed": seed, **common}))
         while True:
             executor_.spin_once(timeout_sec=0.1)
             done = (steps >= 0) | (latest >= max_steps)
