@@ -3,6 +3,8 @@ topics, the resend timer, the reset service; and a learner node beside it in one
 
 from __future__ import annotations
 
+import time
+
 import pytest
 from ros_helpers import collect, key, parameter_overrides
 from tlearn_agent.t_learner_node import TLearnerNode
@@ -97,14 +99,21 @@ def test_env_resends_the_current_observation_when_nobody_answers(ros):
     period = 0.2
     env = make_env(ros, resend_period=period)
     probe = ros.node("listener")
-    observations = collect(probe, Observation, "observation")
-    ros.spin_until(lambda: len(observations) >= 3, 10.0, "3 (re)sent observations")
+    observations, arrived = [], []
+
+    def on_observation(msg):
+        observations.append(msg)
+        arrived.append(time.monotonic())
+
+    probe.create_subscription(Observation, "observation", on_observation, ros_io.STEP_QOS)
+    ros.spin_until(lambda: len(observations) >= 4, 10.0, "4 (re)sent observations")
     assert {(key(m), m.state, m.previous_state, m.action) for m in observations} == \
         {((1, 0), 1, -1, -1)}, "a resend repeats the current observation"
+    assert len({(m.header.stamp.sec, m.header.stamp.nanosec) for m in observations}) == 1, \
+        "a resend keeps the stamp of the observation (when it was made)"
     assert env.env.counts["resent"] >= 3 and env.env.counts["applied"] == 0
-    stamps = [m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for m in observations]
-    gaps = [b - a for a, b in zip(stamps, stamps[1:])]
-    assert all(period * 0.95 <= gap < period + 1.0 for gap in gaps), gaps
+    gaps = [b - a for a, b in zip(arrived[1:], arrived[2:])]  # the first may be a late join
+    assert all(period * 0.8 <= gap < period + 1.0 for gap in gaps), gaps
 
 
 @pytest.mark.timeout(30)

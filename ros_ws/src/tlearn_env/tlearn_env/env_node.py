@@ -76,8 +76,13 @@ class EnvNode(Node):
             f"{model} n={n}: {mdp.n_states} states, {mdp.n_actions} actions; waiting for "
             f"answers on {self.resolve_topic_name('action')}")
 
-    def _publish(self) -> None:
-        self.obs_pub.publish(ros_io.obs_to_msg(self.env.current, self))
+    def _publish(self, resend: bool = False) -> None:
+        """Publish the current observation; a re-send is the same message, stamp and all
+        (the stamp is when it was made), so a learner knows it for a repeat even across a
+        restart of this env, whose observations may otherwise look alike."""
+        if not resend:
+            self.current_msg = ros_io.obs_to_msg(self.env.current, self)
+        self.obs_pub.publish(self.current_msg)
         self.last_sent = time.monotonic()
 
     def _on_action(self, msg: Action) -> None:
@@ -110,7 +115,7 @@ class EnvNode(Node):
             self.get_logger().warning(f"{self.env.owner!r} has not answered 3 re-sends; "
                                       "accepting answers from any agent")
             self.env.release_owner()
-        self._publish()
+        self._publish(resend=True)
 
     def _on_reset(self, request: Reset.Request, response: Reset.Response) -> Reset.Response:
         if request.use_seed and request.seed < 0:
@@ -122,7 +127,7 @@ class EnvNode(Node):
         response.success = True
         response.message = f"episode {obs.episode} started" + (
             f" with seed {request.seed}" if request.use_seed else "")
-        response.observation = ros_io.obs_to_msg(obs, self)
+        response.observation = self.current_msg
         return response
 
 

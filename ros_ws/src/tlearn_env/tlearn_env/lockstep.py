@@ -23,7 +23,8 @@ END_OF_EPISODE = -1
 
 @dataclass(frozen=True)
 class Obs:
-    """One observation, field for field the ``tlearn_msgs/Observation`` message."""
+    """One observation, field for field the ``tlearn_msgs/Observation`` message (with the
+    header stamp in nanoseconds)."""
 
     episode: int
     step: int
@@ -32,6 +33,7 @@ class Obs:
     terminal: bool = False
     previous_state: int = NO_STATE
     action: int = NO_ACTION
+    stamp: int = 0  # header stamp in ns (0: none); a re-sent observation keeps its stamp
 
     @property
     def key(self) -> tuple[int, int]:

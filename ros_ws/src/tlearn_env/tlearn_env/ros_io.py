@@ -62,8 +62,10 @@ def obs_to_msg(obs: Obs, node: Node) -> Observation:
 
 
 def msg_to_obs(msg: Observation) -> Obs:
+    stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
     return Obs(episode=msg.episode, step=msg.step, state=msg.state, reward=msg.reward,
-               terminal=msg.terminal, previous_state=msg.previous_state, action=msg.action)
+               terminal=msg.terminal, previous_state=msg.previous_state, action=msg.action,
+               stamp=stamp)
 
 
 def spec_key(model: str, n: int) -> str:
