@@ -5,7 +5,8 @@ from __future__ import annotations
 import signal
 import time
 
-from rclpy.parameter import Parameter
+from rcl_interfaces.srv import GetParameters, SetParameters, SetParametersAtomically
+from rclpy.parameter import Parameter, parameter_value_to_python
 from tlearn_env import ros_io
 from tlearn_env.models import make
 
@@ -54,3 +55,28 @@ def assert_clean_exit(proc, rc: int) -> None:
     log = proc.log()
     assert rc == 0, f"{proc.label} exited with {rc}:\n{log}"
     assert "Traceback" not in log, f"{proc.label} printed a traceback:\n{log}"
+
+
+class ParamClient:
+    """``ros2 param set/get`` for one node, over its parameter services."""
+
+    def __init__(self, ros, probe, node_name):
+        self.ros = ros
+        self.set_one = probe.create_client(SetParameters, f"{node_name}/set_parameters")
+        self.set_all = probe.create_client(SetParametersAtomically,
+                                           f"{node_name}/set_parameters_atomically")
+        self.get = probe.create_client(GetParameters, f"{node_name}/get_parameters")
+
+    def set(self, **values):
+        request = SetParameters.Request(parameters=[Parameter(k, value=v).to_parameter_msg()
+                                                    for k, v in values.items()])
+        return self.ros.call(self.set_one, request).results
+
+    def set_atomically(self, **values):
+        request = SetParametersAtomically.Request(
+            parameters=[Parameter(k, value=v).to_parameter_msg() for k, v in values.items()])
+        return self.ros.call(self.set_all, request).result
+
+    def values(self, *names):
+        response = self.ros.call(self.get, GetParameters.Request(names=list(names)))
+        return {n: parameter_value_to_python(v) for n, v in zip(names, response.values)}

@@ -18,10 +18,8 @@ import zipfile
 import numpy as np
 import pytest
 from numpy.lib import format as npy_format
-from rcl_interfaces.srv import GetParameters, SetParameters, SetParametersAtomically
-from rclpy.parameter import Parameter, parameter_value_to_python
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from ros_helpers import collect, parameter_overrides
+from ros_helpers import ParamClient, collect, parameter_overrides
 from tlearn_agent.q_learner_node import QLearnerNode
 from tlearn_agent.t_learner_node import TLearnerNode
 from tlearn_env import ros_io
@@ -39,32 +37,6 @@ DEEP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
 
 
 # -- helpers ------------------------------------------------------------------------------------
-
-class ParamClient:
-    """``ros2 param set/get`` for one node, over its parameter services."""
-
-    def __init__(self, ros, probe, node_name):
-        self.ros = ros
-        self.set_one = probe.create_client(SetParameters, f"{node_name}/set_parameters")
-        self.set_all = probe.create_client(SetParametersAtomically,
-                                           f"{node_name}/set_parameters_atomically")
-        self.get = probe.create_client(GetParameters, f"{node_name}/get_parameters")
-
-    def set(self, name, value):
-        request = SetParameters.Request(
-            parameters=[Parameter(name, value=value).to_parameter_msg()])
-        (result,) = self.ros.call(self.set_one, request).results
-        return result
-
-    def set_atomically(self, **values):
-        request = SetParametersAtomically.Request(
-            parameters=[Parameter(k, value=v).to_parameter_msg() for k, v in values.items()])
-        return self.ros.call(self.set_all, request).result
-
-    def values(self, *names):
-        response = self.ros.call(self.get, GetParameters.Request(names=list(names)))
-        return {n: parameter_value_to_python(v) for n, v in zip(names, response.values)}
-
 
 def announce(probe, model="balance_beam", n=4, namespace=""):
     """Publish an env_spec (latched) as an env would; returns the publisher (keep it)."""
@@ -131,7 +103,7 @@ def test_learner_refuses_a_bad_parameter_and_says_which(ros, name, value, words)
     config, learner_config = node.config, node.learner.config
     before = params.values(name)
 
-    result = params.set(name, value)
+    (result,) = params.set(**{name: value})
     assert not result.successful, f"{name}:={value!r} was accepted"
     assert name in result.reason, f"the reason does not name {name!r}: {result.reason!r}"
     for word in words:
@@ -149,7 +121,7 @@ def test_learner_integer_for_a_float_names_the_parameter_or_is_taken_as_a_float(
     probe = ros.node("probe")
     node = learner_with_spec(ros, probe)
     params = ParamClient(ros, probe, "t_learner")
-    result = params.set("alpha", 1)
+    (result,) = params.set(alpha=1)
     if result.successful:
         assert params.values("alpha") == {"alpha": 1.0}
         assert isinstance(node.config.alpha, float) and node.learner.config.alpha == 1.0
@@ -171,7 +143,7 @@ def test_env_refuses_changes_to_read_only_parameters(ros):
     before = params.values(*{name for name, _ in ENV_READ_ONLY})
     mdp, current = env.env.mdp, env.env.current
     for name, value in ENV_READ_ONLY:
-        result = params.set(name, value)
+        (result,) = params.set(**{name: value})
         assert not result.successful, f"env accepted {name}:={value!r}"
         assert name in result.reason and "read" in result.reason.lower(), (name, result.reason)
     assert params.values(*before) == before

@@ -6,9 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from rcl_interfaces.srv import GetParameters, SetParameters, SetParametersAtomically
-from rclpy.parameter import Parameter, parameter_value_to_python
-from ros_helpers import parameter_overrides
+from ros_helpers import ParamClient, parameter_overrides
 from tlearn_agent.q_learner_node import QLearnerNode
 from tlearn_agent.skill_controller_node import SkillControllerNode
 from tlearn_agent.t_learner_node import TLearnerNode
@@ -26,31 +24,6 @@ def announce_env(ros, probe, n=4, namespace=""):
     pub = probe.create_publisher(EnvSpec, f"{namespace}env_spec", ros_io.LATCHED_QOS)
     pub.publish(ros_io.spec_to_msg(make("balance_beam", n), "balance_beam"))
     return pub
-
-
-class ParamClient:
-    """``ros2 param set/get`` for one node, over its parameter services."""
-
-    def __init__(self, ros, probe, node_name):
-        self.ros = ros
-        self.set_one = probe.create_client(SetParameters, f"{node_name}/set_parameters")
-        self.set_all = probe.create_client(SetParametersAtomically,
-                                           f"{node_name}/set_parameters_atomically")
-        self.get = probe.create_client(GetParameters, f"{node_name}/get_parameters")
-
-    def set(self, **values):
-        request = SetParameters.Request(parameters=[Parameter(k, value=v).to_parameter_msg()
-                                                    for k, v in values.items()])
-        return self.ros.call(self.set_one, request).results
-
-    def set_atomically(self, **values):
-        request = SetParametersAtomically.Request(
-            parameters=[Parameter(k, value=v).to_parameter_msg() for k, v in values.items()])
-        return self.ros.call(self.set_all, request).result
-
-    def values(self, *names):
-        response = self.ros.call(self.get, GetParameters.Request(names=list(names)))
-        return {n: parameter_value_to_python(v) for n, v in zip(names, response.values)}
 
 
 def learner_with_env(ros, node_class=TLearnerNode, **params):
