@@ -36,6 +36,7 @@ class Learner:
         self.rng = rng if rng is not None else np.random.default_rng()
         self._values = np.zeros(self.n_actions)
         self.tables: dict[str, np.ndarray] = self._new_tables()
+        self._bind()
 
     # -- to be provided by each learner ----------------------------------------------------
 
@@ -127,7 +128,10 @@ class Learner:
         """Consistency checks between tables (subclasses add theirs)."""
 
     def _bind(self) -> None:
-        """Refresh attribute shortcuts to ``self.tables`` after a load."""
+        """Each table as an attribute of its name (``self.t_values``, ...), again after a
+        load."""
+        for name, table in self.tables.items():
+            setattr(self, name, table)
 
 
 class TLearner(Learner):
@@ -150,13 +154,6 @@ class TLearner(Learner):
         super().__init__(n_states, n_actions, config, rng)
         self._pending = np.zeros(3, dtype=np.int64)
         self._pending_reward = np.zeros(1)
-        self._bind()
-
-    def _bind(self):
-        self.t_values = self.tables["t_values"]
-        self.seen = self.tables["seen"]
-        self.c_sas = self.tables["c_sas"]
-        self.c_sa = self.tables["c_sa"]
 
     def _check_loaded(self, tables):
         if np.any(tables["c_sa"] != tables["c_sas"].sum(axis=2)):
@@ -202,15 +199,8 @@ class QLearner(Learner):
     algorithm = "q"
     config_class = QConfig
 
-    def __init__(self, n_states, n_actions, config: QConfig | None = None, rng=None):
-        super().__init__(n_states, n_actions, config, rng)
-        self._bind()
-
     def _new_tables(self):
         return {"q_values": np.full((self.n_states + 1, self.n_actions), self.config.q_init)}
-
-    def _bind(self):
-        self.q_values = self.tables["q_values"]
 
     def _learn(self, s, a, s2, r, terminal):
         k.q_learn(self.q_values, s, a, s2, r, terminal, self.config.alpha, self.config.gamma)
@@ -236,10 +226,6 @@ class _ModelTables:
                 "pairs": np.zeros((s1 * self.n_actions, 2), dtype=np.int64),
                 "n_pairs": np.zeros(1, dtype=np.int64)}
 
-    def _bind_model(self):
-        for name in ("c_sas", "c_sa", "r_sas", "terminal_seen", "pairs", "n_pairs"):
-            setattr(self, name, self.tables[name])
-
     def _record(self, s, a, s2, r, terminal):
         k.model_record(self.c_sas, self.c_sa, self.r_sas, self.terminal_seen, self.pairs,
                        self.n_pairs, s, a, s2, r, terminal)
@@ -264,17 +250,9 @@ class DynaQLearner(_ModelTables, Learner):
     algorithm = "dyna"
     config_class = DynaQConfig
 
-    def __init__(self, n_states, n_actions, config: DynaQConfig | None = None, rng=None):
-        super().__init__(n_states, n_actions, config, rng)
-        self._bind()
-
     def _new_tables(self):
         return {"q_values": np.full((self.n_states + 1, self.n_actions), self.config.q_init),
                 **self._model_tables()}
-
-    def _bind(self):
-        self.q_values = self.tables["q_values"]
-        self._bind_model()
 
     def _learn(self, s, a, s2, r, terminal):
         c = self.config
@@ -294,16 +272,8 @@ class TD0Learner(_ModelTables, Learner):
     algorithm = "td0"
     config_class = TD0Config
 
-    def __init__(self, n_states, n_actions, config: TD0Config | None = None, rng=None):
-        super().__init__(n_states, n_actions, config, rng)
-        self._bind()
-
     def _new_tables(self):
         return {"v_values": np.zeros(self.n_states + 1), **self._model_tables()}
-
-    def _bind(self):
-        self.v_values = self.tables["v_values"]
-        self._bind_model()
 
     def _learn(self, s, a, s2, r, terminal):
         k.td0_learn(self.v_values, s, s2, r, terminal, self.config.alpha, self.config.gamma)
@@ -335,21 +305,11 @@ class SkillController(Learner):
     algorithm = "skill"
     config_class = SkillConfig
 
-    def __init__(self, n_states, n_actions, config: SkillConfig | None = None, rng=None):
-        super().__init__(n_states, n_actions, config, rng)
-        self._bind()
-
     def _new_tables(self):
         s1 = self.n_states + 1
         c_sas, c_sa = k.empty_counts(self.n_states, self.n_actions)
         return {"targets": np.zeros((s1, s1)), "seen": np.zeros((s1, s1), dtype=np.bool_),
                 "c_sas": c_sas, "c_sa": c_sa}
-
-    def _bind(self):
-        self.targets = self.tables["targets"]
-        self.seen = self.tables["seen"]
-        self.c_sas = self.tables["c_sas"]
-        self.c_sa = self.tables["c_sa"]
 
     def set_goal(self, s: int, goal: int) -> None:
         """The goal state for s (-1: none known, act at random)."""

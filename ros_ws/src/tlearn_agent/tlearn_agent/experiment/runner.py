@@ -8,7 +8,7 @@ Each trial is seeded from (base seed, algorithm, number of actions, trial number
 from __future__ import annotations
 
 import os
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Iterable, Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 
@@ -77,8 +77,7 @@ def run_spec(spec: TrialSpec) -> TrialResult:
                      max_steps=spec.max_steps, window=spec.window, trial=spec.trial)
 
 
-def run_all(specs: list[TrialSpec], workers: int | None = None,
-            on_result: Callable[[TrialResult], None] | None = None) -> Iterator[TrialResult]:
+def run_all(specs: list[TrialSpec], workers: int | None = None) -> Iterator[TrialResult]:
     """Run the trials over ``workers`` processes (default: every core), longest-expected
     first, yielding results as they finish."""
     workers = workers or os.cpu_count() or 1
