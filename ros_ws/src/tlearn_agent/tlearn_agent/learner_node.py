@@ -67,7 +67,7 @@ class LearnerNode(Node):
         floats = [f.name for f in dataclasses.fields(config_class) if type(f.default) is float]
         self.add_pre_set_parameters_callback(ros_io.integers_as_floats([*floats, "env_timeout"]))
         self.add_on_set_parameters_callback(ros_io.config_validator(
-            self, config_class, lambda: self.config, {"env_timeout": ENV_TIMEOUT}))
+            config_class, lambda: self.config, {"env_timeout": ENV_TIMEOUT}))
         self.add_post_set_parameters_callback(self._after_set)
 
         self.rng = np.random.default_rng(None if self.seed < 0 else self.seed)

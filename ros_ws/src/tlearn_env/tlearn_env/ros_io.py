@@ -166,7 +166,7 @@ def declare(node: Node, name: str, default, d: ParameterDescriptor, allowed: str
                                             f"({type(default).__name__})") from None
 
 
-def config_validator(node: Node, config_class, current: Callable[[], object],
+def config_validator(config_class, current: Callable[[], object],
                      extra: dict | None = None):
     """An on-set-parameters callback that accepts a batch only if the config it makes is
     valid (and each of ``extra``, name -> (low, high), is a number in range); a rejected
