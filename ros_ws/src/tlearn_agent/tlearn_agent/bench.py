@@ -43,7 +43,7 @@ def _spin_for(executor, seconds: float, until=None) -> None:
         executor.spin_once(timeout_sec=0.05)
 
 
-def pong(executor_name: str) -> int:
+def pong(executor_name: str, waiter: bool) -> int:
     """The child of the ping-pong: answers each ``ping`` Observation with a ``pong`` Action."""
     import rclpy
     from tlearn_env import ros_io
@@ -59,7 +59,9 @@ def pong(executor_name: str) -> int:
         answer.agent = "bench_pong"
         pub.publish(answer)
 
-    node.create_subscription(Observation, "ping", on_ping, ros_io.STEP_QOS)
+    sub = node.create_subscription(Observation, "ping", on_ping, ros_io.STEP_QOS)
+    if waiter:
+        ros_io.step_subscription(node, sub)
     try:
         ros_io.spin(node, executor_name)
     except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
@@ -70,14 +72,17 @@ def pong(executor_name: str) -> int:
     return 0
 
 
-def pingpong(executor_name: str, seconds: float) -> float:
-    """Round trips a second between this process and a ``pong`` child."""
+def pingpong(executor_name: str, seconds: float, waiter: bool = True) -> float:
+    """Round trips a second between this process and a ``pong`` child, both spun by
+    ``ros_io.spin`` as the nodes are (``waiter``: with the step subscriptions marked, so the
+    single-threaded executor's StepWaiter serves them; without it: plain rclpy)."""
     from tlearn_env import ros_io
     from tlearn_env.lockstep import Obs
     from tlearn_msgs.msg import Action, Observation
 
     child = subprocess.Popen([sys.executable, "-m", "tlearn_agent.bench", "--pong",
-                              "--executor", executor_name], start_new_session=True)
+                              "--executor", executor_name, *(["--waiter"] if waiter else [])],
+                             start_new_session=True)
     context, node = _context_node("bench_ping")
     try:
         pub = node.create_publisher(Observation, "ping", ros_io.STEP_QOS)
@@ -90,17 +95,19 @@ def pingpong(executor_name: str, seconds: float) -> float:
             pub.publish(template)
 
         sub = node.create_subscription(Action, "pong", on_pong, ros_io.STEP_QOS)
-        executor = ros_io.make_executor(executor_name, context)
-        executor.add_node(node)
-        _spin_for(executor, 20.0, lambda: pub.get_subscription_count() and sub
-                  .get_publisher_count())
+        if waiter:
+            ros_io.step_subscription(node, sub)
+
+        def spin_for(seconds: float, until=lambda: False) -> None:
+            end = time.monotonic() + seconds
+            ros_io.spin(node, executor_name, lambda: time.monotonic() > end or until())
+
+        spin_for(20.0, lambda: pub.get_subscription_count() and sub.get_publisher_count())
         pub.publish(template)
-        _spin_for(executor, 1.0)  # warm-up
+        spin_for(1.0)  # warm-up
         start, n0 = time.monotonic(), count[0]
-        _spin_for(executor, seconds)
-        rate = (count[0] - n0) / (time.monotonic() - start)
-        executor.shutdown()
-        return rate
+        spin_for(seconds)
+        return (count[0] - n0) / (time.monotonic() - start)
     finally:
         node.destroy_node()
         import rclpy
@@ -228,10 +235,11 @@ def main(argv=None) -> int:
     p.add_argument("--skip-reproduce", action="store_true",
                    help="do not time the 101-action reproduction")
     p.add_argument("--pong", action="store_true", help=argparse.SUPPRESS)
+    p.add_argument("--waiter", action="store_true", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     if args.pong:
-        return pong(args.executor)
+        return pong(args.executor, args.waiter)
     logs = Path(tempfile.mkdtemp(prefix="tlearn-bench-"))
     ex, sec = args.executor, args.seconds
     print(f"measuring with the {ex} executor, {sec:g} s each (node logs in {logs})", flush=True)

@@ -89,9 +89,9 @@ class LearnerNode(Node):
                 event_callbacks=ros_io.qos_events(self, "action", self.kinds, True))
             self.stats_pub = self.create_publisher(EpisodeStats, "episode_stats",
                                                    ros_io.STEP_QOS)
-            self.create_subscription(
+            ros_io.step_subscription(self, self.create_subscription(
                 Observation, "observation", self._on_observation, ros_io.STEP_QOS,
-                event_callbacks=ros_io.qos_events(self, "observation", self.kinds, False))
+                event_callbacks=ros_io.qos_events(self, "observation", self.kinds, False)))
         self.create_service(SaveTable, "save_table", self._on_save)
         self.create_service(LoadTable, "load_table", self._on_load)
         self.create_timer(1.0, self._watch_env)

@@ -28,7 +28,8 @@ class SkillControllerNode(LearnerNode):
         self.goal_timeout = ros_io.declare(self, "goal_timeout", 0.2, ros_io.descriptor(
             "seconds to wait for the goal state of an observation before acting on the last "
             "known goal", (0.001, 60.0), read_only=True), "0.001 .. 60")
-        self.create_subscription(GoalState, "goal_state", self._on_goal, ros_io.STEP_QOS)
+        ros_io.step_subscription(self, self.create_subscription(
+            GoalState, "goal_state", self._on_goal, ros_io.STEP_QOS))
         self.create_timer(self.goal_timeout, self._on_goal_timeout)
         self.waiting_since = None
         self.goal_key = (0, -1)  # (episode, step) of the last goal_state received

@@ -50,7 +50,8 @@ class BatchEnvIO:
         self.env = BatchLockStepEnv(mdp, copies)
         self.resend_period = resend_period
         self.pub = node.create_publisher(BatchObservation, "observation_batch", ros_io.STEP_QOS)
-        node.create_subscription(BatchAction, "action_batch", self._on_action, ros_io.STEP_QOS)
+        ros_io.step_subscription(node, node.create_subscription(
+            BatchAction, "action_batch", self._on_action, ros_io.STEP_QOS))
         node.create_timer(resend_period / 2, self._on_timer)
         self.publish()
 
@@ -86,8 +87,8 @@ class BatchLearnerIO:
         self.pub = node.create_publisher(BatchAction, "action_batch", ros_io.STEP_QOS)
         self.stats_pub = node.create_publisher(BatchEpisodeStats, "episode_stats_batch",
                                                ros_io.STEP_QOS)
-        self.sub = node.create_subscription(BatchObservation, "observation_batch",
-                                            self._on_observation, ros_io.STEP_QOS)
+        self.sub = ros_io.step_subscription(node, node.create_subscription(
+            BatchObservation, "observation_batch", self._on_observation, ros_io.STEP_QOS))
         self.stats_period = 0.05
         self._ended: list[tuple] = []
         self._flushed = time.monotonic()

@@ -65,9 +65,9 @@ class EnvNode(Node):
         self.obs_pub = self.create_publisher(
             Observation, "observation", ros_io.STEP_QOS,
             event_callbacks=ros_io.qos_events(self, "observation", self.kinds, True))
-        self.create_subscription(
+        ros_io.step_subscription(self, self.create_subscription(
             Action, "action", self._on_action, ros_io.STEP_QOS,
-            event_callbacks=ros_io.qos_events(self, "action", self.kinds, False))
+            event_callbacks=ros_io.qos_events(self, "action", self.kinds, False)))
         self.create_service(Reset, "reset", self._on_reset)
         self.create_timer(self.resend_period / 2, self._on_timer)
         self.silent_resends = 0

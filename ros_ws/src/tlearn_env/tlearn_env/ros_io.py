@@ -7,6 +7,7 @@ models and the learning core never do.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import signal
 import sys
@@ -261,15 +262,79 @@ def make_executor(name: str, context=None):
     raise ValueError(f"executor must be one of {', '.join(EXECUTORS)}, got {name!r}")
 
 
+def step_subscription(node: Node, sub):
+    """Mark ``sub`` as a lock-step subscription of ``node`` (``observation``, ``action`` and
+    their batch forms): ``spin`` serves it through a ``StepWaiter``. Returns ``sub``."""
+    node.__dict__.setdefault("step_subscriptions", []).append(sub)
+    return sub
+
+
+class StepWaiter:
+    """Serves a node's lock-step subscriptions from a wait set of their own.
+
+    rclpy's SingleThreadedExecutor rebuilds its wait set from every entity of the node (the
+    parameter services, timers, QoS event handlers: some 20 here) for each callback, and
+    after each callback it wakes itself once more through its guard condition: two full
+    rounds per message, most of a step's cost. While step messages keep coming (at most
+    ``period`` apart), this takes them from a wait set that holds only the step
+    subscriptions and calls their callbacks, the same callbacks the executor would call, in
+    the same order; every ``period`` it lets the executor run the node's other work (timers,
+    services, events) once. rclpy's own ``wait_for_message`` waits the same way."""
+
+    def __init__(self, node: Node, subscriptions, period: float = 0.01):
+        from rclpy.impl.implementation_singleton import rclpy_implementation
+
+        self.context = node.context
+        self.subscriptions = list(subscriptions)
+        self.period = period
+        self.wait_set = rclpy_implementation.WaitSet(len(self.subscriptions), 0, 0, 0, 0, 0,
+                                                     self.context.handle)
+
+    def serve(self, executor, stopping: Callable[[], bool]) -> int:
+        """Take step messages until none comes for ``period`` (or ``stopping()``); returns
+        how many were taken."""
+        taken, others_due = 0, time.monotonic() + self.period
+        timeout = int(self.period * 1e9)
+        wait_set, subs = self.wait_set, self.subscriptions
+        with contextlib.ExitStack() as handles:
+            handles.enter_context(self.context.handle)
+            for sub in subs:
+                handles.enter_context(sub.handle)
+            while not stopping():
+                wait_set.clear_entities()
+                for sub in subs:
+                    wait_set.add_subscription(sub.handle)
+                wait_set.wait(timeout)
+                ready = wait_set.get_ready_entities("subscription")
+                if not ready:
+                    return taken
+                for sub in subs:
+                    if sub.handle.pointer in ready:
+                        msg_info = sub.handle.take_message(sub.msg_type, sub.raw)
+                        if msg_info is not None:
+                            taken += 1
+                            sub.callback(msg_info[0])
+                if time.monotonic() >= others_due:
+                    executor.spin_once(timeout_sec=0)
+                    others_due = time.monotonic() + self.period
+        return taken
+
+
 def spin(node: Node, executor_name: str = "single", stopping=lambda: False) -> None:
     """Spin until shutdown or ``stopping()``. A loop of ``spin_once`` with a timeout, not
     ``spin()``: the EventsExecutor's ``spin()`` in the PyPI wheels busy-waits and ignores
-    SIGINT/SIGTERM; this loop idles and stops on a signal with either executor."""
+    SIGINT/SIGTERM; this loop idles and stops on a signal with either executor. With the
+    single-threaded executor the node's step subscriptions are served by a ``StepWaiter``
+    between the executor's rounds."""
     executor = make_executor(executor_name, node.context)
     executor.add_node(node)
+    steps = node.__dict__.get("step_subscriptions")
+    waiter = StepWaiter(node, steps) if steps and executor_name == "single" else None
     try:
         while rclpy.ok(context=node.context) and not stopping():
             executor.spin_once(timeout_sec=0.2)
+            if waiter is not None:
+                waiter.serve(executor, stopping)
     finally:
         executor.remove_node(node)
         executor.shutdown()
