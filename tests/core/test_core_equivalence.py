@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from core_helpers import drive
-from tlearn_agent.core import (DynaQConfig, DynaQLearner, QConfig, QLearner, TConfig,
+from tlearn_agent.core import (DynaQConfig, DynaQLearner, Learner, QConfig, QLearner, TConfig,
                                TD0Config, TD0Learner, TLearner, run_trial)
 from tlearn_env.models import balance_beam, solve
 
@@ -89,3 +89,38 @@ def test_compiled_trial_stops_at_the_first_episode_end_where_the_policy_is_optim
     holder["L"] = cls(env.n_states, env.n_actions, config, rng=g)
     drive(holder["L"], env, result.steps, on_episode_end=check)
     assert ends and ends[0] == result.steps
+
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_compiled_step_equals_observe_then_select_action(case):
+    """``Learner.step`` (one compiled call, what the learner nodes use) picks the same
+    actions and learns the same tables as ``observe`` then ``select_action`` (the
+    uncompiled ``Learner.step``) from the same generator state."""
+    _, cls, config = CASES[case]
+    mdp = balance_beam(3, rng=np.random.default_rng(5))
+    fused = cls(mdp.n_states, mdp.n_actions, config, rng=np.random.default_rng(9))
+    plain = cls(mdp.n_states, mdp.n_actions, config, rng=np.random.default_rng(9))
+    s, _ = mdp.reset()
+    a = plain.select_action(s)
+    assert fused.select_action(s) == a
+    episodes = 0
+    for _ in range(3000):
+        s2, r, terminal, _, _ = mdp.step(a)
+        a_fused = fused.step(s, a, s2, r, terminal)
+        a_plain = Learner.step(plain, s, a, s2, r, terminal)
+        assert a_fused == a_plain
+        if terminal:
+            assert a_fused == -1
+            episodes += 1
+            fused.end_episode()
+            plain.end_episode()
+            s, _ = mdp.reset()
+            a = plain.select_action(s)
+            assert fused.select_action(s) == a
+        else:
+            s, a = s2, a_plain
+    assert episodes > 10
+    for name in plain.tables:
+        assert np.array_equal(fused.tables[name], plain.tables[name]), name
+    assert fused.step(1, 0, 2, 0.0, False, choose=False) == -1

@@ -308,7 +308,7 @@ def test_bad_actions_and_observations_are_ignored_counted_logged_once(ros, capfd
                                          None), 5.0, "an env_stats of the carrying-on env")
 
     ros.remove(env)  # freeze the env; the learner takes what the env sent last
-    ros.spin_until(lambda: learner.loop.last_key == env.env.current.key, 5.0,
+    ros.spin_until(lambda: any(o.key == env.env.current.key for o in learner.loop.recent), 5.0,
                    "the learner to take the env's last observation")
     ignored = dict(zip(report.ignored_kinds, report.ignored_counts))
     for kind in ("other_agent", "out_of_range", "future"):

@@ -4,8 +4,10 @@ resident memory of both processes stays flat.
 
 Marked ``soak`` (deselect with ``-m "not soak"``), but part of the normal suite, and no
 longer than the 20,000 steps take: measured here (2 cores, n = 4, default executors) at
-1,200 to 2,000 steps/s, 11 to 18 s from process start to 20,000 steps (resident memory flat
-to the 0.1 MiB, about 180 MiB each); the bound is about 3x that.
+1,200 to 2,000 steps/s, 11 to 18 s from process start to 20,000 steps, before the step
+waiter and the first-action answer, 3,500 steps/s and 7 s after (resident memory flat to
+the 0.5 MiB, about 180 MiB each); the bound is about 3x the slower figure, for a loaded
+machine.
 """
 
 from __future__ import annotations
@@ -92,7 +94,8 @@ def test_soak_20000_steps_lose_nothing_and_memory_stays_flat(ros, procs, record_
                 f"{report.step}"
             checked += 1
     last = env_stats[-1]
-    assert checked >= 5 and last.episode - 1 in totals and last.applied_steps >= STEPS
+    # env_stats comes once a second and the run takes a few seconds: some reports to check
+    assert checked >= 3 and last.episode - 1 in totals and last.applied_steps >= STEPS
     ignored = dict(zip(last.ignored_kinds, last.ignored_counts))
     assert set(ignored) <= {"stale"}, ignored
 

@@ -45,6 +45,7 @@ def test_topic_echo_reads_every_topic(ros, procs):
     assert (spec.model, spec.n, spec.n_states, spec.n_actions) == ("balance_beam", N, 16, 9)
     assert spec.a_star == 2 * N
     assert spec.start_state == 1
+    assert spec.accepts_first_action
     assert set(spec.terminal_states) == TERMINAL
     assert len(spec.state_labels) == spec.n_states
 
@@ -81,11 +82,17 @@ def check_actions(actions, observations):
         assert m.action == Action.END_OF_EPISODE or 0 <= m.action < N_ACTIONS, m
         if key(m) in terminal_at:
             checked += 1
-            assert (m.action == Action.END_OF_EPISODE) == terminal_at[key(m)], m
+            assert not terminal_at[key(m)], m
     # a subscriber that falls behind may miss messages (KEEP_LAST 10): check those it got
     assert checked >= 50, f"only {checked} of {len(actions)} actions answer an observation " \
         f"seen here ({len(observations)} observations)"
-    assert any(m.action == Action.END_OF_EPISODE for m in actions)
+    # the env accepts the next episode's first action as the answer to a terminal
+    # observation, and the T-learner answers that way: no END_OF_EPISODE, and after the
+    # first episode no step-0 observation
+    firsts = [m for m in actions if m.step == 0 and m.episode > 1]
+    assert firsts and all(0 <= m.action < N_ACTIONS for m in firsts)
+    assert not any(m.action == Action.END_OF_EPISODE for m in actions)
+    assert all(m.step > 0 for m in observations if m.episode > 1)
 
 
 def check_goals(goals):

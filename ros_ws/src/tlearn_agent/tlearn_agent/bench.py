@@ -1,9 +1,11 @@
 """``scripts/bench``: how fast the loop runs, measured in one run on one machine.
 
-- the ceiling: a raw rclpy ping-pong between two processes (Observation out, Action back,
-  the loop's QoS and executor), in round trips a second;
+- the ceiling: an rclpy ping-pong between two processes (Observation out, Action back,
+  the loop's QoS and executor), in round trips a second: spun as the nodes spin (the
+  StepWaiter with the default busy_wait, for the single-threaded executor), and with the
+  executor alone (plain rclpy);
 - the env <-> learner lock-step loop for T (with a goal_state subscriber) and for Q as
-  separate processes (steps a second), its ratio to the ceiling, and T without goal_state;
+  separate processes (steps a second), its ratio to both ceilings, and T without goal_state;
 - the batched loop (env and T-learner with batch:=50, 101 actions), transitions a second;
 - the in-process core: steps a second of the compiled trial loop per learner, and the wall
   time of ``scripts/reproduce --actions 101 --trials 50``.
@@ -37,13 +39,22 @@ def _context_node(name: str):
     return context, Node(name, context=context)
 
 
-def _spin_for(executor, seconds: float, until=None) -> None:
+def _spin_for(node, executor_name: str, seconds: float, until=lambda: False,
+              busy_wait: float = 0.0) -> None:
+    """Spin ``node`` as the nodes spin (``ros_io.spin``) for ``seconds`` or until ``until()``."""
+    from tlearn_env import ros_io
+
     end = time.monotonic() + seconds
-    while time.monotonic() < end and not (until and until()):
-        executor.spin_once(timeout_sec=0.05)
+    ros_io.spin(node, executor_name, lambda: time.monotonic() > end or until(), busy_wait)
 
 
-def pong(executor_name: str, waiter: bool) -> int:
+def _busy_wait(like_nodes: bool) -> float:
+    from tlearn_env import ros_io
+
+    return ros_io.BUSY_WAIT_DEFAULT if like_nodes else 0.0
+
+
+def pong(executor_name: str, like_nodes: bool) -> int:
     """The child of the ping-pong: answers each ``ping`` Observation with a ``pong`` Action."""
     import rclpy
     from tlearn_env import ros_io
@@ -60,10 +71,10 @@ def pong(executor_name: str, waiter: bool) -> int:
         pub.publish(answer)
 
     sub = node.create_subscription(Observation, "ping", on_ping, ros_io.STEP_QOS)
-    if waiter:
+    if like_nodes:
         ros_io.step_subscription(node, sub)
     try:
-        ros_io.spin(node, executor_name)
+        ros_io.spin(node, executor_name, busy_wait=_busy_wait(like_nodes))
     except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
         pass
     finally:
@@ -72,16 +83,17 @@ def pong(executor_name: str, waiter: bool) -> int:
     return 0
 
 
-def pingpong(executor_name: str, seconds: float, waiter: bool = True) -> float:
-    """Round trips a second between this process and a ``pong`` child, both spun by
-    ``ros_io.spin`` as the nodes are (``waiter``: with the step subscriptions marked, so the
-    single-threaded executor's StepWaiter serves them; without it: plain rclpy)."""
+def pingpong(executor_name: str, seconds: float, like_nodes: bool = True) -> float:
+    """Round trips a second between this process and a ``pong`` child. ``like_nodes``: both
+    spun as the nodes are, by ``ros_io.spin`` with their subscriptions served by the
+    StepWaiter (single-threaded executor) with the nodes' default ``busy_wait``; else by
+    the executor alone, plain rclpy."""
     from tlearn_env import ros_io
     from tlearn_env.lockstep import Obs
     from tlearn_msgs.msg import Action, Observation
 
     child = subprocess.Popen([sys.executable, "-m", "tlearn_agent.bench", "--pong",
-                              "--executor", executor_name, *(["--waiter"] if waiter else [])],
+                              "--executor", executor_name, *(["--like-nodes"] if like_nodes else [])],
                              start_new_session=True)
     context, node = _context_node("bench_ping")
     try:
@@ -95,18 +107,16 @@ def pingpong(executor_name: str, seconds: float, waiter: bool = True) -> float:
             pub.publish(template)
 
         sub = node.create_subscription(Action, "pong", on_pong, ros_io.STEP_QOS)
-        if waiter:
+        if like_nodes:
             ros_io.step_subscription(node, sub)
+        busy = _busy_wait(like_nodes)
 
-        def spin_for(seconds: float, until=lambda: False) -> None:
-            end = time.monotonic() + seconds
-            ros_io.spin(node, executor_name, lambda: time.monotonic() > end or until())
-
-        spin_for(20.0, lambda: pub.get_subscription_count() and sub.get_publisher_count())
+        _spin_for(node, executor_name, 20.0,
+                  lambda: pub.get_subscription_count() and sub.get_publisher_count())
         pub.publish(template)
-        spin_for(1.0)  # warm-up
+        _spin_for(node, executor_name, 1.0, busy_wait=busy)  # warm-up
         start, n0 = time.monotonic(), count[0]
-        spin_for(seconds)
+        _spin_for(node, executor_name, seconds, busy_wait=busy)
         return (count[0] - n0) / (time.monotonic() - start)
     finally:
         node.destroy_node()
@@ -125,27 +135,24 @@ def _measure(topic_type, topic: str, count_of, seconds: float, procs,
 
     context, node = _context_node("bench_monitor")
     latest = [np.zeros(2)]
-    node.create_subscription(topic_type, topic, lambda m: latest.__setitem__(
-        0, np.asarray(count_of(m), dtype=float)), ros_io.STEP_QOS)
-    for other_type, other_topic in listen:
-        node.create_subscription(other_type, other_topic, lambda m: None, ros_io.STEP_QOS)
-    from rclpy.executors import SingleThreadedExecutor
-
-    executor = SingleThreadedExecutor(context=context)
-    executor.add_node(node)
+    ros_io.step_subscription(node, node.create_subscription(
+        topic_type, topic, lambda m: latest.__setitem__(0, np.asarray(count_of(m), dtype=float)),
+        ros_io.STEP_QOS))
+    for other_type, other_topic in listen:  # served like a skill controller's
+        ros_io.step_subscription(node, node.create_subscription(
+            other_type, other_topic, lambda m: None, ros_io.STEP_QOS))
     try:
-        _spin_for(executor, 30.0, lambda: latest[0][0] > 0)
+        _spin_for(node, "single", 30.0, lambda: latest[0][0] > 0)
         if latest[0][0] == 0:
             raise RuntimeError(f"nothing on {topic} within 30 s; see the node logs")
-        _spin_for(executor, 1.0)  # warm-up
+        _spin_for(node, "single", 1.0)  # warm-up
         start, n0 = time.monotonic(), latest[0]
-        _spin_for(executor, seconds)
+        _spin_for(node, "single", seconds)
         dead = [p.returncode for p in procs if p.poll() is not None]
         if dead:
             raise RuntimeError(f"a node exited during the measurement: {dead}")
         return (latest[0] - n0) / (time.monotonic() - start)
     finally:
-        executor.shutdown()
         node.destroy_node()
         import rclpy
         rclpy.try_shutdown(context=context)
@@ -153,9 +160,9 @@ def _measure(topic_type, topic: str, count_of, seconds: float, procs,
 
 def lockstep(learner: str, executor_name: str, seconds: float, n: int, logs: Path,
              learner_params: dict | None = None, goals: bool = False) -> np.ndarray:
-    """Steps a second of env_node + ``learner`` as two processes (with a subscriber on
-    ``goal_state`` if ``goals``: the T-learner publishes it only when someone listens), and
-    episodes a second: each episode adds one round trip, the END_OF_EPISODE answer."""
+    """Steps and episodes a second of env_node + ``learner`` as two processes, with their
+    default parameters (with a subscriber on ``goal_state`` if ``goals``: the T-learner
+    publishes it only when someone listens)."""
     from tlearn_env import processes
     from tlearn_msgs.msg import EpisodeStats, GoalState
 
@@ -235,35 +242,47 @@ def main(argv=None) -> int:
     p.add_argument("--skip-reproduce", action="store_true",
                    help="do not time the 101-action reproduction")
     p.add_argument("--pong", action="store_true", help=argparse.SUPPRESS)
-    p.add_argument("--waiter", action="store_true", help=argparse.SUPPRESS)
+    p.add_argument("--like-nodes", action="store_true", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     if args.pong:
-        return pong(args.executor, args.waiter)
+        return pong(args.executor, args.like_nodes)
+    from tlearn_env import ros_io
+
     logs = Path(tempfile.mkdtemp(prefix="tlearn-bench-"))
     ex, sec = args.executor, args.seconds
     print(f"measuring with the {ex} executor, {sec:g} s each (node logs in {logs})", flush=True)
     r: dict = {"executor": ex, "seconds_per_measurement": sec,
                "machine": {"platform": platform.platform(), "cpus": os.cpu_count(),
                            "processor": platform.processor() or platform.machine()}}
+    r["busy_wait"] = ros_io.BUSY_WAIT_DEFAULT if ex == "single" else 0.0
     r["pingpong_rt_per_s"] = pingpong(ex, sec)
-    print(f"  ping-pong ceiling        {r['pingpong_rt_per_s']:10,.0f} round trips/s", flush=True)
+    r["pingpong_raw_rclpy_rt_per_s"] = pingpong(ex, sec, like_nodes=False)
+    print(f"  ping-pong ceiling        {r['pingpong_rt_per_s']:10,.0f} round trips/s "
+          "(spun as the nodes spin)", flush=True)
+    print(f"  ping-pong, plain rclpy   {r['pingpong_raw_rclpy_rt_per_s']:10,.0f} round trips/s "
+          "(the executor alone)", flush=True)
     steps, episodes = lockstep("t_learner", ex, sec, args.n, logs, goals=True)
     r["lockstep_steps_per_s"] = steps
-    r["lockstep_round_trips_per_s"] = steps + episodes  # with the END_OF_EPISODE answers
-    r["lockstep_q_steps_per_s"] = lockstep("q_learner", ex, sec, args.n, logs)[0]
+    r["lockstep_episodes_per_s"] = episodes
     r["lockstep_t_no_goal_steps_per_s"] = lockstep("t_learner", ex, sec, args.n, logs,
                                                    {"publish_goals": False})[0]
-    r["lockstep_round_trips_to_pingpong_ratio"] = (r["lockstep_round_trips_per_s"]
-                                                   / r["pingpong_rt_per_s"])
+    r["lockstep_q_steps_per_s"] = lockstep("q_learner", ex, sec, args.n, logs)[0]
     r["lockstep_to_pingpong_ratio"] = r["lockstep_steps_per_s"] / r["pingpong_rt_per_s"]
-    r["lockstep_q_to_pingpong_ratio"] = r["lockstep_q_steps_per_s"] / r["pingpong_rt_per_s"]
+    r["lockstep_to_raw_rclpy_pingpong_ratio"] = (r["lockstep_steps_per_s"]
+                                                 / r["pingpong_raw_rclpy_rt_per_s"])
+    for name in ("t_no_goal", "q"):
+        for ceiling, suffix in (("pingpong_rt_per_s", ""),
+                                ("pingpong_raw_rclpy_rt_per_s", "_raw_rclpy")):
+            r[f"lockstep_{name}_to{suffix}_pingpong_ratio"] = (
+                r[f"lockstep_{name}_steps_per_s"] / r[ceiling])
+    r["goal_state_speed_ratio"] = r["lockstep_steps_per_s"] / r["lockstep_t_no_goal_steps_per_s"]
     for key, label in (("lockstep_steps_per_s", "lock-step env + T"),
-                       ("lockstep_round_trips_per_s", "  T round trips (+ends)"),
                        ("lockstep_t_no_goal_steps_per_s", "  T without goal_state"),
                        ("lockstep_q_steps_per_s", "lock-step env + Q")):
         print(f"  {label:<24} {r[key]:10,.0f} steps/s "
-              f"({r[key] / r['pingpong_rt_per_s']:.2f} of the ceiling)", flush=True)
+              f"({r[key] / r['pingpong_rt_per_s']:.2f} of the ceiling, "
+              f"{r[key] / r['pingpong_raw_rclpy_rt_per_s']:.2f} of plain rclpy)", flush=True)
     r["batched_transitions_per_s"] = batched(ex, sec, logs)
     print(f"  batched, K={BATCH}, 101 actions {r['batched_transitions_per_s']:8,.0f} "
           "transitions/s", flush=True)

@@ -63,6 +63,7 @@ class LearnerNode(Node):
         if self.batch > 1 and (self.load_path or self.checkpoint_path):
             raise ros_io.StartupError(name, "load_path and checkpoint_path are for batch:=1")
         self.executor_name = ros_io.declare_executor(self)
+        self.busy_wait = ros_io.declare_busy_wait(self)
         self.answers = self.declare_answers()
         floats = [f.name for f in dataclasses.fields(config_class) if type(f.default) is float]
         self.add_pre_set_parameters_callback(ros_io.integers_as_floats([*floats, "env_timeout"]))
@@ -126,6 +127,7 @@ class LearnerNode(Node):
                 and (msg.n_states, msg.n_actions) == (self.learner.n_states,
                                                       self.learner.n_actions):
             self.loop.env_restarted()  # the same env again (restarted): keep learning
+            self.loop.start_state = msg.start_state if msg.accepts_first_action else None
             self.get_logger().info(f"env {spec_text} (re)announced; carrying on")
             return
         if self.learner is not None:
@@ -154,7 +156,8 @@ class LearnerNode(Node):
         if self.load_path:
             self._load_at_start()
         self.loop = AgentLoop(self.learner, answers=self.answers, defer=self.defer,
-                              optimal=optimal, check_states=check)
+                              optimal=optimal, check_states=check,
+                              start_state=msg.start_state if msg.accepts_first_action else None)
         self.get_logger().info(f"env {spec_text}: {msg.n_states} states, {msg.n_actions} "
                                f"actions; {'answering' if self.answers else 'not answering'}")
 
@@ -184,6 +187,8 @@ class LearnerNode(Node):
             self.send(reply)
         if verdict == "new":
             self.after_observation(obs)
+            if self.loop.started is not None:  # answered with the next episode's first action
+                self.after_observation(self.loop.started)
         if summary is not None:
             counts = dict(self.loop.counts, no_spec=self.ignored_no_spec)
             self.stats_pub.publish(ros_io.summary_to_msg(summary, self.get_name(), counts, self))

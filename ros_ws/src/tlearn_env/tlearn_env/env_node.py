@@ -43,6 +43,7 @@ class EnvNode(Node):
             "observation_batch / action_batch instead of observation / action", (1, 10_000),
             read_only=True, kind=int), "1 .. 10000")
         self.executor_name = ros_io.declare_executor(self)
+        self.busy_wait = ros_io.declare_busy_wait(self)
         self.batch_copies = batch
         if model not in MODELS:
             raise ros_io.StartupError(self.get_name(), f"parameter model: unknown model "
@@ -51,6 +52,7 @@ class EnvNode(Node):
         self.model = model
         self.kinds = ros_io.KindLog(self)
         self.spec = ros_io.spec_to_msg(mdp, model)
+        self.spec.accepts_first_action = batch == 1  # LockStepEnv takes it; the batch env not
         self.spec_pub = self.create_publisher(EnvSpec, "env_spec", ros_io.LATCHED_QOS)
         self.spec_pub.publish(self.spec)
         self.stats_pub = self.create_publisher(EnvStats, "env_stats", ros_io.STEP_QOS)

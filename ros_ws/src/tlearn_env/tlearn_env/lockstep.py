@@ -3,7 +3,9 @@
 The protocol: the env announces observation (episode, step); exactly one answer with the same
 (episode, step) moves it on. A non-terminal observation is answered by an action, which the
 env applies; a terminal one by ``END_OF_EPISODE``, after which the env starts the next
-episode. Anything else (another episode or step, an action out of range, a second agent's
+episode, or by the first action of the next episode (episode + 1, step 0, taken from the
+model's start state): the env then starts that episode and applies the action at once, one
+round trip fewer per episode. Anything else (another episode or step, an action out of range, a second agent's
 answer within an episode) is ignored and counted by kind, so no step is lost or applied twice.
 """
 
@@ -67,8 +69,16 @@ class LockStepEnv:
 
     def answer(self, episode: int, step: int, action: int, agent: str = "") -> tuple[str, Obs]:
         """Take one answer; returns (verdict, current observation). The verdict is
-        ``"applied"``, ``"next_episode"`` or one of ``IGNORED_KINDS``."""
+        ``"applied"``, ``"next_episode"``, ``"first_action"`` (the next episode started and
+        its first action applied) or one of ``IGNORED_KINDS``."""
         verdict = self._judge(episode, step, action, agent)
+        if verdict == "first_action":
+            self.reset()
+            self.counts["next_episode"] += 1
+            self.owner = agent
+            verdict = self.answer(self.episode, 0, action, agent)[0]
+            self.counts["first_action"] += 1
+            return "first_action", self.current
         if verdict == "applied":
             s = self.current.state
             s2, reward, terminated, _, _ = self.mdp.step(action)
@@ -80,6 +90,12 @@ class LockStepEnv:
         return verdict, self.current
 
     def _judge(self, episode: int, step: int, action: int, agent: str) -> str:
+        if self.current.terminal and (episode, step) == (self.current.episode + 1, 0):
+            if self.owner and agent != self.owner:
+                return "other_agent"
+            if not 0 <= action < self.mdp.n_actions:
+                return "out_of_range"
+            return "first_action"
         if (episode, step) != self.current.key:
             return "stale" if (episode, step) < self.current.key else "future"
         if self.owner and agent != self.owner:

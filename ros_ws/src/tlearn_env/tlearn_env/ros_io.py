@@ -279,57 +279,80 @@ class StepWaiter:
     ``period`` apart), this takes them from a wait set that holds only the step
     subscriptions and calls their callbacks, the same callbacks the executor would call, in
     the same order; every ``period`` it lets the executor run the node's other work (timers,
-    services, events) once. rclpy's own ``wait_for_message`` waits the same way."""
+    services, events) once. rclpy's own ``wait_for_message`` waits the same way.
 
-    def __init__(self, node: Node, subscriptions, period: float = 0.01):
+    ``busy_wait``: seconds to keep trying to take the next message before blocking in the
+    wait set. The loop is a ping-pong: while one process works the other waits, and waking a
+    blocked process costs more than the work itself on a small VM. Polling ends at the first
+    message or after ``busy_wait``, so an idle node does not poll."""
+
+    def __init__(self, node: Node, subscriptions, period: float = 0.01, busy_wait: float = 0.0):
         from rclpy.impl.implementation_singleton import rclpy_implementation
 
         self.context = node.context
         self.subscriptions = list(subscriptions)
         self.period = period
+        self.busy_wait = busy_wait
         self.wait_set = rclpy_implementation.WaitSet(len(self.subscriptions), 0, 0, 0, 0, 0,
                                                      self.context.handle)
+
+    def _take(self) -> int:
+        """Take the next message of each step subscription that has one, and run its
+        callback; returns how many."""
+        taken = 0
+        for sub in self.subscriptions:
+            msg_info = sub.handle.take_message(sub.msg_type, sub.raw)
+            if msg_info is not None:
+                taken += 1
+                sub.callback(msg_info[0])
+        return taken
+
+    def _poll(self) -> int:
+        taken, deadline = 0, time.perf_counter() + self.busy_wait
+        while not taken and time.perf_counter() < deadline:
+            taken = self._take()
+        return taken
 
     def serve(self, executor, stopping: Callable[[], bool]) -> int:
         """Take step messages until none comes for ``period`` (or ``stopping()``); returns
         how many were taken."""
         taken, others_due = 0, time.monotonic() + self.period
         timeout = int(self.period * 1e9)
-        wait_set, subs = self.wait_set, self.subscriptions
+        wait_set = self.wait_set
         with contextlib.ExitStack() as handles:
             handles.enter_context(self.context.handle)
-            for sub in subs:
+            for sub in self.subscriptions:
                 handles.enter_context(sub.handle)
             while not stopping():
-                wait_set.clear_entities()
-                for sub in subs:
-                    wait_set.add_subscription(sub.handle)
-                wait_set.wait(timeout)
-                ready = wait_set.get_ready_entities("subscription")
-                if not ready:
-                    return taken
-                for sub in subs:
-                    if sub.handle.pointer in ready:
-                        msg_info = sub.handle.take_message(sub.msg_type, sub.raw)
-                        if msg_info is not None:
-                            taken += 1
-                            sub.callback(msg_info[0])
+                got = self._poll() if self.busy_wait else 0
+                if not got:
+                    wait_set.clear_entities()
+                    for sub in self.subscriptions:
+                        wait_set.add_subscription(sub.handle)
+                    wait_set.wait(timeout)
+                    if not wait_set.get_ready_entities("subscription"):
+                        return taken
+                    got = self._take()
+                taken += got
                 if time.monotonic() >= others_due:
                     executor.spin_once(timeout_sec=0)
                     others_due = time.monotonic() + self.period
         return taken
 
 
-def spin(node: Node, executor_name: str = "single", stopping=lambda: False) -> None:
+def spin(node: Node, executor_name: str = "single", stopping=lambda: False,
+         busy_wait: float = 0.0) -> None:
     """Spin until shutdown or ``stopping()``. A loop of ``spin_once`` with a timeout, not
     ``spin()``: the EventsExecutor's ``spin()`` in the PyPI wheels busy-waits and ignores
     SIGINT/SIGTERM; this loop idles and stops on a signal with either executor. With the
     single-threaded executor the node's step subscriptions are served by a ``StepWaiter``
-    between the executor's rounds."""
+    (polling up to ``busy_wait`` seconds for each next message) between the executor's
+    rounds."""
     executor = make_executor(executor_name, node.context)
     executor.add_node(node)
     steps = node.__dict__.get("step_subscriptions")
-    waiter = StepWaiter(node, steps) if steps and executor_name == "single" else None
+    waiter = (StepWaiter(node, steps, busy_wait=busy_wait)
+              if steps and executor_name == "single" else None)
     try:
         while rclpy.ok(context=node.context) and not stopping():
             executor.spin_once(timeout_sec=0.2)
@@ -356,7 +379,7 @@ def run(make_node: Callable[[], Node], args=None) -> int:
     node = None
     try:
         node = make_node()
-        spin(node, node.executor_name, lambda: bool(stop))
+        spin(node, node.executor_name, lambda: bool(stop), getattr(node, "busy_wait", 0.0))
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except StartupError as err:
@@ -377,3 +400,15 @@ def declare_executor(node: Node) -> str:
         raise StartupError(node.get_name(), f"parameter executor must be one of "
                                             f"{', '.join(EXECUTORS)}, got {name!r}")
     return name
+
+
+BUSY_WAIT = (0.0, 0.01)  # seconds
+BUSY_WAIT_DEFAULT = 0.0003
+
+
+def declare_busy_wait(node: Node, default: float = BUSY_WAIT_DEFAULT) -> float:
+    """The ``busy_wait`` parameter (read only): see ``StepWaiter``."""
+    return declare(node, "busy_wait", default, descriptor(
+        "seconds to poll for the next lock-step message before blocking, with the single "
+        "executor (a blocked process wakes up late on a small machine); 0: never poll",
+        BUSY_WAIT, read_only=True), "0 .. 0.01")

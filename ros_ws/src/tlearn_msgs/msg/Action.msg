@@ -4,6 +4,10 @@
 # stale or duplicate actions. Actions are numbered 0..n_actions-1 (see EnvSpec).
 # A terminal observation is answered too, with END_OF_EPISODE: it tells the environment the
 # agent has learned from the last transition, and the environment starts the next episode.
+# If EnvSpec.accepts_first_action is true, the answer may instead be the first action of the
+# next episode: episode + 1, step 0, an action from start_state (every episode starts
+# there). The environment then starts that episode and applies the action at once, saving a
+# round trip: its step-0 observation is never published.
 
 int32 END_OF_EPISODE = -1  # the action that answers a terminal observation
 

@@ -16,3 +16,5 @@ string[] state_labels     # human-readable label of state i at index i-1 (length
 int32 start_state         # state every episode starts in (1 in the paper's models)
 int32[] terminal_states   # states that end an episode
 int32 a_star              # the skilled action a*, or NO_ACTION (-1) if the model has none
+bool accepts_first_action # true: a terminal observation may also be answered with the first
+                          # action of the next episode (see Action)

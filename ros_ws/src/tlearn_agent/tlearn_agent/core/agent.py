@@ -1,8 +1,9 @@
 """The agent side of the lock-step protocol, without ROS (the learner nodes wrap it).
 
 ``AgentLoop.on_observation`` takes each observation once: it learns from the transition the
-observation carries (previous_state --action--> state, reward), answers with an action (or
-``END_OF_EPISODE`` at a terminal state), and keeps the statistics of the episode. A repeated
+observation carries (previous_state --action--> state, reward), answers with an action (at
+a terminal state ``END_OF_EPISODE``, or the first action of the next episode where the env
+takes that), and keeps the statistics of the episode. A repeated
 observation (the env re-sends when an answer is late or lost) gets the same answer again and
 is not learned twice; an older one is ignored.
 """
@@ -56,13 +57,22 @@ class AgentLoop:
             ``act:=false`` only learns and names goals; another node answers).
         defer: choose the action only when ``act_now()`` is called (the skill controller
             waits for the goal state of the same step).
+        start_state: if the env takes the first action of the next episode as the answer
+            to a terminal observation (``EnvSpec.accepts_first_action``), the state every
+            episode starts in; then a terminal observation is answered that way (``started``
+            is the next episode's start observation, taken as if received). None: answer
+            with ``END_OF_EPISODE``.
         optimal, check_states: from ``tlearn_env.models.solve`` for the env's model, to
             report whether the policy has converged; ``None`` if the model is unknown.
     """
 
     def __init__(self, learner: Learner, answers: bool = True, defer: bool = False,
-                 optimal: np.ndarray | None = None, check_states=None):
+                 optimal: np.ndarray | None = None, check_states=None,
+                 start_state: int | None = None):
         self.learner = learner
+        self.start_state = start_state
+        self.started: Obs | None = None  # the next episode's start, begun at a terminal
+        self._action: int | None = None  # chosen with the last transition, not yet sent
         self.answers = answers
         self.defer = defer
         self.optimal = optimal
@@ -126,40 +136,60 @@ class AgentLoop:
             return verdict, (self.recent[obs] if verdict == "duplicate" else None), None
         self.counts["taken"] += 1
         self._stale = None
+        self.started = None
+        act = self.answers and not self.defer
+        summary = self._take(obs, act)
+        if not obs.terminal:
+            return verdict, (self.act_now() if act else None), summary
+        if self.answers:
+            if act and self.start_state is not None:
+                # the first action of the next episode (the env starts every episode in
+                # start_state): the env starts it and applies the action, a round trip saved
+                self.started = Obs(obs.episode + 1, 0, self.start_state)
+                self._take(self.started, True)
+                self.act_now()
+            else:
+                self.last_reply = Reply(obs.episode, obs.step, END_OF_EPISODE)
+            self._remember(obs, self.last_reply)
+        return verdict, self.last_reply, summary
+
+    def _take(self, obs: Obs, act: bool) -> EpisodeSummary | None:
+        """Learn from the transition ``obs`` carries and make it the current observation;
+        with ``act`` the action for it is chosen in the same compiled call."""
         self._remember(obs, None)
         if obs.episode != self._episode:  # a new episode (or one joined midway)
             if self._steps:
                 self.learner.end_episode()  # the last one was cut short (a reset)
             self._episode, self._steps, self._return = obs.episode, 0, 0.0
-        summary = None
+        self._action = None
         if obs.step > 0:
-            self.learner.observe(obs.previous_state, obs.action, obs.state, obs.reward,
-                                 obs.terminal)
+            action = self.learner.step(obs.previous_state, obs.action, obs.state, obs.reward,
+                                       obs.terminal, act)
+            if act and not obs.terminal:
+                self._action = action
             self._steps += 1
             self.total_steps += 1
             self._return += obs.reward
         self.last_key = obs.key
         self.last_reply = None
         self.current = obs
-        if obs.terminal:
-            self.learner.end_episode()
-            summary = EpisodeSummary(obs.episode, self._steps, self.total_steps, self._return,
-                                     obs.state, self.converged())
-            self._steps = 0
-            if self.answers:
-                self.last_reply = Reply(obs.episode, obs.step, END_OF_EPISODE)
-                self._remember(obs, self.last_reply)
-            return verdict, self.last_reply, summary
-        if self.answers and not self.defer:
-            return verdict, self.act_now(), summary
-        return verdict, None, summary
+        if not obs.terminal:
+            return None
+        self.learner.end_episode()
+        summary = EpisodeSummary(obs.episode, self._steps, self.total_steps, self._return,
+                                 obs.state, self.converged())
+        self._steps = 0
+        return summary
 
     def act_now(self) -> Reply | None:
         """Choose and remember the action for the current observation (once)."""
         obs = self.current
         if obs is None or obs.terminal or self.last_reply is not None:
             return None
-        self.last_reply = Reply(obs.episode, obs.step, self.learner.select_action(obs.state))
+        action = self._action if self._action is not None \
+            else self.learner.select_action(obs.state)
+        self._action = None
+        self.last_reply = Reply(obs.episode, obs.step, action)
         self._remember(obs, self.last_reply)
         return self.last_reply
 

@@ -9,10 +9,13 @@ learner driven step by step reproduces a compiled trial exactly (a test checks i
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from . import kernels as k
 from .config import DynaQConfig, QConfig, SkillConfig, TConfig, TD0Config
+from .trial import ALGORITHMS, observe_act
 
 
 class Learner:
@@ -63,13 +66,23 @@ class Learner:
             raise ValueError(f"action {a!r} is out of range; allowed: 0..{self.n_actions - 1}")
         return int(a)
 
-    def observe(self, s: int, a: int, s2: int, r: float, terminal: bool) -> None:
-        """Learn from the transition s --a--> s2 with reward r (terminal: s2 ends the episode)."""
+    def check_transition(self, s, a, s2, r) -> tuple[int, int, int, float]:
         s, a, s2 = self.check_state(s), self.check_action(a), self.check_state(s2)
         r = float(r)
-        if not np.isfinite(r):
+        if not math.isfinite(r):
             raise ValueError(f"reward must be a finite number, got {r!r}")
-        self._learn(s, a, s2, r, bool(terminal))
+        return s, a, s2, r
+
+    def observe(self, s: int, a: int, s2: int, r: float, terminal: bool) -> None:
+        """Learn from the transition s --a--> s2 with reward r (terminal: s2 ends the episode)."""
+        self._learn(*self.check_transition(s, a, s2, r), bool(terminal))
+
+    def step(self, s: int, a: int, s2: int, r: float, terminal: bool,
+             choose: bool = True) -> int:
+        """``observe(s, a, s2, r, terminal)``, then ``select_action(s2)`` if ``choose`` and
+        s2 is not terminal, else -1: what a learner node does with each observation."""
+        self.observe(s, a, s2, r, terminal)
+        return -1 if terminal or not choose else self.select_action(s2)
 
     def action_values(self, s: int) -> np.ndarray:
         """The values the greedy policy compares in state s, one per action (a copy)."""
@@ -132,9 +145,45 @@ class Learner:
         load."""
         for name, table in self.tables.items():
             setattr(self, name, table)
+        self._arrays = None
 
 
-class TLearner(Learner):
+#: Stand-ins for the tables a learner does not have, in the compiled step's argument list.
+_ABSENT = {"t_values": np.zeros((1, 1)), "seen": np.zeros((1, 1), dtype=np.bool_),
+           "c_sas": np.zeros((1, 1, 1), dtype=np.int64), "c_sa": np.zeros((1, 1), dtype=np.int64),
+           "pending": np.zeros(3, dtype=np.int64), "pending_reward": np.zeros(1),
+           "q_values": np.zeros((1, 1)), "v_values": np.zeros(1), "r_sas": np.zeros((1, 1, 1)),
+           "terminal_seen": np.zeros(1, dtype=np.bool_), "pairs": np.zeros((1, 2), dtype=np.int64),
+           "n_pairs": np.zeros(1, dtype=np.int64)}
+
+
+class _CompiledStep:
+    """``step`` as one compiled call, ``trial.observe_act``: the same kernels and random
+    draws as ``observe`` + ``select_action``, one call from Python instead of four or five
+    (a test checks the two give the same tables and actions)."""
+
+    _arrays = None
+    _args_for = None
+
+    def step(self, s, a, s2, r, terminal, choose=True):
+        s, a, s2, r = self.check_transition(s, a, s2, r)
+        if self._arrays is None:
+            own = {**self.tables, "pending": getattr(self, "_pending", None),
+                   "pending_reward": getattr(self, "_pending_reward", None)}
+            self._arrays = tuple(own[name] if own.get(name) is not None else absent
+                                 for name, absent in _ABSENT.items())
+        if self._args_for is not self.config:
+            c = self.config
+            self._args = (float(c.alpha), float(c.gamma), bool(getattr(c, "on_policy", False)),
+                          int(getattr(c, "planning_steps", 0)), float(c.epsilon),
+                          float(getattr(c, "kappa", 0.0)))
+            self._args_for = c
+        return int(observe_act(ALGORITHMS[self.algorithm], *self._arrays, s, a, s2, r,
+                               bool(terminal), *self._args, self._values, self.rng,
+                               bool(choose)))
+
+
+class TLearner(_CompiledStep, Learner):
     """T-learning (section 3.2; the on-policy rule of 3.1 with ``on_policy=True``) with the
     action selection of Algorithm 1.
 
@@ -190,7 +239,7 @@ class TLearner(Learner):
         return bool(self.t_values[s, preferred] > self.t_values[s, alternative])
 
 
-class QLearner(Learner):
+class QLearner(_CompiledStep, Learner):
     """Epsilon-greedy Q-learning with random tie-breaking and an optional optimistic start.
 
     Tables: ``q_values`` Q(s, a).
@@ -243,7 +292,7 @@ class _ModelTables:
             raise ValueError("table pairs does not list exactly the (s, a) pairs tried in c_sa")
 
 
-class DynaQLearner(_ModelTables, Learner):
+class DynaQLearner(_CompiledStep, _ModelTables, Learner):
     """Dyna-Q: Q-learning from each real step, then ``planning_steps`` backups of tried
     (s, a) pairs with outcomes drawn from the learned model."""
 
@@ -265,7 +314,7 @@ class DynaQLearner(_ModelTables, Learner):
         out[:] = self.q_values[s]
 
 
-class TD0Learner(_ModelTables, Learner):
+class TD0Learner(_CompiledStep, _ModelTables, Learner):
     """TD(0) state values V(s); actions by a one-step lookahead over the learned model,
     ``argmax_a sum_s' P^(s'|s, a) (R^ + gamma V(s'))``."""
 

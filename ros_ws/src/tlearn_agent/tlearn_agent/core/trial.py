@@ -100,6 +100,22 @@ def learn(algo, t_values, seen, c_sas, c_sa, pending, pending_reward, q_values, 
         pending[0] = 0  # Learner.end_episode
 
 
+@numba.njit(cache=True, nogil=True)
+def observe_act(algo, t_values, seen, c_sas, c_sa, pending, pending_reward, q_values, v_values,
+                r_sas, terminal_seen, pairs, n_pairs, s, a, s2, r, terminal, alpha, gamma,
+                on_policy, planning_steps, epsilon, kappa, values, rng, choose):
+    """``Learner.step``: ``learn`` from s --a--> s2, then (``choose`` and not terminal)
+    ``act`` in s2, in one compiled call (the learner nodes' per-step cost is mostly calls
+    from Python); returns the action, or -1."""
+    learn(algo, t_values, seen, c_sas, c_sa, pending, pending_reward, q_values, v_values,
+          r_sas, terminal_seen, pairs, n_pairs, s, a, s2, r, terminal, alpha, gamma, on_policy,
+          planning_steps, rng)
+    if terminal or not choose:
+        return -1
+    return act(algo, t_values, seen, c_sas, c_sa, pending, pending_reward, q_values, v_values,
+               r_sas, terminal_seen, pairs, n_pairs, s2, epsilon, kappa, gamma, values, rng)
+
+
 @numba.njit(cache=True, nogil=True, inline="always")
 def converged(algo, t_values, seen, c_sas, c_sa, pending, pending_reward, q_values, v_values,
               r_sas, terminal_seen, pairs, n_pairs, check_states, optimal, kappa, gamma, values):

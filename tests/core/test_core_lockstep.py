@@ -1,0 +1,136 @@
+"""The lock-step protocol without ROS: ``LockStepEnv`` (the env node's core) and
+``AgentLoop`` (the learner nodes' core), wired to each other directly or through a lossy
+link.
+
+A terminal observation is answered either with END_OF_EPISODE (the env then publishes the
+next episode's step-0 observation) or, where the env takes it, with the first action of the
+next episode (episode + 1, step 0): one round trip fewer per episode. Both must lose and
+double nothing.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from tlearn_agent.core import AgentLoop, QLearner, TLearner
+from tlearn_env.lockstep import END_OF_EPISODE, LockStepEnv
+from tlearn_env.models import balance_beam
+
+
+def run_to_terminal(env: LockStepEnv, action: int = 0):
+    """Answer with ``action`` until the current observation is terminal."""
+    while not env.current.terminal:
+        cur = env.current
+        assert env.answer(cur.episode, cur.step, action, "a")[0] == "applied"
+    return env.current
+
+
+def test_env_takes_end_of_episode_then_publishes_step_0():
+    env = LockStepEnv(balance_beam(2, rng=np.random.default_rng(0)))
+    end = run_to_terminal(env)
+    verdict, cur = env.answer(end.episode, end.step, END_OF_EPISODE, "a")
+    assert verdict == "next_episode"
+    assert (cur.episode, cur.step, cur.state) == (end.episode + 1, 0, env.mdp.start_state)
+
+
+def test_env_takes_the_first_action_of_the_next_episode_as_the_answer():
+    env = LockStepEnv(balance_beam(2, rng=np.random.default_rng(0)))
+    end = run_to_terminal(env)
+    applied = env.counts["applied"]
+    verdict, cur = env.answer(end.episode + 1, 0, 3, "a")
+    assert verdict == "first_action"
+    assert (cur.episode, cur.step) == (end.episode + 1, 1)
+    assert (cur.previous_state, cur.action) == (env.mdp.start_state, 3)
+    assert env.counts["applied"] == applied + 1
+    assert env.counts["next_episode"] == env.counts["first_action"] == 1
+    assert env.counts["episodes"] == 2
+    # the same answer again is stale: the episode has moved on
+    assert env.answer(end.episode + 1, 0, 3, "a")[0] == "stale"
+
+
+@pytest.mark.parametrize("answer, verdict", [
+    ((1, 0, 9), "out_of_range"),          # balance_beam(2) has 5 actions
+    ((1, 0, -1), "out_of_range"),
+    ((2, 0, 0), "future"),                # two episodes ahead
+])
+def test_env_refuses_a_bad_first_action_and_changes_nothing(answer, verdict):
+    env = LockStepEnv(balance_beam(2, rng=np.random.default_rng(0)))
+    end = run_to_terminal(env)
+    episode, step, action = answer
+    before = (env.current, dict(env.counts))
+    assert env.answer(end.episode + episode, step, action, "a")[0] == verdict
+    assert env.current == before[0]
+    assert {k: v for k, v in env.counts.items() if k != verdict} == {
+        k: v for k, v in before[1].items() if k != verdict}
+
+
+def test_env_refuses_a_first_action_from_another_agent():
+    env = LockStepEnv(balance_beam(2, rng=np.random.default_rng(0)))
+    end = run_to_terminal(env)
+    assert env.answer(end.episode + 1, 0, 0, "b")[0] == "other_agent"
+    assert env.current == end
+
+
+def loop_for(learner_class, mdp, start_state, **kwargs) -> AgentLoop:
+    learner = learner_class(mdp.n_states, mdp.n_actions, rng=np.random.default_rng(1))
+    return AgentLoop(learner, start_state=start_state, **kwargs)
+
+
+def test_agent_answers_a_terminal_with_the_next_episodes_first_action():
+    env = LockStepEnv(balance_beam(2, rng=np.random.default_rng(0)))
+    agent = loop_for(TLearner, env.mdp, env.mdp.start_state)
+    end = run_to_terminal(env)
+    verdict, reply, summary = agent.on_observation(end)
+    assert verdict == "new" and summary is not None and summary.episode == end.episode
+    assert (reply.episode, reply.step) == (end.episode + 1, 0)
+    assert 0 <= reply.action < env.mdp.n_actions
+    assert agent.started is not None and agent.started.state == env.mdp.start_state
+    # a re-sent terminal observation gets the same answer and is not learned again
+    taken = agent.counts["taken"]
+    assert agent.on_observation(end) == ("duplicate", reply, None)
+    assert agent.counts["taken"] == taken
+    assert agent.total_steps == summary.total_steps
+
+
+@pytest.mark.parametrize("kwargs", [{"start_state": None}, {"start_state": 1, "defer": True}])
+def test_agent_answers_end_of_episode_without_a_start_state_or_when_deferring(kwargs):
+    env = LockStepEnv(balance_beam(2, rng=np.random.default_rng(0)))
+    start = kwargs.pop("start_state")
+    agent = loop_for(TLearner, env.mdp, start, **kwargs)
+    end = run_to_terminal(env)
+    _, reply, _ = agent.on_observation(end)
+    assert (reply.episode, reply.step, reply.action) == (end.episode, end.step, END_OF_EPISODE)
+    assert agent.started is None
+
+
+@pytest.mark.parametrize("first_action", [True, False])
+@pytest.mark.parametrize("learner_class", [TLearner, QLearner])
+def test_a_lossy_link_loses_and_doubles_no_step(learner_class, first_action):
+    """Every 5th observation and every 7th answer is dropped; the env re-sends its current
+    observation when an answer does not come (as the node's timer does). Every applied step
+    is learned once."""
+    env = LockStepEnv(balance_beam(3, rng=np.random.default_rng(2)))
+    agent = loop_for(learner_class, env.mdp, env.mdp.start_state if first_action else None)
+    to_agent = to_env = 0
+    pending = env.current
+    for _ in range(6000):
+        to_agent += 1
+        obs = pending
+        if to_agent % 5 == 0:
+            pending = env.current  # lost on the way to the agent: the env re-sends
+            continue
+        _, reply, _ = agent.on_observation(obs)
+        to_env += 1
+        if reply is None or to_env % 7 == 0:
+            pending = env.current  # no answer, or lost on the way back: a re-send
+            continue
+        env.answer(reply.episode, reply.step, reply.action, "agent")
+        pending = env.current
+    agent.on_observation(env.current)  # the last observation, delivered
+    assert env.counts["applied"] > 1000
+    assert agent.total_steps == env.counts["applied"]  # each applied step learned once
+    assert agent.counts["duplicate"] > 0
+    if first_action:
+        assert env.counts["first_action"] == env.counts["episodes"] - 1
+    else:
+        assert env.counts.get("first_action", 0) == 0
