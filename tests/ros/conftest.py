@@ -138,13 +138,22 @@ class Ros:
             self.spin_until(lambda: entity.get_publisher_count() >= count, timeout,
                             f"{count} publisher(s) on {entity.topic_name}")
 
-    def call(self, client, request, timeout: float = 15.0):
+    def call(self, client, request, timeout: float = 15.0, resend_after: float = 5.0):
         """Call a service and return its response (bounded wait for the server and the
-        answer)."""
+        answer). ``service_is_ready`` says the server sees requests, not that it has
+        discovered where to send the answer: a server started a moment ago can drop the
+        answer. So a request unanswered after ``resend_after`` seconds is sent again."""
+        deadline = time.monotonic() + timeout
         self.spin_until(client.service_is_ready, timeout, f"service {client.srv_name}")
-        future = client.call_async(request)
-        self.spin_until(future.done, timeout, f"an answer from {client.srv_name}")
-        return future.result()
+        while True:
+            future = client.call_async(request)
+            wait = min(resend_after, deadline - time.monotonic())
+            if self.spin_until(future.done, max(wait, 0.0), fail=False):
+                return future.result()
+            client.remove_pending_request(future)
+            if time.monotonic() >= deadline:
+                pytest.fail(f"timed out after {timeout:g} s waiting for an answer from "
+                            f"{client.srv_name}")
 
     def close(self) -> None:
         for node in self.nodes:

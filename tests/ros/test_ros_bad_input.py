@@ -186,6 +186,8 @@ START_UP = [
     ("tlearn_agent", "t_learner", "env_timeout", "nan", "0.1 .. 3600"),
     ("tlearn_env", "env_node", "n", "0", "1 .. 100000"),
     ("tlearn_env", "env_node", "resend_period", "inf", "0.01 .. 60"),
+    ("tlearn_env", "env_node", "busy_wait", "0.5", "0 .. 0.01"),
+    ("tlearn_agent", "q_learner", "busy_wait", "-0.001", "0 .. 0.01"),
 ]
 
 

@@ -39,13 +39,38 @@ def _context_node(name: str):
     return context, Node(name, context=context)
 
 
-def _spin_for(node, executor_name: str, seconds: float, until=lambda: False,
-              busy_wait: float = 0.0) -> None:
-    """Spin ``node`` as the nodes spin (``ros_io.spin``) for ``seconds`` or until ``until()``."""
+def _rate(node, executor_name: str, count, seconds: float, ready=lambda: True,
+          on_ready=lambda: None, busy_wait: float = 0.0, patience: float = 30.0):
+    """Spin ``node`` once, as the nodes spin (``ros_io.spin``), through three phases: until
+    ``ready()`` (then ``on_ready()``; at most ``patience`` s), a 1 s warm-up, ``seconds`` of
+    measurement. Returns the rate of the running total ``count()``, or None if never ready.
+    (One spin throughout: an EventsExecutor misses what arrives while no node is added.)"""
     from tlearn_env import ros_io
 
-    end = time.monotonic() + seconds
-    ros_io.spin(node, executor_name, lambda: time.monotonic() > end or until(), busy_wait)
+    phase = {"name": "ready", "until": time.monotonic() + patience}
+    marks = {}
+
+    def stopping() -> bool:
+        now = time.monotonic()
+        if phase["name"] == "ready":
+            if ready():
+                on_ready()
+                phase.update(name="warm", until=now + 1.0)
+            return now > phase["until"]
+        if now < phase["until"]:
+            return False
+        if phase["name"] == "warm":
+            marks["start"] = (now, count())
+            phase.update(name="measure", until=now + seconds)
+            return False
+        marks["end"] = (now, count())
+        return True
+
+    ros_io.spin(node, executor_name, stopping, busy_wait)
+    if "end" not in marks:
+        return None
+    (t0, n0), (t1, n1) = marks["start"], marks["end"]
+    return (n1 - n0) / (t1 - t0)
 
 
 def _busy_wait(like_nodes: bool) -> float:
@@ -111,13 +136,12 @@ def pingpong(executor_name: str, seconds: float, like_nodes: bool = True) -> flo
             ros_io.step_subscription(node, sub)
         busy = _busy_wait(like_nodes)
 
-        _spin_for(node, executor_name, 20.0,
-                  lambda: pub.get_subscription_count() and sub.get_publisher_count())
-        pub.publish(template)
-        _spin_for(node, executor_name, 1.0, busy_wait=busy)  # warm-up
-        start, n0 = time.monotonic(), count[0]
-        _spin_for(node, executor_name, seconds, busy_wait=busy)
-        return (count[0] - n0) / (time.monotonic() - start)
+        rate = _rate(node, executor_name, lambda: count[0], seconds,
+                     ready=lambda: pub.get_subscription_count() and sub.get_publisher_count(),
+                     on_ready=lambda: pub.publish(template), busy_wait=busy)
+        if rate is None:
+            raise RuntimeError("the ping-pong child did not answer within 30 s")
+        return rate
     finally:
         node.destroy_node()
         import rclpy
@@ -142,16 +166,13 @@ def _measure(topic_type, topic: str, count_of, seconds: float, procs,
         ros_io.step_subscription(node, node.create_subscription(
             other_type, other_topic, lambda m: None, ros_io.STEP_QOS))
     try:
-        _spin_for(node, "single", 30.0, lambda: latest[0][0] > 0)
-        if latest[0][0] == 0:
+        rate = _rate(node, "single", lambda: latest[0], seconds, ready=lambda: latest[0][0] > 0)
+        if rate is None:
             raise RuntimeError(f"nothing on {topic} within 30 s; see the node logs")
-        _spin_for(node, "single", 1.0)  # warm-up
-        start, n0 = time.monotonic(), latest[0]
-        _spin_for(node, "single", seconds)
         dead = [p.returncode for p in procs if p.poll() is not None]
         if dead:
             raise RuntimeError(f"a node exited during the measurement: {dead}")
-        return (latest[0] - n0) / (time.monotonic() - start)
+        return rate
     finally:
         node.destroy_node()
         import rclpy
@@ -232,18 +253,47 @@ def reproduce_seconds() -> float:
         return time.monotonic() - start
 
 
+def loop_round(ex: str, sec: float, n: int, logs: Path, number: int) -> dict:
+    """One round of the cross-process measurements, back to back, with the ratios within
+    the round (the machine's speed drifts between rounds)."""
+    one = {"pingpong_rt_per_s": pingpong(ex, sec),
+           "pingpong_raw_rclpy_rt_per_s": pingpong(ex, sec, like_nodes=False)}
+    one["lockstep_steps_per_s"], one["lockstep_episodes_per_s"] = lockstep(
+        "t_learner", ex, sec, n, logs, goals=True)
+    one["lockstep_t_no_goal_steps_per_s"] = lockstep("t_learner", ex, sec, n, logs,
+                                                     {"publish_goals": False})[0]
+    one["lockstep_q_steps_per_s"] = lockstep("q_learner", ex, sec, n, logs)[0]
+    for name in ("", "t_no_goal_", "q_"):
+        for ceiling, suffix in (("pingpong_rt_per_s", ""),
+                                ("pingpong_raw_rclpy_rt_per_s", "raw_rclpy_")):
+            one[f"lockstep_{name}to_{suffix}pingpong_ratio"] = (
+                one[f"lockstep_{name}steps_per_s"] / one[ceiling])
+    one["goal_state_speed_ratio"] = (one["lockstep_steps_per_s"]
+                                     / one["lockstep_t_no_goal_steps_per_s"])
+    print(f"  round {number}: ping-pong {one['pingpong_rt_per_s']:,.0f} "
+          f"(plain rclpy {one['pingpong_raw_rclpy_rt_per_s']:,.0f}) round trips/s; T "
+          f"{one['lockstep_steps_per_s']:,.0f}, T without goal_state "
+          f"{one['lockstep_t_no_goal_steps_per_s']:,.0f}, Q {one['lockstep_q_steps_per_s']:,.0f} "
+          "steps/s", flush=True)
+    return one
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="scripts/bench", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--json", type=Path, help="write the figures to this file")
     p.add_argument("--executor", default="single", choices=("single", "events"))
-    p.add_argument("--seconds", type=float, default=8.0, help="length of each measurement")
+    p.add_argument("--seconds", type=float, default=5.0, help="length of each measurement")
     p.add_argument("--n", type=int, default=4, help="balance beam size of the lock-step runs")
+    p.add_argument("--repeat", type=int, default=3,
+                   help="rounds of the cross-process measurements (medians are reported)")
     p.add_argument("--skip-reproduce", action="store_true",
                    help="do not time the 101-action reproduction")
     p.add_argument("--pong", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--like-nodes", action="store_true", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
+    if args.repeat < 1 or args.seconds <= 0:
+        p.error("--repeat must be >= 1 and --seconds > 0")
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     if args.pong:
         return pong(args.executor, args.like_nodes)
@@ -256,33 +306,26 @@ def main(argv=None) -> int:
                "machine": {"platform": platform.platform(), "cpus": os.cpu_count(),
                            "processor": platform.processor() or platform.machine()}}
     r["busy_wait"] = ros_io.BUSY_WAIT_DEFAULT if ex == "single" else 0.0
-    r["pingpong_rt_per_s"] = pingpong(ex, sec)
-    r["pingpong_raw_rclpy_rt_per_s"] = pingpong(ex, sec, like_nodes=False)
+    r["repeats"] = args.repeat
+    rounds = [loop_round(ex, sec, args.n, logs, i + 1) for i in range(args.repeat)]
+    r["rounds"] = rounds
+    for key in rounds[0]:  # medians over the rounds; ratios within each round first
+        r[key] = float(np.median([one[key] for one in rounds]))
+    print(f"  medians of {args.repeat} rounds:")
     print(f"  ping-pong ceiling        {r['pingpong_rt_per_s']:10,.0f} round trips/s "
           "(spun as the nodes spin)", flush=True)
     print(f"  ping-pong, plain rclpy   {r['pingpong_raw_rclpy_rt_per_s']:10,.0f} round trips/s "
           "(the executor alone)", flush=True)
-    steps, episodes = lockstep("t_learner", ex, sec, args.n, logs, goals=True)
-    r["lockstep_steps_per_s"] = steps
-    r["lockstep_episodes_per_s"] = episodes
-    r["lockstep_t_no_goal_steps_per_s"] = lockstep("t_learner", ex, sec, args.n, logs,
-                                                   {"publish_goals": False})[0]
-    r["lockstep_q_steps_per_s"] = lockstep("q_learner", ex, sec, args.n, logs)[0]
-    r["lockstep_to_pingpong_ratio"] = r["lockstep_steps_per_s"] / r["pingpong_rt_per_s"]
-    r["lockstep_to_raw_rclpy_pingpong_ratio"] = (r["lockstep_steps_per_s"]
-                                                 / r["pingpong_raw_rclpy_rt_per_s"])
-    for name in ("t_no_goal", "q"):
-        for ceiling, suffix in (("pingpong_rt_per_s", ""),
-                                ("pingpong_raw_rclpy_rt_per_s", "_raw_rclpy")):
-            r[f"lockstep_{name}_to{suffix}_pingpong_ratio"] = (
-                r[f"lockstep_{name}_steps_per_s"] / r[ceiling])
-    r["goal_state_speed_ratio"] = r["lockstep_steps_per_s"] / r["lockstep_t_no_goal_steps_per_s"]
     for key, label in (("lockstep_steps_per_s", "lock-step env + T"),
                        ("lockstep_t_no_goal_steps_per_s", "  T without goal_state"),
                        ("lockstep_q_steps_per_s", "lock-step env + Q")):
+        name = key[len("lockstep_"):-len("steps_per_s")]
         print(f"  {label:<24} {r[key]:10,.0f} steps/s "
-              f"({r[key] / r['pingpong_rt_per_s']:.2f} of the ceiling, "
-              f"{r[key] / r['pingpong_raw_rclpy_rt_per_s']:.2f} of plain rclpy)", flush=True)
+              f"({r[f'lockstep_{name}to_pingpong_ratio']:.2f} of the ceiling, "
+              f"{r[f'lockstep_{name}to_raw_rclpy_pingpong_ratio']:.2f} of plain rclpy)",
+              flush=True)
+    print(f"  goal_state subscriber: T at {r['goal_state_speed_ratio']:.2f} of its speed without",
+          flush=True)
     r["batched_transitions_per_s"] = batched(ex, sec, logs)
     print(f"  batched, K={BATCH}, 101 actions {r['batched_transitions_per_s']:8,.0f} "
           "transitions/s", flush=True)

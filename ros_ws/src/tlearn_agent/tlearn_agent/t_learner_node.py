@@ -24,6 +24,7 @@ class TLearnerNode(LearnerNode):
             "publish goal_state for every observation (off: only for benchmarks)",
             read_only=True), "true or false")
         self.goal_pub = self.create_publisher(GoalState, "goal_state", ros_io.STEP_QOS)
+        self._goal_msg = GoalState()  # one message object, refilled: publish copies it out
 
     def declare_answers(self) -> bool:
         return ros_io.declare(self, "act", True, ros_io.descriptor(
@@ -37,7 +38,8 @@ class TLearnerNode(LearnerNode):
             return
         states, values = self.learner.successors(obs.state)
         goal = self.learner.goal_state(obs.state)
-        self.goal_pub.publish(ros_io.goal_to_msg(obs, goal, states, values, self))
+        self.goal_pub.publish(ros_io.goal_to_msg(obs, goal, states, values, self,
+                                                 self._goal_msg))
 
 
 def main(args=None) -> int:

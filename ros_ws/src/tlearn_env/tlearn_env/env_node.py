@@ -73,6 +73,7 @@ class EnvNode(Node):
         self.create_service(Reset, "reset", self._on_reset)
         self.create_timer(self.resend_period / 2, self._on_timer)
         self.silent_resends = 0
+        self.current_msg = Observation()
         self._publish()
         self.get_logger().info(
             f"{model} n={n}: {mdp.n_states} states, {mdp.n_actions} actions; waiting for "
@@ -82,8 +83,8 @@ class EnvNode(Node):
         """Publish the current observation; a re-send is the same message, stamp and all
         (the stamp is when it was made), so a learner knows it for a repeat even across a
         restart of this env, whose observations may otherwise look alike."""
-        if not resend:
-            self.current_msg = ros_io.obs_to_msg(self.env.current, self)
+        if not resend:  # one message object, refilled (publish copies it out)
+            ros_io.obs_to_msg(self.env.current, self, self.current_msg)
         self.obs_pub.publish(self.current_msg)
         self.last_sent = time.monotonic()
 

@@ -12,7 +12,7 @@ answer within an episode) is ignored and counted by kind, so no step is lost or 
 from __future__ import annotations
 
 from collections import Counter
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -23,10 +23,9 @@ NO_ACTION = -1
 END_OF_EPISODE = -1
 
 
-@dataclass(frozen=True)
-class Obs:
+class Obs(NamedTuple):
     """One observation, field for field the ``tlearn_msgs/Observation`` message (with the
-    header stamp in nanoseconds)."""
+    header stamp in nanoseconds). A named tuple: one is made and hashed for every step."""
 
     episode: int
     step: int

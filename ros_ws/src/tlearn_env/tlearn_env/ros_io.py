@@ -7,6 +7,7 @@ models and the learning core never do.
 
 from __future__ import annotations
 
+import array
 import contextlib
 import dataclasses
 import signal
@@ -15,6 +16,7 @@ import time
 from collections import Counter
 from collections.abc import Callable
 
+import numpy as np
 import rclpy
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
@@ -53,9 +55,11 @@ class StartupError(Exception):
 
 # -- conversions ---------------------------------------------------------------------------
 
-def obs_to_msg(obs: Obs, node: Node) -> Observation:
-    msg = Observation()
-    msg.header.stamp = node.get_clock().now().to_msg()
+def obs_to_msg(obs: Obs, node: Node, msg: Observation | None = None) -> Observation:
+    """``obs`` as an Observation stamped now (into ``msg`` if given: the env refills one)."""
+    msg = Observation() if msg is None else msg
+    stamp = msg.header.stamp
+    stamp.sec, stamp.nanosec = divmod(node.get_clock().now().nanoseconds, 1_000_000_000)
     msg.episode, msg.step, msg.state = obs.episode, obs.step, obs.state
     msg.reward, msg.terminal = float(obs.reward), bool(obs.terminal)
     msg.previous_state, msg.action = obs.previous_state, obs.action
@@ -85,14 +89,20 @@ def spec_to_msg(mdp: TabularMDP, model: str) -> EnvSpec:
     return msg
 
 
-def goal_to_msg(obs: Obs, goal: int, states, values, node: Node) -> GoalState:
-    msg = GoalState()
-    msg.header.stamp = node.get_clock().now().to_msg()
+def goal_to_msg(obs: Obs, goal: int, states: np.ndarray, values: np.ndarray, node: Node,
+                msg: GoalState | None = None) -> GoalState:
+    """The goal of ``obs.state`` and its row of T (the observed successors ``states``, in
+    ascending order, and their ``values``), stamped now (into ``msg`` if given)."""
+    msg = GoalState() if msg is None else msg
+    stamp = msg.header.stamp
+    stamp.sec, stamp.nanosec = divmod(node.get_clock().now().nanoseconds, 1_000_000_000)
     msg.episode, msg.step, msg.state = obs.episode, obs.step, obs.state
     msg.goal_state = goal
-    msg.successors = [int(s) for s in states]
-    msg.successor_values = [float(v) for v in values]
-    msg.t_value = float(values[list(states).index(goal)]) if goal != GoalState.NO_STATE else 0.0
+    # array.array of the field's type: rosidl takes it without checking every element
+    msg.successors = array.array("i", np.asarray(states, dtype=np.int32).tobytes())
+    msg.successor_values = array.array("d", np.asarray(values, dtype=np.float64).tobytes())
+    msg.t_value = (float(values[np.searchsorted(states, goal)])
+                   if goal != GoalState.NO_STATE else 0.0)
     return msg
 
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 from collections import Counter, OrderedDict
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from tlearn_env.lockstep import END_OF_EPISODE, Obs
@@ -20,8 +21,7 @@ from tlearn_env.lockstep import END_OF_EPISODE, Obs
 from .learners import Learner, policy_converged
 
 
-@dataclass(frozen=True)
-class Reply:
+class Reply(NamedTuple):
     """An answer to observation (episode, step)."""
 
     episode: int

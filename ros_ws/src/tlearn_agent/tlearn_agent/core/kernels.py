@@ -18,23 +18,41 @@ _jit = numba.njit(cache=True, nogil=True)
 # -- shared pieces ------------------------------------------------------------------------
 
 @_jit
-def random_argmax(values, rng):
-    """Index of a maximum of ``values``, ties broken uniformly at random."""
+def best_and_ties(values):
+    """(index of the first maximum of ``values``, how many entries equal that maximum)."""
     best = values[0]
+    first = 0
     ties = 1
     for i in range(1, values.shape[0]):
         if values[i] > best:
             best = values[i]
+            first = i
             ties = 1
         elif values[i] == best:
             ties += 1
-    pick = rng.integers(0, ties) if ties > 1 else 0
-    for i in range(values.shape[0]):
+    return first, ties
+
+
+@_jit
+def nth_best(values, first, pick):
+    """Index of the ``pick``-th (from 0) entry equal to the maximum ``values[first]``."""
+    best = values[first]
+    for i in range(first, values.shape[0]):
         if values[i] == best:
             if pick == 0:
                 return i
             pick -= 1
-    return 0  # unreachable
+    return first  # unreachable
+
+
+@_jit
+def random_argmax(values, rng):
+    """Index of a maximum of ``values``, ties broken uniformly at random (one draw,
+    ``rng.integers(0, ties)``, only if there is a tie)."""
+    first, ties = best_and_ties(values)
+    if ties == 1:
+        return first
+    return nth_best(values, first, rng.integers(0, ties))
 
 
 @_jit

@@ -15,7 +15,7 @@ import numpy as np
 
 from . import kernels as k
 from .config import DynaQConfig, QConfig, SkillConfig, TConfig, TD0Config
-from .trial import ALGORITHMS, observe_act
+from .trial import ALGORITHMS, observe_act, observe_values
 
 
 class Learner:
@@ -91,12 +91,21 @@ class Learner:
 
     def select_action(self, s: int, explore: bool = True) -> int:
         """Epsilon-greedy over ``action_values(s)``, ties broken uniformly at random."""
-        s = self.check_state(s)
+        self._fill_values(self.check_state(s), self._values)
+        return self._choose(explore)
+
+    def _choose(self, explore: bool = True) -> int:
+        """Epsilon-greedy over the values in ``self._values``: the draws of the compiled
+        ``trial.act`` (``random()``, then ``integers(0, n_actions)`` or, on a tie,
+        ``integers(0, ties)``) from the same generator, made here: passing a generator into
+        compiled code costs more than the rest of a learner's step."""
         epsilon = self.config.epsilon if explore else 0.0
         if epsilon > 0.0 and self.rng.random() < epsilon:
             return int(self.rng.integers(0, self.n_actions))
-        self._fill_values(s, self._values)
-        return int(k.random_argmax(self._values, self.rng))
+        first, ties = k.best_and_ties(self._values)
+        if ties == 1:
+            return int(first)
+        return int(k.nth_best(self._values, first, self.rng.integers(0, ties)))
 
     def greedy_actions(self, s: int) -> np.ndarray:
         """Boolean mask of the tied-best actions in s (what the policy picks without
@@ -158,8 +167,9 @@ _ABSENT = {"t_values": np.zeros((1, 1)), "seen": np.zeros((1, 1), dtype=np.bool_
 
 
 class _CompiledStep:
-    """``step`` as one compiled call, ``trial.observe_act``: the same kernels and random
-    draws as ``observe`` + ``select_action``, one call from Python instead of four or five
+    """``step`` as one compiled call (``trial.observe_values``, for Dyna-Q
+    ``trial.observe_act``) and the epsilon-greedy draws: the same kernels and random draws
+    as ``observe`` + ``select_action``, one call into compiled code instead of four or five
     (a test checks the two give the same tables and actions)."""
 
     _arrays = None
@@ -178,9 +188,16 @@ class _CompiledStep:
                           int(getattr(c, "planning_steps", 0)), float(c.epsilon),
                           float(getattr(c, "kappa", 0.0)))
             self._args_for = c
-        return int(observe_act(ALGORITHMS[self.algorithm], *self._arrays, s, a, s2, r,
-                               bool(terminal), *self._args, self._values, self.rng,
-                               bool(choose)))
+        alpha, gamma, on_policy, planning_steps, epsilon, kappa = self._args
+        if self.algorithm == "dyna":  # its planning draws within the learning step
+            return int(observe_act(ALGORITHMS["dyna"], *self._arrays, s, a, s2, r,
+                                   bool(terminal), *self._args, self._values, self.rng,
+                                   bool(choose)))
+        if not observe_values(ALGORITHMS[self.algorithm], *self._arrays, s, a, s2, r,
+                              bool(terminal), alpha, gamma, on_policy, kappa, self._values,
+                              bool(choose)):
+            return -1
+        return self._choose()
 
 
 class TLearner(_CompiledStep, Learner):

@@ -76,28 +76,38 @@ def act(algo, t_values, seen, c_sas, c_sa, pending, pending_reward, q_values, v_
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
-def learn(algo, t_values, seen, c_sas, c_sa, pending, pending_reward, q_values, v_values, r_sas,
-          terminal_seen, pairs, n_pairs, s, a, s2, r, terminal, alpha, gamma, on_policy,
-          planning_steps, rng):
-    """``Learner.observe`` of each algorithm."""
+def update(algo, t_values, seen, c_sas, c_sa, pending, pending_reward, q_values, v_values,
+           r_sas, terminal_seen, pairs, n_pairs, s, a, s2, r, terminal, alpha, gamma,
+           on_policy):
+    """``Learner.observe`` of each algorithm without Dyna-Q's planning (no random draws)."""
     if algo == _T:
         k.count_transition(c_sas, c_sa, s, a, s2)
         k.t_learn(t_values, seen, pending, pending_reward, s, s2, r, terminal,
                   alpha, gamma, on_policy)
-    elif algo == _Q:
+    elif algo == _Q or algo == _DYNA:
         k.q_learn(q_values, s, a, s2, r, terminal, alpha, gamma)
-    elif algo == _DYNA:
-        k.q_learn(q_values, s, a, s2, r, terminal, alpha, gamma)
-        k.model_record(c_sas, c_sa, r_sas, terminal_seen, pairs, n_pairs,
-                       s, a, s2, r, terminal)
-        k.dyna_plan(q_values, c_sas, c_sa, r_sas, terminal_seen, pairs,
-                    n_pairs, planning_steps, alpha, gamma, rng)
+        if algo == _DYNA:
+            k.model_record(c_sas, c_sa, r_sas, terminal_seen, pairs, n_pairs,
+                           s, a, s2, r, terminal)
     else:
         k.td0_learn(v_values, s, s2, r, terminal, alpha, gamma)
         k.model_record(c_sas, c_sa, r_sas, terminal_seen, pairs, n_pairs,
                        s, a, s2, r, terminal)
     if terminal:
         pending[0] = 0  # Learner.end_episode
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def learn(algo, t_values, seen, c_sas, c_sa, pending, pending_reward, q_values, v_values, r_sas,
+          terminal_seen, pairs, n_pairs, s, a, s2, r, terminal, alpha, gamma, on_policy,
+          planning_steps, rng):
+    """``Learner.observe`` of each algorithm: ``update``, then Dyna-Q's planning."""
+    update(algo, t_values, seen, c_sas, c_sa, pending, pending_reward, q_values, v_values,
+           r_sas, terminal_seen, pairs, n_pairs, s, a, s2, r, terminal, alpha, gamma,
+           on_policy)
+    if algo == _DYNA:
+        k.dyna_plan(q_values, c_sas, c_sa, r_sas, terminal_seen, pairs,
+                    n_pairs, planning_steps, alpha, gamma, rng)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -114,6 +124,24 @@ def observe_act(algo, t_values, seen, c_sas, c_sa, pending, pending_reward, q_va
         return -1
     return act(algo, t_values, seen, c_sas, c_sa, pending, pending_reward, q_values, v_values,
                r_sas, terminal_seen, pairs, n_pairs, s2, epsilon, kappa, gamma, values, rng)
+
+
+@numba.njit(cache=True, nogil=True)
+def observe_values(algo, t_values, seen, c_sas, c_sa, pending, pending_reward, q_values,
+                   v_values, r_sas, terminal_seen, pairs, n_pairs, s, a, s2, r, terminal, alpha,
+                   gamma, on_policy, kappa, values, fill):
+    """``Learner.step`` for the algorithms that learn without random draws (all but Dyna-Q):
+    ``update`` from s --a--> s2, then (``fill`` and not terminal) the action values of s2
+    into ``values``; True if filled. The caller draws the epsilon-greedy choice: a generator
+    passed into compiled code costs more than the rest of a step."""
+    update(algo, t_values, seen, c_sas, c_sa, pending, pending_reward, q_values, v_values,
+           r_sas, terminal_seen, pairs, n_pairs, s, a, s2, r, terminal, alpha, gamma,
+           on_policy)
+    if terminal or not fill:
+        return False
+    fill_values(algo, t_values, seen, c_sas, c_sa, pending, pending_reward, q_values, v_values,
+                r_sas, terminal_seen, pairs, n_pairs, s2, kappa, gamma, values)
+    return True
 
 
 @numba.njit(cache=True, nogil=True, inline="always")

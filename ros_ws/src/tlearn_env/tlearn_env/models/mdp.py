@@ -20,23 +20,30 @@ Outcome = tuple[float, int, float, bool]
 
 
 @numba.njit(cache=True, nogil=True)
-def sample_outcome(out_prob, n_out, s, a, rng):
-    """Index k of the outcome of action ``a`` in state ``s``, drawn from ``rng``.
+def outcome_at(out_prob, n_out, s, a, u):
+    """Index k of the outcome of action ``a`` in state ``s`` that the uniform draw ``u`` in
+    [0, 1) selects.
 
     The one sampler of the environment dynamics: ``TabularMDP.step`` and the compiled trial
-    loop both call it, so an experiment and a ROS env node draw the same trajectories from
-    the same seed.
+    loop (through ``sample_outcome``) both call it with one ``rng.random()`` draw for a
+    stochastic outcome and none for a sure one, so an experiment and a ROS env node draw the
+    same trajectories from the same seed.
     """
     m = n_out[s, a]
-    if m == 1:
-        return 0
-    u = rng.random()
     acc = 0.0
     for k in range(m - 1):
         acc += out_prob[s, a, k]
         if u < acc:
             return k
     return m - 1
+
+
+@numba.njit(cache=True, nogil=True)
+def sample_outcome(out_prob, n_out, s, a, rng):
+    """Index k of the outcome of action ``a`` in state ``s``, drawn from ``rng``."""
+    if n_out[s, a] == 1:
+        return 0
+    return outcome_at(out_prob, n_out, s, a, rng.random())
 
 
 @numba.njit(cache=True, nogil=True)
@@ -224,7 +231,10 @@ class TabularMDP:
         action = int(action)
         t = self.table
         s = self.state
-        k = sample_outcome(t.out_prob, t.n_out, s, action, self.rng)
+        # the draw of sample_outcome, made here: a generator passed into compiled code
+        # costs more than the rest of the step
+        k = 0 if t.n_out[s, action] == 1 else outcome_at(t.out_prob, t.n_out, s, action,
+                                                          self.rng.random())
         s2 = int(t.out_next[s, action, k])
         self.state = s2
         return (s2, float(t.out_reward[s, action, k]), bool(t.out_terminal[s, action, k]),

@@ -1,0 +1,93 @@
+"""``ros_io.spin``, which every executable runs: with the single-threaded executor a node's
+lock-step subscriptions are served from a wait set of their own (the StepWaiter, polling up
+to ``busy_wait`` for each next message), and the executor runs the node's other work in
+between. Messages must come in order, none lost or doubled, and timers and services must
+still be served while they flood in."""
+
+from __future__ import annotations
+
+import threading
+
+import pytest
+import rclpy
+from rcl_interfaces.srv import GetParameters
+from rclpy.context import Context
+from rclpy.signals import SignalHandlerOptions
+from tlearn_env import ros_io
+from tlearn_msgs.msg import Action, Observation
+
+ROUND_TRIPS = 3000
+
+
+class Served:
+    """A node in its own context, spun by ``ros_io.spin`` in a thread: answers each ``ping``
+    Observation with a ``pong`` Action of the same step, and counts its timer's ticks."""
+
+    def __init__(self, domain_id: int, busy_wait: float):
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=domain_id,
+                   signal_handler_options=SignalHandlerOptions.NO)
+        self.node = rclpy.create_node("served", context=self.context)
+        self.node.declare_parameter("marker", 7)
+        pub = self.node.create_publisher(Action, "pong", ros_io.STEP_QOS)
+        self.steps: list[int] = []
+
+        def on_ping(msg: Observation) -> None:
+            self.steps.append(msg.step)
+            pub.publish(Action(episode=msg.episode, step=msg.step, action=0, agent="served"))
+
+        ros_io.step_subscription(self.node, self.node.create_subscription(
+            Observation, "ping", on_ping, ros_io.STEP_QOS))
+        self.ticks = 0
+        self.node.create_timer(0.02, self._tick)
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=ros_io.spin, args=(
+            self.node, "single", self.stop.is_set, busy_wait), daemon=True)
+        self.thread.start()
+
+    def _tick(self) -> None:
+        self.ticks += 1
+
+    def close(self) -> None:
+        self.stop.set()
+        self.thread.join(5.0)
+        stopped = not self.thread.is_alive()
+        self.node.destroy_node()
+        self.context.try_shutdown()
+        assert stopped, "spin did not return within 5 s of stopping()"
+
+
+@pytest.mark.parametrize("busy_wait", [0.0, ros_io.BUSY_WAIT_DEFAULT])
+def test_step_messages_in_order_while_timers_and_services_are_served(ros, busy_wait):
+    served = Served(ros.domain_id, busy_wait)
+    try:
+        driver = ros.node("driver")
+        ping = driver.create_publisher(Observation, "ping", ros_io.STEP_QOS)
+        answers: list[int] = []
+
+        def on_pong(msg: Action) -> None:
+            answers.append(msg.step)
+            if msg.step < ROUND_TRIPS:
+                ping.publish(Observation(episode=1, step=msg.step + 1, state=1))
+
+        pong = driver.create_subscription(Action, "pong", on_pong, ros_io.STEP_QOS)
+        ros.wait_matched(ping)
+        ros.wait_matched(pong)
+        client = driver.create_client(GetParameters, "served/get_parameters")
+        ping.publish(Observation(episode=1, step=1, state=1))
+        ros.spin_until(lambda: len(answers) >= ROUND_TRIPS // 3, 30.0, "a third of the round trips")
+        ticks = served.ticks
+        reply = ros.call(client, GetParameters.Request(names=["marker"]), timeout=10.0)
+        assert reply.values[0].integer_value == 7  # a service answered in mid-flood
+        ros.spin_until(lambda: len(answers) >= ROUND_TRIPS, 60.0, f"{ROUND_TRIPS} round trips")
+        assert answers == list(range(1, ROUND_TRIPS + 1))  # in order, none lost or doubled
+        assert served.steps == answers
+        ros.spin_until(lambda: served.ticks > ticks, 5.0, "the served node's timer to tick")
+    finally:
+        served.close()
+
+
+def test_spin_of_an_idle_node_returns_when_stopping(ros):
+    served = Served(ros.domain_id, ros_io.BUSY_WAIT_DEFAULT)
+    ros.spin_until(lambda: served.ticks >= 3, 5.0, "timer ticks of an idle node")
+    served.close()  # asserts the spin thread ended
