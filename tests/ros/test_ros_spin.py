@@ -66,21 +66,32 @@ def test_step_messages_in_order_while_timers_and_services_are_served(ros, busy_w
         answers: list[int] = []
 
         def on_pong(msg: Action) -> None:
+            if answers and msg.step == 1:
+                return  # the answer to a re-sent first ping
             answers.append(msg.step)
             if msg.step < ROUND_TRIPS:
                 ping.publish(Observation(episode=1, step=msg.step + 1, state=1))
+
+        def first_ping() -> None:
+            # until the first answer: the served node may see this driver before this driver
+            # sees it, and a ping answered then is lost
+            if not answers:
+                ping.publish(Observation(episode=1, step=1, state=1))
 
         pong = driver.create_subscription(Action, "pong", on_pong, ros_io.STEP_QOS)
         ros.wait_matched(ping)
         ros.wait_matched(pong)
         client = driver.create_client(GetParameters, "served/get_parameters")
-        ping.publish(Observation(episode=1, step=1, state=1))
+        first_ping()
+        driver.create_timer(0.5, first_ping)
         ros.spin_until(lambda: len(answers) >= ROUND_TRIPS // 3, 30.0, "a third of the round trips")
         ticks = served.ticks
         reply = ros.call(client, GetParameters.Request(names=["marker"]), timeout=10.0)
         assert reply.values[0].integer_value == 7  # a service answered in mid-flood
         ros.spin_until(lambda: len(answers) >= ROUND_TRIPS, 60.0, f"{ROUND_TRIPS} round trips")
         assert answers == list(range(1, ROUND_TRIPS + 1))  # in order, none lost or doubled
+        while served.steps[:2] == [1, 1]:  # first pings sent again before an answer came
+            served.steps.pop(0)
         assert served.steps == answers
         ros.spin_until(lambda: served.ticks > ticks, 5.0, "the served node's timer to tick")
     finally:

@@ -7,6 +7,7 @@
 - the env <-> learner lock-step loop for T (with a goal_state subscriber) and for Q as
   separate processes (steps a second), its ratio to both ceilings, and T without goal_state;
 - the batched loop (env and T-learner with batch:=50, 101 actions), transitions a second;
+- our own code per step: the env's and the learners' callbacks in one process, no transport;
 - the in-process core: steps a second of the compiled trial loop per learner, and the wall
   time of ``scripts/reproduce --actions 101 --trials 50``.
 
@@ -127,9 +128,21 @@ def pingpong(executor_name: str, seconds: float, like_nodes: bool = True) -> flo
         template = ros_io.obs_to_msg(Obs(1, 0, 1), node)
 
         def on_pong(msg: Action) -> None:
+            if msg.step != template.step:
+                return  # the answer to a re-sent ping
             count[0] += 1
             template.step = count[0]
             pub.publish(template)
+
+        seen = [-1]
+
+        def resend_if_stalled() -> None:
+            # the first ping can be lost while discovery completes on the other side
+            if seen[0] == count[0]:
+                pub.publish(template)
+            seen[0] = count[0]
+
+        node.create_timer(0.5, resend_if_stalled)
 
         sub = node.create_subscription(Action, "pong", on_pong, ros_io.STEP_QOS)
         if like_nodes:
@@ -150,33 +163,67 @@ def pingpong(executor_name: str, seconds: float, like_nodes: bool = True) -> flo
         child.wait(10)
 
 
-def _measure(topic_type, topic: str, count_of, seconds: float, procs,
-             listen: tuple = ()) -> float:
-    """Rates of the counters ``count_of(msg)`` (running totals: steps, episodes) on ``topic``;
-    also subscribes
-    to each (type, topic) in ``listen``, as a downstream user would."""
+def _measure(seconds: float, procs, listen: tuple = ()) -> np.ndarray:
+    """Applied steps and episodes a second of the env in ``procs``, from its ``env_stats``
+    reports (once a second: a monitor that wakes up for every episode would take CPU from
+    the loop it measures), between the first report after a 1 s warm-up and the last one
+    within ``seconds``, by the reports' stamps. Also subscribes to each (type, topic) in
+    ``listen``, as a downstream user would."""
     from tlearn_env import ros_io
+    from tlearn_msgs.msg import EnvStats
 
     context, node = _context_node("bench_monitor")
-    latest = [np.zeros(2)]
-    ros_io.step_subscription(node, node.create_subscription(
-        topic_type, topic, lambda m: latest.__setitem__(0, np.asarray(count_of(m), dtype=float)),
-        ros_io.STEP_QOS))
+    reports: list[tuple[float, int, int]] = []
+
+    def on_stats(m: EnvStats) -> None:
+        stamp = m.header.stamp.sec + m.header.stamp.nanosec * 1e-9
+        reports.append((stamp, m.applied_steps, m.episodes_started))
+
+    node.create_subscription(EnvStats, "env_stats", on_stats, ros_io.STEP_QOS)
     for other_type, other_topic in listen:  # served like a skill controller's
         ros_io.step_subscription(node, node.create_subscription(
             other_type, other_topic, lambda m: None, ros_io.STEP_QOS))
+    marks = []  # how many reports had come at the start and at the end of the measurement
+
+    def mark() -> int:
+        marks.append(len(reports))
+        return 0
+
     try:
-        rate = _rate(node, "single", lambda: latest[0], seconds, ready=lambda: latest[0][0] > 0)
-        if rate is None:
-            raise RuntimeError(f"nothing on {topic} within 30 s; see the node logs")
+        if _rate(node, "single", mark, seconds,
+                 ready=lambda: reports and reports[-1][1] > 0) is None:
+            raise RuntimeError("no steps in env_stats within 30 s; see the node logs")
         dead = [p.returncode for p in procs if p.poll() is not None]
         if dead:
             raise RuntimeError(f"a node exited during the measurement: {dead}")
-        return rate
+        window = reports[marks[0]:marks[1]]
+        if len(window) < 2:
+            raise RuntimeError(f"{len(window)} env_stats reports in {seconds:g} s; want 2 or "
+                               "more (--seconds 3 or longer)")
+        (t0, s0, e0), (t1, s1, e1) = window[0], window[-1]
+        return np.array([(s1 - s0) / (t1 - t0), (e1 - e0) / (t1 - t0)])
     finally:
         node.destroy_node()
         import rclpy
         rclpy.try_shutdown(context=context)
+
+
+def _pair(learner: str, executor_name: str, seconds: float, logs: Path, env_params: dict,
+          learner_params: dict, listen: tuple = ()) -> np.ndarray:
+    """Start env_node and ``learner`` as processes, ``_measure`` them, stop them."""
+    from tlearn_env import processes
+
+    common = {"executor": executor_name, "seed": 1}
+    tag = "_".join(f"{k}{v}" for k, v in learner_params.items())
+    procs = [processes.start("tlearn_env", "env_node", params={**common, **env_params},
+                             log_path=logs / f"env_{learner}{tag}.log"),
+             processes.start("tlearn_agent", learner, params={**common, **learner_params},
+                             log_path=logs / f"{learner}{tag}.log")]
+    try:
+        return _measure(seconds, procs, listen)
+    finally:
+        for p in procs:
+            processes.stop(p)
 
 
 def lockstep(learner: str, executor_name: str, seconds: float, n: int, logs: Path,
@@ -184,45 +231,64 @@ def lockstep(learner: str, executor_name: str, seconds: float, n: int, logs: Pat
     """Steps and episodes a second of env_node + ``learner`` as two processes, with their
     default parameters (with a subscriber on ``goal_state`` if ``goals``: the T-learner
     publishes it only when someone listens)."""
-    from tlearn_env import processes
-    from tlearn_msgs.msg import EpisodeStats, GoalState
+    from tlearn_msgs.msg import GoalState
 
-    common = {"executor": executor_name, "seed": 1}
-    procs = [processes.start("tlearn_env", "env_node", params={"n": n, **common},
-                             log_path=logs / f"env_{learner}.log"),
-             processes.start("tlearn_agent", learner, params={**common, **(learner_params or {})},
-                             log_path=logs / f"{learner}.log")]
-    try:
-        return _measure(EpisodeStats, "episode_stats", lambda m: (m.total_steps, m.episode),
-                        seconds, procs,
-                        ((GoalState, "goal_state"),) if goals else ())
-    finally:
-        for p in procs:
-            processes.stop(p)
+    return _pair(learner, executor_name, seconds, logs, {"n": n}, learner_params or {},
+                 ((GoalState, "goal_state"),) if goals else ())
 
 
 def batched(executor_name: str, seconds: float, logs: Path) -> float:
     """Transitions a second of env_node + t_learner with batch:=50 on 101 actions."""
-    from tlearn_env import processes
-    from tlearn_msgs.msg import BatchEpisodeStats
+    params = {"batch": BATCH}
+    return float(_pair("t_learner", executor_name, seconds, logs, {"n": 50, **params},
+                       params)[0])
 
-    common = {"executor": executor_name, "seed": 1, "batch": BATCH}
-    procs = [processes.start("tlearn_env", "env_node", params={"n": 50, **common},
-                             log_path=logs / "env_batch.log"),
-             processes.start("tlearn_agent", "t_learner", params=common,
-                             log_path=logs / "t_learner_batch.log")]
-    totals = np.zeros(BATCH, dtype=np.int64)
 
-    def running_total(msg) -> int:
-        totals[np.asarray(msg.copy, dtype=np.int64)] = np.asarray(msg.total_steps)
-        return int(totals.sum()), 0
+def callback_costs(n: int, steps: int = 20_000) -> dict[str, float]:
+    """Microseconds a step of our own code: the env node's answer callback and each
+    learner node's observation callback, in one process with no transport between them
+    (each message handed to the other's callback; publishing to topics nobody subscribes
+    to). Medians of 5 blocks of ``steps // 5`` steps."""
+    import rclpy
+    from tlearn_env.env_node import EnvNode
 
-    try:
-        return _measure(BatchEpisodeStats, "episode_stats_batch", running_total, seconds,
-                        procs)[0]
-    finally:
-        for p in procs:
-            processes.stop(p)
+    from .q_learner_node import QLearnerNode
+    from .t_learner_node import TLearnerNode
+
+    out = {}
+    for name, learner_class in (("t_learner", TLearnerNode), ("q_learner", QLearnerNode)):
+        context = rclpy.Context()
+        rclpy.init(context=context, args=["--ros-args", "-p", f"n:={n}", "-p", "seed:=1",
+                                          "--log-level", "warn"])
+        env, learner = EnvNode(context=context), learner_class(context=context)
+        try:
+            learner._on_spec(env.spec)
+            last = {}
+            for key, pub in (("obs", env.obs_pub), ("action", learner.action_pub)):
+                def keep(msg, key=key, publish=pub.publish):
+                    last[key] = msg
+                    publish(msg)
+                pub.publish = keep
+            env._publish(resend=True)
+            blocks = {"env": [], name: []}
+            for _ in range(5):
+                spent = {"env": 0.0, name: 0.0}
+                for _ in range(steps // 5):
+                    t0 = time.perf_counter()
+                    learner._on_observation(last["obs"])
+                    t1 = time.perf_counter()
+                    env._on_action(last["action"])
+                    spent[name] += t1 - t0
+                    spent["env"] += time.perf_counter() - t1
+                for key, total in spent.items():
+                    blocks[key].append(total / (steps // 5) * 1e6)
+            out[name] = float(np.median(blocks[name]))
+            out.setdefault("env", float(np.median(blocks["env"])))
+        finally:
+            learner.destroy_node()
+            env.destroy_node()
+            rclpy.try_shutdown(context=context)
+    return out
 
 
 def core_speed(seconds: float) -> dict[str, float]:
@@ -326,6 +392,11 @@ def main(argv=None) -> int:
               flush=True)
     print(f"  goal_state subscriber: T at {r['goal_state_speed_ratio']:.2f} of its speed without",
           flush=True)
+    costs = callback_costs(args.n)
+    for name, us in costs.items():
+        r[f"callback_{name}_us_per_step"] = us
+        print(f"  our code per step, {name:<10} {us:6.1f} us (in one process, no transport)",
+              flush=True)
     r["batched_transitions_per_s"] = batched(ex, sec, logs)
     print(f"  batched, K={BATCH}, 101 actions {r['batched_transitions_per_s']:8,.0f} "
           "transitions/s", flush=True)

@@ -63,10 +63,19 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--timeout", type=float, default=600.0, help="seconds for the whole run")
     p.add_argument("--seed", type=int, default=1, help="seed of the envs and learners")
     p.add_argument("--executor", default="single", choices=ros_io.EXECUTORS)
+    p.add_argument("--busy-wait", type=float, default=None, metavar="SECONDS",
+                   help="the nodes' busy_wait; default: theirs if this machine has a core for "
+                        "each of the 4 node processes, else 0 (polling would take the cores "
+                        "the other pair needs)")
     p.add_argument("--out", type=Path, default=Path("results/run"), help="output folder")
     args = p.parse_args(argv)
     if args.n < 1 or args.budget < 1 or args.timeout <= 0 or args.after < 0:
         p.error("--n and --budget must be >= 1, --after >= 0 and --timeout > 0")
+    low, high = ros_io.BUSY_WAIT
+    if args.busy_wait is None:
+        args.busy_wait = ros_io.BUSY_WAIT_DEFAULT if (os.cpu_count() or 1) >= 4 else 0.0
+    elif not low <= args.busy_wait <= high:
+        p.error(f"--busy-wait must be within {low:g} .. {high:g} seconds")
     return args
 
 
@@ -81,7 +90,7 @@ def terminals_by_reward(model: str, n: int) -> list[int]:
 def start_pairs(args, logs: Path) -> dict:
     procs = {}
     for ns, learner, _ in AGENTS:
-        common = {"seed": args.seed, "executor": args.executor}
+        common = {"seed": args.seed, "executor": args.executor, "busy_wait": args.busy_wait}
         procs[f"{ns}/env"] = processes.start(
             "tlearn_env", "env_node", namespace=f"/{ns}", log_path=logs / f"{ns}_env.log",
             params={"model": args.model, "n": args.n, **common})

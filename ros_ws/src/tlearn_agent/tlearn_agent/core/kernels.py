@@ -13,11 +13,14 @@ import numba
 import numpy as np
 
 _jit = numba.njit(cache=True, nogil=True)
+#: For the small pieces the compiled loops call every step: inlined there (numba does not
+#: inline one compiled function into another by itself), still callable from Python.
+_jit_inline = numba.njit(cache=True, nogil=True, inline="always")
 
 
 # -- shared pieces ------------------------------------------------------------------------
 
-@_jit
+@_jit_inline
 def best_and_ties(values):
     """(index of the first maximum of ``values``, how many entries equal that maximum)."""
     best = values[0]
@@ -33,7 +36,7 @@ def best_and_ties(values):
     return first, ties
 
 
-@_jit
+@_jit_inline
 def nth_best(values, first, pick):
     """Index of the ``pick``-th (from 0) entry equal to the maximum ``values[first]``."""
     best = values[first]
@@ -45,7 +48,7 @@ def nth_best(values, first, pick):
     return first  # unreachable
 
 
-@_jit
+@_jit_inline
 def random_argmax(values, rng):
     """Index of a maximum of ``values``, ties broken uniformly at random (one draw,
     ``rng.integers(0, ties)``, only if there is a tie)."""

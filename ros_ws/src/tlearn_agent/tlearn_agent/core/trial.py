@@ -84,11 +84,12 @@ def update(algo, t_values, seen, c_sas, c_sa, pending, pending_reward, q_values,
         k.count_transition(c_sas, c_sa, s, a, s2)
         k.t_learn(t_values, seen, pending, pending_reward, s, s2, r, terminal,
                   alpha, gamma, on_policy)
-    elif algo == _Q or algo == _DYNA:
+    elif algo == _Q:
         k.q_learn(q_values, s, a, s2, r, terminal, alpha, gamma)
-        if algo == _DYNA:
-            k.model_record(c_sas, c_sa, r_sas, terminal_seen, pairs, n_pairs,
-                           s, a, s2, r, terminal)
+    elif algo == _DYNA:
+        k.q_learn(q_values, s, a, s2, r, terminal, alpha, gamma)
+        k.model_record(c_sas, c_sa, r_sas, terminal_seen, pairs, n_pairs,
+                       s, a, s2, r, terminal)
     else:
         k.td0_learn(v_values, s, s2, r, terminal, alpha, gamma)
         k.model_record(c_sas, c_sa, r_sas, terminal_seen, pairs, n_pairs,

@@ -19,7 +19,7 @@ import numpy as np
 Outcome = tuple[float, int, float, bool]
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, inline="always")
 def outcome_at(out_prob, n_out, s, a, u):
     """Index k of the outcome of action ``a`` in state ``s`` that the uniform draw ``u`` in
     [0, 1) selects.
@@ -38,7 +38,7 @@ def outcome_at(out_prob, n_out, s, a, u):
     return m - 1
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, inline="always")
 def sample_outcome(out_prob, n_out, s, a, rng):
     """Index k of the outcome of action ``a`` in state ``s``, drawn from ``rng``."""
     if n_out[s, a] == 1:
