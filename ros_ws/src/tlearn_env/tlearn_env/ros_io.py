@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import array
 import contextlib
+import os
 import dataclasses
 import signal
 import sys
@@ -294,7 +295,8 @@ class StepWaiter:
     ``busy_wait``: seconds to keep trying to take the next message before blocking in the
     wait set. The loop is a ping-pong: while one process works the other waits, and waking a
     blocked process costs more than the work itself on a small VM. Polling ends at the first
-    message or after ``busy_wait``, so an idle node does not poll."""
+    message or after ``busy_wait``, so an idle node does not poll, and yields the core
+    between tries to any thread that has work."""
 
     def __init__(self, node: Node, subscriptions, period: float = 0.01, busy_wait: float = 0.0):
         from rclpy.impl.implementation_singleton import rclpy_implementation
@@ -321,6 +323,8 @@ class StepWaiter:
         taken, deadline = 0, time.perf_counter() + self.busy_wait
         while not taken and time.perf_counter() < deadline:
             taken = self._take()
+            if not taken:
+                os.sched_yield()  # the core to a thread that has work (a DDS receiver, say)
         return taken
 
     def serve(self, executor, stopping: Callable[[], bool]) -> int:
