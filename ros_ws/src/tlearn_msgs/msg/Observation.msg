@@ -2,6 +2,9 @@
 #
 # At step 0 (right after a reset) state is the start state, reward is 0 and
 # previous_state/action are NO_STATE/NO_ACTION. Every applied action increases step by 1.
+# When an agent answers a terminal observation with the first action of the next episode
+# (see Action), that episode's step-0 observation is not published: its first observation
+# is step 1, with previous_state the start state.
 # States are numbered 1..n_states; actions 0..n_actions-1 (see EnvSpec).
 
 int32 NO_STATE = -1     # previous_state at step 0 (there is no previous state)
