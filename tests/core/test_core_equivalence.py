@@ -124,3 +124,26 @@ def test_compiled_step_equals_observe_then_select_action(case):
     for name in plain.tables:
         assert np.array_equal(fused.tables[name], plain.tables[name]), name
     assert fused.step(1, 0, 2, 0.0, False, choose=False) == -1
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_compiled_convergence_check_equals_the_python_one(case):
+    """``policy_converged`` (one compiled call for these learners) agrees with the check
+    written out over ``action_values``, at every episode end of a run that converges."""
+    from tlearn_agent.core import kernels as k
+    from tlearn_agent.core.learners import policy_converged
+
+    algo, cls, config = CASES[case]
+    mdp = balance_beam(3, rng=np.random.default_rng(4))
+    sol = solve(mdp)
+    L = cls(mdp.n_states, mdp.n_actions, config, rng=np.random.default_rng(8))
+    seen = []
+
+    def check(_):
+        by_hand = all(k.greedy_within(L.action_values(int(s)), sol.optimal[int(s)])
+                      for s in sol.check_states)
+        assert policy_converged(L, sol.optimal, sol.check_states) == by_hand
+        seen.append(by_hand)
+
+    drive(L, mdp, 100_000 if algo == "q" else 30_000, on_episode_end=check)  # converges
+    assert True in seen and False in seen

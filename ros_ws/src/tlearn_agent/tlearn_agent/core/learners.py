@@ -15,7 +15,7 @@ import numpy as np
 
 from . import kernels as k
 from .config import DynaQConfig, QConfig, SkillConfig, TConfig, TD0Config
-from .trial import ALGORITHMS, observe_act, observe_values
+from .trial import ALGORITHMS, converged, observe_act, observe_values
 
 
 class Learner:
@@ -55,12 +55,16 @@ class Learner:
     # -- the interface ---------------------------------------------------------------------
 
     def check_state(self, s) -> int:
+        if type(s) is int and 1 <= s <= self.n_states:  # the common case, first
+            return s
         if isinstance(s, bool) or not isinstance(s, (int, np.integer)) \
                 or not 1 <= s <= self.n_states:
             raise ValueError(f"state {s!r} is out of range; allowed: 1..{self.n_states}")
         return int(s)
 
     def check_action(self, a) -> int:
+        if type(a) is int and 0 <= a < self.n_actions:  # the common case, first
+            return a
         if isinstance(a, bool) or not isinstance(a, (int, np.integer)) \
                 or not 0 <= a < self.n_actions:
             raise ValueError(f"action {a!r} is out of range; allowed: 0..{self.n_actions - 1}")
@@ -175,13 +179,24 @@ class _CompiledStep:
     _arrays = None
     _args_for = None
 
-    def step(self, s, a, s2, r, terminal, choose=True):
-        s, a, s2, r = self.check_transition(s, a, s2, r)
+    def _compiled_arrays(self) -> tuple:
         if self._arrays is None:
             own = {**self.tables, "pending": getattr(self, "_pending", None),
                    "pending_reward": getattr(self, "_pending_reward", None)}
             self._arrays = tuple(own[name] if own.get(name) is not None else absent
                                  for name, absent in _ABSENT.items())
+        return self._arrays
+
+    def converged_on(self, optimal: np.ndarray, check_states: np.ndarray) -> bool:
+        """``policy_converged`` in one compiled call (``trial.converged``)."""
+        c = self.config
+        return bool(converged(ALGORITHMS[self.algorithm], *self._compiled_arrays(),
+                              check_states, optimal, float(getattr(c, "kappa", 0.0)),
+                              float(c.gamma), self._values))
+
+    def step(self, s, a, s2, r, terminal, choose=True):
+        s, a, s2, r = self.check_transition(s, a, s2, r)
+        self._compiled_arrays()
         if self._args_for is not self.config:
             c = self.config
             self._args = (float(c.alpha), float(c.gamma), bool(getattr(c, "on_policy", False)),
@@ -405,6 +420,9 @@ LEARNERS[SkillController.algorithm] = SkillController
 def policy_converged(learner: Learner, optimal: np.ndarray, check_states) -> bool:
     """The project's convergence test (see ``trial.py``): in every check state, every
     tied-best greedy action of ``learner`` is optimal."""
+    if isinstance(learner, _CompiledStep):
+        return learner.converged_on(np.asarray(optimal, dtype=np.bool_),
+                                    np.asarray(check_states, dtype=np.int64))
     for s in check_states:
         if not k.greedy_within(learner.action_values(int(s)), optimal[int(s)]):
             return False
