@@ -15,7 +15,7 @@ import numpy as np
 
 from . import kernels as k
 from .config import DynaQConfig, QConfig, SkillConfig, TConfig, TD0Config
-from .trial import ALGORITHMS, converged, observe_act, observe_values
+from .trial import ALGORITHMS, converged, new_tables, observe_act, observe_values
 
 
 class Learner:
@@ -161,13 +161,9 @@ class Learner:
         self._arrays = None
 
 
-#: Stand-ins for the tables a learner does not have, in the compiled step's argument list.
-_ABSENT = {"t_values": np.zeros((1, 1)), "seen": np.zeros((1, 1), dtype=np.bool_),
-           "c_sas": np.zeros((1, 1, 1), dtype=np.int64), "c_sa": np.zeros((1, 1), dtype=np.int64),
-           "pending": np.zeros(3, dtype=np.int64), "pending_reward": np.zeros(1),
-           "q_values": np.zeros((1, 1)), "v_values": np.zeros(1), "r_sas": np.zeros((1, 1, 1)),
-           "terminal_seen": np.zeros(1, dtype=np.bool_), "pairs": np.zeros((1, 2), dtype=np.int64),
-           "n_pairs": np.zeros(1, dtype=np.int64)}
+#: Stand-ins for the tables a learner does not have, in the compiled step's argument list
+#: (the trial loop's tables for one state and one action: the same types).
+_ABSENT = new_tables(1, 1, 0.0)._asdict()
 
 
 class _CompiledStep:
@@ -196,7 +192,7 @@ class _CompiledStep:
 
     def step(self, s, a, s2, r, terminal, choose=True):
         s, a, s2, r = self.check_transition(s, a, s2, r)
-        self._compiled_arrays()
+        arrays = self._compiled_arrays()
         if self._args_for is not self.config:
             c = self.config
             self._args = (float(c.alpha), float(c.gamma), bool(getattr(c, "on_policy", False)),
@@ -205,10 +201,10 @@ class _CompiledStep:
             self._args_for = c
         alpha, gamma, on_policy, planning_steps, epsilon, kappa = self._args
         if self.algorithm == "dyna":  # its planning draws within the learning step
-            return int(observe_act(ALGORITHMS["dyna"], *self._arrays, s, a, s2, r,
+            return int(observe_act(ALGORITHMS["dyna"], *arrays, s, a, s2, r,
                                    bool(terminal), *self._args, self._values, self.rng,
                                    bool(choose)))
-        if not observe_values(ALGORITHMS[self.algorithm], *self._arrays, s, a, s2, r,
+        if not observe_values(ALGORITHMS[self.algorithm], *arrays, s, a, s2, r,
                               bool(terminal), alpha, gamma, on_policy, kappa, self._values,
                               bool(choose)):
             return -1
