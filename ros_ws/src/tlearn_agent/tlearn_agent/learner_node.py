@@ -123,11 +123,13 @@ class LearnerNode(Node):
 
     def _on_spec(self, msg: EnvSpec) -> None:
         spec_text = ros_io.spec_key(msg.model, msg.n)
+        # the env takes the next episode's first action as the answer to a terminal
+        start_state = msg.start_state if msg.accepts_first_action else None
         if self.learner is not None and spec_text == self.spec_text \
                 and (msg.n_states, msg.n_actions) == (self.learner.n_states,
                                                       self.learner.n_actions):
             self.loop.env_restarted()  # the same env again (restarted): keep learning
-            self.loop.start_state = msg.start_state if msg.accepts_first_action else None
+            self.loop.start_state = start_state
             self.get_logger().info(f"env {spec_text} (re)announced; carrying on")
             return
         if self.learner is not None:
@@ -157,7 +159,7 @@ class LearnerNode(Node):
             self._load_at_start()
         self.loop = AgentLoop(self.learner, answers=self.answers, defer=self.defer,
                               optimal=optimal, check_states=check,
-                              start_state=msg.start_state if msg.accepts_first_action else None)
+                              start_state=start_state)
         self.get_logger().info(f"env {spec_text}: {msg.n_states} states, {msg.n_actions} "
                                f"actions; {'answering' if self.answers else 'not answering'}")
 

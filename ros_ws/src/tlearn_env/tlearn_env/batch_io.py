@@ -18,7 +18,7 @@ from .models import TabularMDP
 
 def batch_obs_to_msg(env: BatchLockStepEnv, node: Node) -> BatchObservation:
     msg = BatchObservation()
-    msg.header.stamp = node.get_clock().now().to_msg()
+    ros_io.stamp_now(msg, node)
     msg.round = env.round
     msg.episode = env.episode.tolist()
     msg.step = env.step.tolist()
@@ -159,7 +159,7 @@ class BatchLearnerIO:
         cols = [np.concatenate(c) for c in zip(*self._ended)]
         self._ended.clear()
         stats = BatchEpisodeStats()
-        stats.header.stamp = self.node.get_clock().now().to_msg()
+        ros_io.stamp_now(stats, self.node)
         stats.agent = self.node.get_name()
         stats.copy = cols[0].astype(np.uint32).tolist()
         stats.episode = cols[1].astype(np.uint32).tolist()

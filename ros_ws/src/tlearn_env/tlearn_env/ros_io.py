@@ -56,11 +56,16 @@ class StartupError(Exception):
 
 # -- conversions ---------------------------------------------------------------------------
 
+def stamp_now(msg, node: Node) -> None:
+    """Set ``msg.header.stamp`` to the node's clock, in place."""
+    stamp = msg.header.stamp
+    stamp.sec, stamp.nanosec = divmod(node.get_clock().now().nanoseconds, 1_000_000_000)
+
+
 def obs_to_msg(obs: Obs, node: Node, msg: Observation | None = None) -> Observation:
     """``obs`` as an Observation stamped now (into ``msg`` if given: the env refills one)."""
     msg = Observation() if msg is None else msg
-    stamp = msg.header.stamp
-    stamp.sec, stamp.nanosec = divmod(node.get_clock().now().nanoseconds, 1_000_000_000)
+    stamp_now(msg, node)
     msg.episode, msg.step, msg.state = obs.episode, obs.step, obs.state
     msg.reward, msg.terminal = float(obs.reward), bool(obs.terminal)
     msg.previous_state, msg.action = obs.previous_state, obs.action
@@ -95,8 +100,7 @@ def goal_to_msg(obs: Obs, goal: int, states: np.ndarray, values: np.ndarray, nod
     """The goal of ``obs.state`` and its row of T (the observed successors ``states``, in
     ascending order, and their ``values``), stamped now (into ``msg`` if given)."""
     msg = GoalState() if msg is None else msg
-    stamp = msg.header.stamp
-    stamp.sec, stamp.nanosec = divmod(node.get_clock().now().nanoseconds, 1_000_000_000)
+    stamp_now(msg, node)
     msg.episode, msg.step, msg.state = obs.episode, obs.step, obs.state
     msg.goal_state = goal
     # array.array of the field's type: rosidl takes it without checking every element
@@ -110,7 +114,7 @@ def goal_to_msg(obs: Obs, goal: int, states: np.ndarray, values: np.ndarray, nod
 def env_stats_to_msg(copies: int, episode: int, step: int, counts, ignored_kinds,
                      node: Node) -> EnvStats:
     msg = EnvStats()
-    msg.header.stamp = node.get_clock().now().to_msg()
+    stamp_now(msg, node)
     msg.copies, msg.episode, msg.step = int(copies), int(episode), int(step)
     msg.applied_steps = int(counts.get("applied", 0))
     msg.episodes_started = int(counts.get("episodes", 0))
@@ -123,7 +127,7 @@ def env_stats_to_msg(copies: int, episode: int, step: int, counts, ignored_kinds
 
 def summary_to_msg(summary, agent: str, counts, node: Node) -> EpisodeStats:
     msg = EpisodeStats()
-    msg.header.stamp = node.get_clock().now().to_msg()
+    stamp_now(msg, node)
     msg.agent = agent
     msg.episode, msg.steps, msg.total_steps = summary.episode, summary.steps, summary.total_steps
     msg.episode_return = float(summary.episode_return)
@@ -327,10 +331,9 @@ class StepWaiter:
                 os.sched_yield()  # the core to a thread that has work (a DDS receiver, say)
         return taken
 
-    def serve(self, executor, stopping: Callable[[], bool]) -> int:
-        """Take step messages until none comes for ``period`` (or ``stopping()``); returns
-        how many were taken."""
-        taken, others_due = 0, time.monotonic() + self.period
+    def serve(self, executor, stopping: Callable[[], bool]) -> None:
+        """Take step messages until none comes for ``period`` (or ``stopping()``)."""
+        others_due = time.monotonic() + self.period
         timeout = int(self.period * 1e9)
         wait_set = self.wait_set
         with contextlib.ExitStack() as handles:
@@ -338,20 +341,17 @@ class StepWaiter:
             for sub in self.subscriptions:
                 handles.enter_context(sub.handle)
             while not stopping():
-                got = self._poll() if self.busy_wait else 0
-                if not got:
+                if not (self.busy_wait and self._poll()):
                     wait_set.clear_entities()
                     for sub in self.subscriptions:
                         wait_set.add_subscription(sub.handle)
                     wait_set.wait(timeout)
                     if not wait_set.get_ready_entities("subscription"):
-                        return taken
-                    got = self._take()
-                taken += got
+                        return
+                    self._take()
                 if time.monotonic() >= others_due:
                     executor.spin_once(timeout_sec=0)
                     others_due = time.monotonic() + self.period
-        return taken
 
 
 def spin(node: Node, executor_name: str = "single", stopping=lambda: False,
