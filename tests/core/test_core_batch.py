@@ -60,6 +60,12 @@ def assert_same_snapshot(before: dict, after: dict) -> None:
     assert before["rng"] == after["rng"], "an ignored answer drew from the env's generator"
 
 
+def assert_copies(env: BatchLockStepEnv, **expected) -> None:
+    """Each named per-copy array of ``env`` holds the values given, copy by copy."""
+    for name, values in expected.items():
+        assert getattr(env, name).tolist() == values, (name, getattr(env, name).tolist(), values)
+
+
 def observe(env: BatchLockStepEnv) -> dict:
     return {f: getattr(env, f).copy() for f in FIELDS}
 
@@ -164,25 +170,15 @@ def test_batch_env_applied_round_moves_live_copies_and_restarts_terminal_ones():
     # round 1 -> 2: copy 0 takes 0 (1 -> 3, reward 1, terminal), copy 1 takes 1 (1 -> 2)
     assert env.answer(1, [0, 1]) == "applied"
     assert env.round == 2
-    assert env.episode.tolist() == [1, 1]
-    assert env.step.tolist() == [1, 1]
-    assert env.state.tolist() == [3, 2]
-    assert env.reward.tolist() == [1.0, 0.0]
-    assert env.terminal.tolist() == [True, False]
-    assert env.previous_state.tolist() == [1, 1]
-    assert env.action.tolist() == [0, 1]
+    assert_copies(env, episode=[1, 1], step=[1, 1], state=[3, 2], reward=[1.0, 0.0],
+                  terminal=[True, False], previous_state=[1, 1], action=[0, 1])
     assert (env.counts["applied"], env.counts["episodes"]) == (2, 2)
 
     # round 2 -> 3: copy 0 ends its episode and starts episode 2; copy 1 takes 0 (2 -> 3)
     assert env.answer(2, [END_OF_EPISODE, 0]) == "applied"
     assert env.round == 3
-    assert env.episode.tolist() == [2, 1]
-    assert env.step.tolist() == [0, 2]
-    assert env.state.tolist() == [1, 3]
-    assert env.reward.tolist() == [0.0, 2.0]
-    assert env.terminal.tolist() == [False, True]
-    assert env.previous_state.tolist() == [NO_STATE, 2]
-    assert env.action.tolist() == [NO_ACTION, 0]
+    assert_copies(env, episode=[2, 1], step=[0, 2], state=[1, 3], reward=[0.0, 2.0],
+                  terminal=[False, True], previous_state=[NO_STATE, 2], action=[NO_ACTION, 0])
     assert (env.counts["applied"], env.counts["episodes"]) == (3, 3)
 
     # round 3 -> 4: copy 0 takes 1 (1 -> 2); copy 1 restarts

@@ -46,6 +46,14 @@ def successors(model: str, n: int) -> dict[int, set[int]]:
             for s, row in mdp.P.items()}
 
 
+def took_current(learner, env) -> bool:
+    """Whether ``learner`` (a node in this process) has taken the current observation of
+    ``env`` (an env node in this process). Not ``learner.loop.last_key``: a learner that
+    answers a terminal observation with the next episode's first action has moved on to
+    that episode's start."""
+    return any(o.key == env.env.current.key for o in learner.loop.recent)
+
+
 def key(msg) -> tuple[int, int]:
     return (msg.episode, msg.step)
 

@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 from numpy.lib import format as npy_format
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from ros_helpers import ParamClient, collect, parameter_overrides
+from ros_helpers import ParamClient, collect, parameter_overrides, took_current
 from tlearn_agent.q_learner_node import QLearnerNode
 from tlearn_agent.t_learner_node import TLearnerNode
 from tlearn_env import ros_io
@@ -310,7 +310,7 @@ def test_bad_actions_and_observations_are_ignored_counted_logged_once(ros, capfd
                                          None), 5.0, "an env_stats of the carrying-on env")
 
     ros.remove(env)  # freeze the env; the learner takes what the env sent last
-    ros.spin_until(lambda: any(o.key == env.env.current.key for o in learner.loop.recent), 5.0,
+    ros.spin_until(lambda: took_current(learner, env), 5.0,
                    "the learner to take the env's last observation")
     ignored = dict(zip(report.ignored_kinds, report.ignored_counts))
     for kind in ("other_agent", "out_of_range", "future"):
@@ -357,7 +357,7 @@ def test_a_stray_observation_for_another_episode_does_not_stop_the_pair(ros):
         f"the learner took {learner.loop.last_key} and ignores the env's as stale " \
         f"(counts {dict(learner.loop.counts)})"
     ros.remove(env)
-    ros.spin_until(lambda: learner.loop.last_key == env.env.current.key, 5.0,
+    ros.spin_until(lambda: took_current(learner, env), 5.0,
                    "the learner to take the env's last observation")
     assert env.env.counts["applied"] == learner.loop.total_steps
 
@@ -382,7 +382,7 @@ def _trained(ros):
                                    parameter_overrides=parameter_overrides(seed=5)))
     ros.spin_until(lambda: env.env.episode > 20, 20.0, "20 episodes")
     ros.remove(env)
-    ros.spin_until(lambda: learner.loop.last_key == env.env.current.key, 5.0,
+    ros.spin_until(lambda: took_current(learner, env), 5.0,
                    "the learner to take the env's last observation")
     assert learner.learner.c_sa.sum() > 20
     return learner
@@ -390,6 +390,15 @@ def _trained(ros):
 
 def _save(ros, client, path):
     return ros.call(client, SaveTable.Request(path=str(path)))
+
+
+def _saving(ros, tmp_path):
+    """A trained learner, a save_table client and an empty folder for its files."""
+    learner = _trained(ros)
+    save = ros.node("probe").create_client(SaveTable, "save_table")
+    folder = tmp_path / "tables"
+    folder.mkdir()
+    return learner, save, folder
 
 
 def test_load_table_refuses_bad_files_and_keeps_the_table(ros, tmp_path):
@@ -496,11 +505,7 @@ def test_load_table_refuses_a_file_whose_header_claims_a_huge_array(ros, tmp_pat
 
 
 def test_save_table_refuses_places_it_cannot_write(ros, tmp_path, monkeypatch):
-    learner = _trained(ros)
-    probe = ros.node("probe")
-    save = probe.create_client(SaveTable, "save_table")
-    folder = tmp_path / "tables"
-    folder.mkdir()
+    learner, save, folder = _saving(ros, tmp_path)
     (folder / "a_folder.npz").mkdir()
     monkeypatch.chdir(folder)
     cases = [(folder / "no" / "such" / "t.npz", "does not exist"),
@@ -521,11 +526,7 @@ def test_save_table_refuses_places_it_cannot_write(ros, tmp_path, monkeypatch):
 
 
 def test_a_save_that_fails_midway_keeps_the_old_file(ros, tmp_path, monkeypatch):
-    learner = _trained(ros)
-    probe = ros.node("probe")
-    save = probe.create_client(SaveTable, "save_table")
-    folder = tmp_path / "tables"
-    folder.mkdir()
+    learner, save, folder = _saving(ros, tmp_path)
     path = folder / "t.npz"
     assert _save(ros, save, path).success
     old = path.read_bytes()

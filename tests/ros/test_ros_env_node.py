@@ -6,7 +6,7 @@ from __future__ import annotations
 import time
 
 import pytest
-from ros_helpers import collect, key, parameter_overrides
+from ros_helpers import collect, key, parameter_overrides, took_current
 from tlearn_agent.t_learner_node import TLearnerNode
 from tlearn_env import ros_io
 from tlearn_env.env_node import EnvNode
@@ -220,7 +220,7 @@ def test_env_and_learner_in_one_executor_lose_no_step(ros):
                                    parameter_overrides=parameter_overrides(seed=2)))
     ros.spin_until(lambda: env.env.episode > 50, 20.0, "50 episodes")
     ros.remove(env)  # freeze the env: nothing more is applied
-    ros.spin_until(lambda: learner.loop.last_key == env.env.current.key, 5.0,
+    ros.spin_until(lambda: took_current(learner, env), 5.0,
                    "the learner to take the env's last observation")
     assert dict(env.kinds.counts) == {}, env.ignored_counts()
     assert learner.loop.total_steps == env.env.counts["applied"]
