@@ -55,11 +55,13 @@ def test_t_learner_converges(ros, procs, record_property, executor):
 
 @pytest.mark.timeout(90)
 def test_skill_controller_converges_on_t_learner_goals(ros, procs, record_property):
+    actions = collect(ros.node("actions"), Action, "action")
     procs.start("tlearn_env", "env_node", params={"n": 4, "seed": 2})
     procs.start("tlearn_agent", "t_learner", params={"seed": 2, "act": False})
     procs.start("tlearn_agent", "skill_controller", params={"seed": 2})
-    actions = collect(ros.node("actions"), Action, "action")
     run_until_converged(ros, procs, "skill_controller", 45.0, record_property)
+    # the pair can converge before this subscriber is discovered; it goes on answering
+    ros.spin_until(lambda: len(actions) >= 100, 15.0, "100 actions seen here")
     assert actions and {m.agent for m in actions} == {"skill_controller"}, \
         "with act:=false only the skill controller answers the env"
 
