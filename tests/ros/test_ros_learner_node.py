@@ -4,6 +4,8 @@ services."""
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 from ros_helpers import ParamClient, parameter_overrides
@@ -13,7 +15,8 @@ from tlearn_agent.t_learner_node import TLearnerNode
 from tlearn_env import ros_io
 from tlearn_env.env_node import EnvNode
 from tlearn_env.models import make
-from tlearn_msgs.msg import EnvSpec, EpisodeStats
+from rclpy.time import Time
+from tlearn_msgs.msg import EnvSpec, EpisodeStats, GoalState
 from tlearn_msgs.srv import LoadTable, SaveTable
 
 pytestmark = pytest.mark.timeout(30)
@@ -110,6 +113,28 @@ def test_skill_controller_goal_timeout_is_read_only(ros):
     assert not result.successful
     assert "read-only" in result.reason or "read only" in result.reason, result.reason
     assert node.goal_timeout == before
+
+
+def test_t_learner_knows_when_goal_state_has_listeners(ros):
+    # goal_state is built only for listeners; the count comes from matched events
+    node, probe = learner_with_env(ros)
+    assert node.goal_listeners == 0
+    sub = probe.create_subscription(GoalState, "goal_state", lambda m: None, ros_io.STEP_QOS)
+    ros.spin_until(lambda: node.goal_listeners == 1, 10.0, "the matched event of a listener")
+    probe.destroy_subscription(sub)
+    ros.spin_until(lambda: node.goal_listeners == 0, 10.0, "the matched event of its leaving")
+
+
+def test_stamps_follow_simulated_time(ros):
+    node, _ = learner_with_env(ros)
+    msg = EpisodeStats()
+    ros_io.stamp_now(msg, node)
+    assert abs(msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9 - time.time()) < 5.0
+    clock = node.get_clock()
+    clock._set_ros_time_is_active(True)  # what use_sim_time:=true does, without a /clock
+    clock.set_ros_time_override(Time(seconds=42, nanoseconds=7))
+    ros_io.stamp_now(msg, node)
+    assert (msg.header.stamp.sec, msg.header.stamp.nanosec) == (42, 7)
 
 
 # -- save_table / load_table ------------------------------------------------------------------

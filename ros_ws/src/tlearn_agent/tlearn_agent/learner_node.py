@@ -84,7 +84,9 @@ class LearnerNode(Node):
         if self.batch > 1:  # the batch topics only, from the start (a driver can wait on them)
             self.batch_io = BatchLearnerIO(self, self.batch)
         else:
+            # one message object each, refilled: publish copies it out
             self._action_msg = Action(agent=self.get_name())
+            self._stats_msg = EpisodeStats()
             self.action_pub = self.create_publisher(
                 Action, "action", ros_io.STEP_QOS,
                 event_callbacks=ros_io.qos_events(self, "action", self.kinds, True))
@@ -193,7 +195,8 @@ class LearnerNode(Node):
                 self.after_observation(self.loop.started)
         if summary is not None:
             counts = dict(self.loop.counts, no_spec=self.ignored_no_spec)
-            self.stats_pub.publish(ros_io.summary_to_msg(summary, self.get_name(), counts, self))
+            self.stats_pub.publish(ros_io.summary_to_msg(summary, self.get_name(), counts, self,
+                                                         self._stats_msg))
             if self.checkpoint_every and summary.episode % self.checkpoint_every == 0:
                 self.checkpoint()
 
@@ -225,7 +228,7 @@ class LearnerNode(Node):
         super().destroy_node()
 
     def send(self, reply) -> None:
-        msg = self._action_msg  # one message object, refilled: publish copies it out
+        msg = self._action_msg
         msg.episode, msg.step, msg.action = reply.episode, reply.step, reply.action
         self.action_pub.publish(msg)
 

@@ -8,6 +8,7 @@ it only learns and names goals; the skill controller then answers the env.
 
 from __future__ import annotations
 
+from rclpy.event_handler import PublisherEventCallbacks
 from tlearn_env import ros_io
 from tlearn_msgs.msg import GoalState
 
@@ -23,8 +24,16 @@ class TLearnerNode(LearnerNode):
         self.publish_goals = ros_io.declare(self, "publish_goals", True, ros_io.descriptor(
             "publish goal_state for every observation (off: only for benchmarks)",
             read_only=True), "true or false")
-        self.goal_pub = self.create_publisher(GoalState, "goal_state", ros_io.STEP_QOS)
+        # who listens, kept from the publisher's matched events (asking for the count at
+        # every step cost the loop more than the rest of this callback)
+        self.goal_pub = self.create_publisher(
+            GoalState, "goal_state", ros_io.STEP_QOS,
+            event_callbacks=PublisherEventCallbacks(matched=self._on_goal_matched))
+        self.goal_listeners = self.goal_pub.get_subscription_count()
         self._goal_msg = GoalState()  # one message object, refilled: publish copies it out
+
+    def _on_goal_matched(self, info) -> None:
+        self.goal_listeners = info.current_count
 
     def declare_answers(self) -> bool:
         return ros_io.declare(self, "act", True, ros_io.descriptor(
@@ -34,7 +43,7 @@ class TLearnerNode(LearnerNode):
     def after_observation(self, obs) -> None:
         # nobody listening (no skill controller, no topic echo): skip building the message;
         # it cost the loop about a fifth of its speed
-        if not self.publish_goals or self.goal_pub.get_subscription_count() == 0:
+        if not self.publish_goals or not self.goal_listeners:
             return
         states, values = self.learner.successors(obs.state)
         goal = self.learner.goal_state(obs.state)

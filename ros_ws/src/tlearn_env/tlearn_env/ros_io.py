@@ -57,9 +57,14 @@ class StartupError(Exception):
 # -- conversions ---------------------------------------------------------------------------
 
 def stamp_now(msg, node: Node) -> None:
-    """Set ``msg.header.stamp`` to the node's clock, in place."""
+    """Set ``msg.header.stamp`` to the node's clock, in place. A node's clock is ROS time:
+    the system clock unless simulated time is active (``use_sim_time``), so the system
+    clock is read directly then, at a tenth of the cost of ``Clock.now()`` (the env stamps
+    every observation)."""
+    clock = node.get_clock()
+    ns = clock.now().nanoseconds if clock.ros_time_is_active else time.time_ns()
     stamp = msg.header.stamp
-    stamp.sec, stamp.nanosec = divmod(node.get_clock().now().nanoseconds, 1_000_000_000)
+    stamp.sec, stamp.nanosec = divmod(ns, 1_000_000_000)
 
 
 def obs_to_msg(obs: Obs, node: Node, msg: Observation | None = None) -> Observation:
@@ -125,8 +130,11 @@ def env_stats_to_msg(copies: int, episode: int, step: int, counts, ignored_kinds
     return msg
 
 
-def summary_to_msg(summary, agent: str, counts, node: Node) -> EpisodeStats:
-    msg = EpisodeStats()
+def summary_to_msg(summary, agent: str, counts, node: Node,
+                   msg: EpisodeStats | None = None) -> EpisodeStats:
+    """``summary`` as an EpisodeStats stamped now (into ``msg`` if given: a learner refills
+    one)."""
+    msg = EpisodeStats() if msg is None else msg
     stamp_now(msg, node)
     msg.agent = agent
     msg.episode, msg.steps, msg.total_steps = summary.episode, summary.steps, summary.total_steps
@@ -302,7 +310,7 @@ class StepWaiter:
     message or after ``busy_wait``, so an idle node does not poll, and yields the core
     between tries to any thread that has work."""
 
-    def __init__(self, node: Node, subscriptions, period: float = 0.01, busy_wait: float = 0.0):
+    def __init__(self, node: Node, subscriptions, period: float = 0.02, busy_wait: float = 0.0):
         from rclpy.impl.implementation_singleton import rclpy_implementation
 
         self.context = node.context
