@@ -15,7 +15,7 @@ import numpy as np
 
 from . import kernels as k
 from .config import DynaQConfig, QConfig, SkillConfig, TConfig, TD0Config
-from .trial import ALGORITHMS, converged, new_tables, observe_act, observe_values
+from .trial import ALGORITHMS, converged, new_tables, observe_act, observe_choose
 
 
 class Learner:
@@ -106,7 +106,11 @@ class Learner:
         epsilon = self.config.epsilon if explore else 0.0
         if epsilon > 0.0 and self.rng.random() < epsilon:
             return int(self.rng.integers(0, self.n_actions))
-        first, ties = k.best_and_ties(self._values)
+        return self._pick(*k.best_and_ties(self._values))
+
+    def _pick(self, first: int, ties: int) -> int:
+        """The best action: ``first``, or on a tie of ``ties`` values in ``self._values`` one
+        of them, drawn uniformly (``integers(0, ties)``)."""
         if ties == 1:
             return int(first)
         return int(k.nth_best(self._values, first, self.rng.integers(0, ties)))
@@ -167,7 +171,7 @@ _ABSENT = new_tables(1, 1, 0.0)._asdict()
 
 
 class _CompiledStep:
-    """``step`` as one compiled call (``trial.observe_values``, for Dyna-Q
+    """``step`` as one compiled call (``trial.observe_choose``, for Dyna-Q
     ``trial.observe_act``) and the epsilon-greedy draws: the same kernels and random draws
     as ``observe`` + ``select_action``, one call into compiled code instead of four or five
     (a test checks the two give the same tables and actions)."""
@@ -204,11 +208,18 @@ class _CompiledStep:
             return int(observe_act(ALGORITHMS["dyna"], *arrays, s, a, s2, r,
                                    bool(terminal), *self._args, self._values, self.rng,
                                    bool(choose)))
-        if not observe_values(ALGORITHMS[self.algorithm], *arrays, s, a, s2, r,
-                              bool(terminal), alpha, gamma, on_policy, kappa, self._values,
-                              bool(choose)):
+        choose = bool(choose) and not terminal
+        u = self.rng.random() if choose and epsilon > 0.0 else 1.0  # _choose's first draw
+        first, ties = observe_choose(ALGORITHMS[self.algorithm], *arrays, s, a, s2, r,
+                                     bool(terminal), alpha, gamma, on_policy, kappa,
+                                     self._values, choose, epsilon, u)
+        if ties == 1:  # the common case, first
+            return int(first)
+        if ties == 0:
             return -1
-        return self._choose()
+        if ties == -1:
+            return int(self.rng.integers(0, self.n_actions))
+        return self._pick(first, ties)
 
 
 class TLearner(_CompiledStep, Learner):

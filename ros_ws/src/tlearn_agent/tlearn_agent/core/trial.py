@@ -128,21 +128,27 @@ def observe_act(algo, t_values, seen, c_sas, c_sa, pending, pending_reward, q_va
 
 
 @numba.njit(cache=True, nogil=True)
-def observe_values(algo, t_values, seen, c_sas, c_sa, pending, pending_reward, q_values,
+def observe_choose(algo, t_values, seen, c_sas, c_sa, pending, pending_reward, q_values,
                    v_values, r_sas, terminal_seen, pairs, n_pairs, s, a, s2, r, terminal, alpha,
-                   gamma, on_policy, kappa, values, fill):
+                   gamma, on_policy, kappa, values, choose, epsilon, u):
     """``Learner.step`` for the algorithms that learn without random draws (all but Dyna-Q):
-    ``update`` from s --a--> s2, then (``fill`` and not terminal) the action values of s2
-    into ``values``; True if filled. The caller draws the epsilon-greedy choice: a generator
-    passed into compiled code costs more than the rest of a step."""
+    ``update`` from s --a--> s2, then (``choose`` and not terminal) ``act``'s epsilon-greedy
+    choice for s2 as far as it goes without the generator: ``u`` is the caller's
+    ``rng.random()`` (drawn only if epsilon > 0; a generator passed into compiled code costs
+    more than the rest of a step). Returns (first, ties): ties 0, no choice; -1, explore
+    (the caller draws ``integers(0, n_actions)``); 1, the action is ``first``; above 1, the
+    caller draws ``integers(0, ties)`` for ``k.nth_best(values, first, .)``. The same draws
+    in the same order as ``act``."""
     update(algo, t_values, seen, c_sas, c_sa, pending, pending_reward, q_values, v_values,
            r_sas, terminal_seen, pairs, n_pairs, s, a, s2, r, terminal, alpha, gamma,
            on_policy)
-    if terminal or not fill:
-        return False
+    if terminal or not choose:
+        return 0, 0
+    if epsilon > 0.0 and u < epsilon:
+        return 0, -1
     fill_values(algo, t_values, seen, c_sas, c_sa, pending, pending_reward, q_values, v_values,
                 r_sas, terminal_seen, pairs, n_pairs, s2, kappa, gamma, values)
-    return True
+    return k.best_and_ties(values)
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
