@@ -4,8 +4,9 @@
   the loop's QoS and executor), in round trips a second: spun as the nodes spin (the
   StepWaiter with the default busy_wait, for the single-threaded executor), and with the
   executor alone (plain rclpy);
-- the env <-> learner lock-step loop for T (with a goal_state subscriber) and for Q as
-  separate processes (steps a second), its ratio to both ceilings, and T without goal_state;
+- the env <-> learner lock-step loop for T and for Q as separate processes, as they run by
+  default (steps a second), its ratio to both ceilings, and T with a goal_state subscriber
+  (its share of T's speed without one);
 - the batched loop (env and T-learner with batch:=50, 101 actions), transitions a second;
 - our own code per step: the env's and the learners' callbacks in one process, no transport;
 - the in-process core: steps a second of the compiled trial loop per learner, and the wall
@@ -325,21 +326,20 @@ def loop_round(ex: str, sec: float, n: int, logs: Path, number: int) -> dict:
     one = {"pingpong_rt_per_s": pingpong(ex, sec),
            "pingpong_raw_rclpy_rt_per_s": pingpong(ex, sec, like_nodes=False)}
     one["lockstep_steps_per_s"], one["lockstep_episodes_per_s"] = lockstep(
-        "t_learner", ex, sec, n, logs, goals=True)
-    one["lockstep_t_no_goal_steps_per_s"] = lockstep("t_learner", ex, sec, n, logs,
-                                                     {"publish_goals": False})[0]
+        "t_learner", ex, sec, n, logs)
+    one["lockstep_t_goal_steps_per_s"] = lockstep("t_learner", ex, sec, n, logs, goals=True)[0]
     one["lockstep_q_steps_per_s"] = lockstep("q_learner", ex, sec, n, logs)[0]
-    for name in ("", "t_no_goal_", "q_"):
+    for name in ("", "t_goal_", "q_"):
         for ceiling, suffix in (("pingpong_rt_per_s", ""),
                                 ("pingpong_raw_rclpy_rt_per_s", "raw_rclpy_")):
             one[f"lockstep_{name}to_{suffix}pingpong_ratio"] = (
                 one[f"lockstep_{name}steps_per_s"] / one[ceiling])
-    one["goal_state_speed_ratio"] = (one["lockstep_steps_per_s"]
-                                     / one["lockstep_t_no_goal_steps_per_s"])
+    one["goal_state_speed_ratio"] = (one["lockstep_t_goal_steps_per_s"]
+                                     / one["lockstep_steps_per_s"])
     print(f"  round {number}: ping-pong {one['pingpong_rt_per_s']:,.0f} "
           f"(plain rclpy {one['pingpong_raw_rclpy_rt_per_s']:,.0f}) round trips/s; T "
-          f"{one['lockstep_steps_per_s']:,.0f}, T without goal_state "
-          f"{one['lockstep_t_no_goal_steps_per_s']:,.0f}, Q {one['lockstep_q_steps_per_s']:,.0f} "
+          f"{one['lockstep_steps_per_s']:,.0f}, T with a goal_state subscriber "
+          f"{one['lockstep_t_goal_steps_per_s']:,.0f}, Q {one['lockstep_q_steps_per_s']:,.0f} "
           "steps/s", flush=True)
     return one
 
@@ -383,7 +383,7 @@ def main(argv=None) -> int:
     print(f"  ping-pong, plain rclpy   {r['pingpong_raw_rclpy_rt_per_s']:10,.0f} round trips/s "
           "(the executor alone)", flush=True)
     for key, label in (("lockstep_steps_per_s", "lock-step env + T"),
-                       ("lockstep_t_no_goal_steps_per_s", "  T without goal_state"),
+                       ("lockstep_t_goal_steps_per_s", "  T, goal_state listened"),
                        ("lockstep_q_steps_per_s", "lock-step env + Q")):
         name = key[len("lockstep_"):-len("steps_per_s")]
         print(f"  {label:<24} {r[key]:10,.0f} steps/s "

@@ -22,7 +22,7 @@ class TLearnerNode(LearnerNode):
     def __init__(self, **kwargs):
         super().__init__("t_learner", **kwargs)
         self.publish_goals = ros_io.declare(self, "publish_goals", True, ros_io.descriptor(
-            "publish goal_state for every observation (off: only for benchmarks)",
+            "publish goal_state for every observation while anyone subscribes; false: never",
             read_only=True), "true or false")
         # who listens, kept from the publisher's matched events (asking for the count at
         # every step cost the loop more than the rest of this callback)
