@@ -94,15 +94,11 @@ class Learner:
         return self._values.copy()
 
     def select_action(self, s: int, explore: bool = True) -> int:
-        """Epsilon-greedy over ``action_values(s)``, ties broken uniformly at random."""
+        """Epsilon-greedy over ``action_values(s)``, ties broken uniformly at random: the
+        draws of the compiled ``trial.act`` (``random()``, then ``integers(0, n_actions)``
+        or, on a tie, ``integers(0, ties)``) from the same generator, made here: passing a
+        generator into compiled code costs more than the rest of a learner's step."""
         self._fill_values(self.check_state(s), self._values)
-        return self._choose(explore)
-
-    def _choose(self, explore: bool = True) -> int:
-        """Epsilon-greedy over the values in ``self._values``: the draws of the compiled
-        ``trial.act`` (``random()``, then ``integers(0, n_actions)`` or, on a tie,
-        ``integers(0, ties)``) from the same generator, made here: passing a generator into
-        compiled code costs more than the rest of a learner's step."""
         epsilon = self.config.epsilon if explore else 0.0
         if epsilon > 0.0 and self.rng.random() < epsilon:
             return int(self.rng.integers(0, self.n_actions))
@@ -209,7 +205,7 @@ class _CompiledStep:
                                    bool(terminal), *self._args, self._values, self.rng,
                                    bool(choose)))
         choose = bool(choose) and not terminal
-        u = self.rng.random() if choose and epsilon > 0.0 else 1.0  # _choose's first draw
+        u = self.rng.random() if choose and epsilon > 0.0 else 1.0  # trial.choice's draw
         first, ties = observe_choose(ALGORITHMS[self.algorithm], *arrays, s, a, s2, r,
                                      bool(terminal), alpha, gamma, on_policy, kappa,
                                      self._values, choose, epsilon, u)

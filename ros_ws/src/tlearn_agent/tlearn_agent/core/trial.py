@@ -65,14 +65,32 @@ def fill_values(algo, t_values, seen, c_sas, c_sa, pending, pending_reward, q_va
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
-def act(algo, t_values, seen, c_sas, c_sa, pending, pending_reward, q_values, v_values, r_sas,
-        terminal_seen, pairs, n_pairs, s, epsilon, kappa, gamma, values, rng):
-    """``Learner.select_action``: epsilon-greedy, ties broken at random."""
-    if epsilon > 0.0 and rng.random() < epsilon:
-        return rng.integers(0, values.shape[0])
+def choice(algo, t_values, seen, c_sas, c_sa, pending, pending_reward, q_values, v_values,
+           r_sas, terminal_seen, pairs, n_pairs, s, epsilon, kappa, gamma, values, u):
+    """The epsilon-greedy choice in s as far as it goes without the generator: ``u`` is the
+    first draw, ``rng.random()``, made only if epsilon > 0. Returns (first, ties): ties -1,
+    explore (next draw ``integers(0, n_actions)``); 1, the action is ``first``; above 1,
+    ``integers(0, ties)`` picks one of the tied-best (``k.nth_best(values, first, .)``)."""
+    if epsilon > 0.0 and u < epsilon:
+        return 0, -1
     fill_values(algo, t_values, seen, c_sas, c_sa, pending, pending_reward, q_values, v_values,
                 r_sas, terminal_seen, pairs, n_pairs, s, kappa, gamma, values)
-    return k.random_argmax(values, rng)
+    return k.best_and_ties(values)
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def act(algo, t_values, seen, c_sas, c_sa, pending, pending_reward, q_values, v_values, r_sas,
+        terminal_seen, pairs, n_pairs, s, epsilon, kappa, gamma, values, rng):
+    """``Learner.select_action``: epsilon-greedy, ties broken at random (``choice`` with
+    its draws from ``rng``)."""
+    first, ties = choice(algo, t_values, seen, c_sas, c_sa, pending, pending_reward, q_values,
+                         v_values, r_sas, terminal_seen, pairs, n_pairs, s, epsilon, kappa,
+                         gamma, values, rng.random() if epsilon > 0.0 else 1.0)
+    if ties == 1:  # the common case, first
+        return first
+    if ties == -1:
+        return rng.integers(0, values.shape[0])
+    return k.nth_best(values, first, rng.integers(0, ties))
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
@@ -132,23 +150,18 @@ def observe_choose(algo, t_values, seen, c_sas, c_sa, pending, pending_reward, q
                    v_values, r_sas, terminal_seen, pairs, n_pairs, s, a, s2, r, terminal, alpha,
                    gamma, on_policy, kappa, values, choose, epsilon, u):
     """``Learner.step`` for the algorithms that learn without random draws (all but Dyna-Q):
-    ``update`` from s --a--> s2, then (``choose`` and not terminal) ``act``'s epsilon-greedy
-    choice for s2 as far as it goes without the generator: ``u`` is the caller's
-    ``rng.random()`` (drawn only if epsilon > 0; a generator passed into compiled code costs
-    more than the rest of a step). Returns (first, ties): ties 0, no choice; -1, explore
-    (the caller draws ``integers(0, n_actions)``); 1, the action is ``first``; above 1, the
-    caller draws ``integers(0, ties)`` for ``k.nth_best(values, first, .)``. The same draws
-    in the same order as ``act``."""
+    ``update`` from s --a--> s2, then (``choose`` and not terminal) ``choice`` in s2 with
+    the caller's first draw ``u`` (a generator passed into compiled code costs more than
+    the rest of a step); the caller makes the rest of ``act``'s draws. Returns ``choice``'s
+    (first, ties), or (0, 0) if there is no choice to make."""
     update(algo, t_values, seen, c_sas, c_sa, pending, pending_reward, q_values, v_values,
            r_sas, terminal_seen, pairs, n_pairs, s, a, s2, r, terminal, alpha, gamma,
            on_policy)
     if terminal or not choose:
         return 0, 0
-    if epsilon > 0.0 and u < epsilon:
-        return 0, -1
-    fill_values(algo, t_values, seen, c_sas, c_sa, pending, pending_reward, q_values, v_values,
-                r_sas, terminal_seen, pairs, n_pairs, s2, kappa, gamma, values)
-    return k.best_and_ties(values)
+    return choice(algo, t_values, seen, c_sas, c_sa, pending, pending_reward, q_values,
+                  v_values, r_sas, terminal_seen, pairs, n_pairs, s2, epsilon, kappa, gamma,
+                  values, u)
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
