@@ -84,7 +84,8 @@ def test_step_messages_in_order_while_timers_and_services_are_served(ros, busy_w
         client = driver.create_client(GetParameters, "served/get_parameters")
         first_ping()
         driver.create_timer(0.5, first_ping)
-        ros.spin_until(lambda: len(answers) >= ROUND_TRIPS // 3, 30.0, "a third of the round trips")
+        ros.spin_until(lambda: len(answers) >= ROUND_TRIPS // 3, 30.0,
+                       "a third of the round trips")
         ticks = served.ticks
         reply = ros.call(client, GetParameters.Request(names=["marker"]), timeout=10.0)
         assert reply.values[0].integer_value == 7  # a service answered in mid-flood

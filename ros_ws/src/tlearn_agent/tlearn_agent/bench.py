@@ -120,7 +120,8 @@ def pingpong(executor_name: str, seconds: float, like_nodes: bool = True) -> flo
     from tlearn_msgs.msg import Action, Observation
 
     child = subprocess.Popen([sys.executable, "-m", "tlearn_agent.bench", "--pong",
-                              "--executor", executor_name, *(["--like-nodes"] if like_nodes else [])],
+                              "--executor", executor_name,
+                              *(["--like-nodes"] if like_nodes else [])],
                              start_new_session=True)
     context, node = _context_node("bench_ping")
     try:

@@ -5,8 +5,9 @@ The protocol: the env announces observation (episode, step); exactly one answer 
 env applies; a terminal one by ``END_OF_EPISODE``, after which the env starts the next
 episode, or by the first action of the next episode (episode + 1, step 0, taken from the
 model's start state): the env then starts that episode and applies the action at once, one
-round trip fewer per episode. Anything else (another episode or step, an action out of range, a second agent's
-answer within an episode) is ignored and counted by kind, so no step is lost or applied twice.
+round trip fewer per episode. Anything else (another episode or step, an action out of
+range, a second agent's answer within an episode) is ignored and counted by kind, so no step
+is lost or applied twice.
 """
 
 from __future__ import annotations
@@ -74,8 +75,7 @@ class LockStepEnv:
         if verdict == "first_action":
             self.reset()
             self.counts["next_episode"] += 1
-            self.owner = agent
-            verdict = self.answer(self.episode, 0, action, agent)[0]
+            verdict = self.answer(self.episode, 0, action, agent)[0]  # makes agent the owner
             self.counts["first_action"] += 1
             return "first_action", self.current
         if verdict == "applied":

@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import array
 import contextlib
-import os
 import dataclasses
+import os
 import signal
 import sys
 import time
@@ -58,9 +58,9 @@ class StartupError(Exception):
 
 def stamp_now(msg, node: Node) -> None:
     """Set ``msg.header.stamp`` to the node's clock, in place. A node's clock is ROS time:
-    the system clock unless simulated time is active (``use_sim_time``), so the system
-    clock is read directly then, at a tenth of the cost of ``Clock.now()`` (the env stamps
-    every observation)."""
+    the system clock unless simulated time is active (``use_sim_time``); then it is read
+    directly, at about a third of the cost of ``Clock.now()`` (the env stamps every
+    observation)."""
     clock = node.get_clock()
     ns = clock.now().nanoseconds if clock.ros_time_is_active else time.time_ns()
     stamp = msg.header.stamp
