@@ -134,3 +134,49 @@ def test_a_lossy_link_loses_and_doubles_no_step(learner_class, first_action):
         assert env.counts["first_action"] == env.counts["episodes"] - 1
     else:
         assert env.counts.get("first_action", 0) == 0
+
+
+@pytest.mark.parametrize("start_state", [None, "start"])
+def test_agent_hands_each_reply_to_send_once_before_keeping_its_books(start_state):
+    """With ``send``, every reply the loop returns (actions, END_OF_EPISODE or the next
+    episode's first action, the same reply again for a re-sent observation) was handed to
+    ``send`` once; a mid-episode one before the step's books were kept (the observation
+    not yet among the recent ones, its step not yet counted)."""
+    env = LockStepEnv(balance_beam(2, rng=np.random.default_rng(0)))
+    sent = []
+
+    def send(reply):
+        sent.append((reply, agent.total_steps, agent.current in agent.recent))
+
+    agent = loop_for(TLearner, env.mdp, env.mdp.start_state if start_state else None,
+                     send=send)
+    returned, taken_before = [], []
+    for i in range(400):
+        obs = env.current
+        steps = agent.total_steps
+        verdict, reply, _ = agent.on_observation(obs)
+        returned.append(reply)
+        taken_before.append(None if obs.terminal else (steps, verdict))
+        if i % 10 == 3:  # the env re-sends: the same reply again
+            assert agent.on_observation(obs)[:2] == ("duplicate", reply)
+            returned.append(reply)
+            taken_before.append(None)
+        env.answer(reply.episode, reply.step, reply.action, "a")
+    assert [r for r, _, _ in sent] == returned
+    for (reply, steps_then, remembered), before in zip(sent, taken_before):
+        if before is None:
+            continue  # a re-send (answered from the books) or a terminal
+        steps, verdict = before
+        assert verdict == "new" and steps_then == steps and not remembered, reply
+    agent.on_observation(env.current)  # the last observation, delivered
+    assert env.counts["applied"] == agent.total_steps
+
+
+def test_deferred_agent_sends_when_it_acts():
+    env = LockStepEnv(balance_beam(2, rng=np.random.default_rng(0)))
+    sent = []
+    agent = loop_for(TLearner, env.mdp, None, defer=True, send=sent.append)
+    verdict, reply, _ = agent.on_observation(env.current)
+    assert (verdict, reply, sent) == ("new", None, [])
+    reply = agent.act_now()
+    assert sent == [reply] and agent.act_now() is None and sent == [reply]

@@ -161,7 +161,8 @@ class LearnerNode(Node):
             self._load_at_start()
         self.loop = AgentLoop(self.learner, answers=self.answers, defer=self.defer,
                               optimal=optimal, check_states=check,
-                              start_state=start_state)
+                              start_state=start_state,
+                              send=lambda reply: self.send(reply))  # as self.send is now
         self.get_logger().info(f"env {spec_text}: {msg.n_states} states, {msg.n_actions} "
                                f"actions; {'answering' if self.answers else 'not answering'}")
 
@@ -180,15 +181,13 @@ class LearnerNode(Node):
                                        "announces itself")
             return
         obs = ros_io.msg_to_obs(msg)
-        verdict, reply, summary = self.loop.on_observation(obs)
+        verdict, _, summary = self.loop.on_observation(obs)  # the reply is sent from in there
         if verdict == "invalid":
             self.kinds.warn("invalid", f"ignored an invalid observation (episode {obs.episode} "
                                        f"step {obs.step}): {self.loop.problem(obs)}")
         elif verdict == "stale":
             self.kinds.warn("stale", f"ignored an old observation: episode {obs.episode} step "
                                      f"{obs.step}")
-        if reply is not None:
-            self.send(reply)
         if verdict == "new":
             self.after_observation(obs)
             if self.loop.started is not None:  # answered with the next episode's first action
@@ -228,6 +227,7 @@ class LearnerNode(Node):
         super().destroy_node()
 
     def send(self, reply) -> None:
+        """Publish ``reply`` on ``action`` (the loop calls this the moment it knows it)."""
         msg = self._action_msg
         msg.episode, msg.step, msg.action = reply.episode, reply.step, reply.action
         self.action_pub.publish(msg)

@@ -67,9 +67,7 @@ class SkillControllerNode(LearnerNode):
 
     def _act(self) -> None:
         self.waiting_since = None
-        reply = self.loop.act_now()
-        if reply is not None:
-            self.send(reply)
+        self.loop.act_now()  # sends the reply
 
 
 def main(args=None) -> int:

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from collections import Counter, OrderedDict
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -64,19 +65,23 @@ class AgentLoop:
             with ``END_OF_EPISODE``.
         optimal, check_states: from ``tlearn_env.models.solve`` for the env's model, to
             report whether the policy has converged; ``None`` if the model is unknown.
+        send: called with each reply the moment it is known (a learner node publishes it
+            there), before the rest of the step's work: on a lock-step link the env waits
+            for nothing else. The replies are returned all the same.
     """
 
     def __init__(self, learner: Learner, answers: bool = True, defer: bool = False,
                  optimal: np.ndarray | None = None, check_states=None,
-                 start_state: int | None = None):
+                 start_state: int | None = None,
+                 send: Callable[[Reply], None] | None = None):
         self.learner = learner
         self.start_state = start_state
         self.started: Obs | None = None  # the next episode's start, begun at a terminal
-        self._action: int | None = None  # chosen with the last transition, not yet sent
         self.answers = answers
         self.defer = defer
         self.optimal = optimal
         self.check_states = check_states
+        self.send = send
         self.counts: Counter[str] = Counter()
         self.last_key: tuple[int, int] = (0, -1)
         self.last_reply: Reply | None = None
@@ -85,6 +90,7 @@ class AgentLoop:
         # its content, whatever happened to the ordering since (a stray, an env restart)
         self.recent: OrderedDict[Obs, Reply | None] = OrderedDict()
         self._stale: Obs | None = None
+        self._ended: tuple | None = None  # the episode a terminal ended, until summed up
         self.total_steps = 0
         self._episode = 0
         self._steps = 0
@@ -126,70 +132,82 @@ class AgentLoop:
         return "stale"
 
     def on_observation(self, obs: Obs) -> tuple[str, Reply | None, EpisodeSummary | None]:
-        """Take one observation: (verdict, reply to send or None, summary if it ended an
-        episode)."""
+        """Take one observation: (verdict, reply or None, summary if it ended an episode).
+        With ``send``, the reply is handed to it as soon as it is known, before the books are
+        kept: the env works on it while this agent finishes."""
         verdict = self.classify(obs)
         if verdict != "new":
             self.counts[verdict] += 1
             if verdict == "stale":
                 self._stale = obs
-            return verdict, (self.recent[obs] if verdict == "duplicate" else None), None
-        self.counts["taken"] += 1
-        self._stale = None
+            if verdict != "duplicate":
+                return verdict, None, None
+            reply = self.recent[obs]
+            if reply is not None and self.send is not None:
+                self.send(reply)
+            return verdict, reply, None
         self.started = None
-        act = self.answers and not self.defer
-        summary = self._take(obs, act)
-        if not obs.terminal:
-            return verdict, (self.act_now() if act else None), summary
-        if self.answers:
-            if act and self.start_state is not None:
+        self._take(obs, self.answers and not self.defer)
+        if obs.terminal and self.answers:
+            if not self.defer and self.start_state is not None:
                 # the first action of the next episode (the env starts every episode in
                 # start_state): the env starts it and applies the action, a round trip saved
                 self.started = Obs(obs.episode + 1, 0, self.start_state)
                 self._take(self.started, True)
-                self.act_now()
             else:
-                self.last_reply = Reply(obs.episode, obs.step, END_OF_EPISODE)
+                self._answer(obs, END_OF_EPISODE)
             self._remember(obs, self.last_reply)
-        return verdict, self.last_reply, summary
+        self.counts["taken"] += 1
+        self._stale = None
+        return verdict, self.last_reply, self._summary(obs) if obs.terminal else None
 
-    def _take(self, obs: Obs, act: bool) -> EpisodeSummary | None:
+    def _take(self, obs: Obs, act: bool) -> None:
         """Learn from the transition ``obs`` carries and make it the current observation;
-        with ``act`` the action for it is chosen in the same compiled call."""
-        self._remember(obs, None)
+        with ``act`` a non-terminal one is answered at once (its action chosen in the same
+        compiled call as the learning), the books kept after."""
         if obs.episode != self._episode:  # a new episode (or one joined midway)
             if self._steps:
                 self.learner.end_episode()  # the last one was cut short (a reset)
             self._episode, self._steps, self._return = obs.episode, 0, 0.0
-        self._action = None
-        if obs.step > 0:
-            action = self.learner.step(obs.previous_state, obs.action, obs.state, obs.reward,
-                                       obs.terminal, act)
-            if act and not obs.terminal:
-                self._action = action
-            self._steps += 1
-            self.total_steps += 1
-            self._return += obs.reward
         self.last_key = obs.key
         self.last_reply = None
         self.current = obs
-        if not obs.terminal:
-            return None
-        self.learner.end_episode()
-        summary = EpisodeSummary(obs.episode, self._steps, self.total_steps, self._return,
-                                 obs.state, self.converged())
-        self._steps = 0
-        return summary
+        act = act and not obs.terminal
+        if obs.step > 0:
+            action = self.learner.step(obs.previous_state, obs.action, obs.state, obs.reward,
+                                       obs.terminal, act)
+        elif act:
+            action = self.learner.select_action(obs.state)
+        if act:
+            self._answer(obs, action)
+        self._remember(obs, self.last_reply)
+        if obs.step > 0:
+            self._steps += 1
+            self.total_steps += 1
+            self._return += obs.reward
+        if obs.terminal:
+            self.learner.end_episode()
+            self._ended = (obs.episode, self._steps, self.total_steps, self._return)
+            self._steps = 0
+
+    def _summary(self, obs: Obs) -> EpisodeSummary:
+        """The summary of the episode the terminal ``obs`` ended (after its answer went)."""
+        episode, steps, total_steps, episode_return = self._ended
+        return EpisodeSummary(episode, steps, total_steps, episode_return, obs.state,
+                              self.converged())
+
+    def _answer(self, obs: Obs, action: int) -> None:
+        self.last_reply = Reply(obs.episode, obs.step, action)
+        if self.send is not None:
+            self.send(self.last_reply)
 
     def act_now(self) -> Reply | None:
-        """Choose and remember the action for the current observation (once)."""
+        """Choose, remember (and with ``send``, send) the action for the current
+        observation, once; None if it was answered already or ends its episode."""
         obs = self.current
         if obs is None or obs.terminal or self.last_reply is not None:
             return None
-        action = self._action if self._action is not None \
-            else self.learner.select_action(obs.state)
-        self._action = None
-        self.last_reply = Reply(obs.episode, obs.step, action)
+        self._answer(obs, self.learner.select_action(obs.state))
         self._remember(obs, self.last_reply)
         return self.last_reply
 
