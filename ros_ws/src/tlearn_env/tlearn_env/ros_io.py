@@ -21,6 +21,7 @@ import numpy as np
 import rclpy
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
+from rclpy.clock import JumpThreshold
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
@@ -56,15 +57,35 @@ class StartupError(Exception):
 
 # -- conversions ---------------------------------------------------------------------------
 
+class Stamper:
+    """Stamps headers with a node's clock, which is ROS time: the system clock unless
+    simulated time is active (``use_sim_time``), then the clock itself. Whether it is
+    active comes from the clock's jump callbacks (``on_clock_change``), not from asking the
+    clock at every stamp: that question costs more than the rest of a stamp, and the env
+    stamps every observation."""
+
+    def __init__(self, node: Node):
+        self.clock = node.get_clock()
+        self.simulated = self.clock.ros_time_is_active
+        self._on_change = self.clock.create_jump_callback(
+            JumpThreshold(min_forward=None, min_backward=None, on_clock_change=True),
+            post_callback=self._changed)
+
+    def _changed(self, jump) -> None:
+        self.simulated = self.clock.ros_time_is_active
+
+    def stamp(self, msg) -> None:
+        ns = self.clock.now().nanoseconds if self.simulated else time.time_ns()
+        stamp = msg.header.stamp
+        stamp.sec, stamp.nanosec = divmod(ns, 1_000_000_000)
+
+
 def stamp_now(msg, node: Node) -> None:
-    """Set ``msg.header.stamp`` to the node's clock, in place. A node's clock is ROS time:
-    the system clock unless simulated time is active (``use_sim_time``); then it is read
-    directly, at about a third of the cost of ``Clock.now()`` (the env stamps every
-    observation)."""
-    clock = node.get_clock()
-    ns = clock.now().nanoseconds if clock.ros_time_is_active else time.time_ns()
-    stamp = msg.header.stamp
-    stamp.sec, stamp.nanosec = divmod(ns, 1_000_000_000)
+    """Set ``msg.header.stamp`` to the node's clock, in place (by the node's ``Stamper``)."""
+    stamper = node.__dict__.get("stamper")
+    if stamper is None:
+        stamper = node.__dict__["stamper"] = Stamper(node)
+    stamper.stamp(msg)
 
 
 def obs_to_msg(obs: Obs, node: Node, msg: Observation | None = None) -> Observation:
@@ -78,10 +99,9 @@ def obs_to_msg(obs: Obs, node: Node, msg: Observation | None = None) -> Observat
 
 
 def msg_to_obs(msg: Observation) -> Obs:
-    stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-    return Obs(episode=msg.episode, step=msg.step, state=msg.state, reward=msg.reward,
-               terminal=msg.terminal, previous_state=msg.previous_state, action=msg.action,
-               stamp=stamp)
+    stamp = msg.header.stamp
+    return Obs(msg.episode, msg.step, msg.state, msg.reward, msg.terminal, msg.previous_state,
+               msg.action, stamp.sec * 1_000_000_000 + stamp.nanosec)
 
 
 def spec_key(model: str, n: int) -> str:
