@@ -71,6 +71,11 @@ class Learner:
         return int(a)
 
     def check_transition(self, s, a, s2, r) -> tuple[int, int, int, float]:
+        n = self.n_states
+        if type(s) is int and type(a) is int and type(s2) is int and type(r) is float \
+                and 1 <= s <= n and 1 <= s2 <= n and 0 <= a < self.n_actions \
+                and -math.inf < r < math.inf:  # the common case, first
+            return s, a, s2, r
         s, a, s2 = self.check_state(s), self.check_action(a), self.check_state(s2)
         r = float(r)
         if not math.isfinite(r):
@@ -181,6 +186,7 @@ class _CompiledStep:
                    "pending_reward": getattr(self, "_pending_reward", None)}
             self._arrays = tuple(own[name] if own.get(name) is not None else absent
                                  for name, absent in _ABSENT.items())
+            self._head = (ALGORITHMS[self.algorithm], *self._arrays)
         return self._arrays
 
     def converged_on(self, optimal: np.ndarray, check_states: np.ndarray) -> bool:
@@ -190,27 +196,34 @@ class _CompiledStep:
                               check_states, optimal, float(getattr(c, "kappa", 0.0)),
                               float(c.gamma), self._values))
 
+    def _step_args(self) -> None:
+        """The compiled step's arguments that change only with a load or a config."""
+        self._compiled_arrays()
+        c = self.config
+        self._epsilon = float(c.epsilon)
+        self._learn_args = (float(c.alpha), float(c.gamma), bool(getattr(c, "on_policy", False)))
+        self._kappa = float(getattr(c, "kappa", 0.0))
+        self._planning_steps = int(getattr(c, "planning_steps", 0))
+        self._args_for = c
+
     def step(self, s, a, s2, r, terminal, choose=True):
+        # called for every step of a learner node: kept lean (its cost is mostly the
+        # interpreter's, and on a lock-step link the env waits for it)
         s, a, s2, r = self.check_transition(s, a, s2, r)
-        arrays = self._compiled_arrays()
-        if self._args_for is not self.config:
-            c = self.config
-            self._args = (float(c.alpha), float(c.gamma), bool(getattr(c, "on_policy", False)),
-                          int(getattr(c, "planning_steps", 0)), float(c.epsilon),
-                          float(getattr(c, "kappa", 0.0)))
-            self._args_for = c
-        alpha, gamma, on_policy, planning_steps, epsilon, kappa = self._args
-        if self.algorithm == "dyna":  # its planning draws within the learning step
-            return int(observe_act(ALGORITHMS["dyna"], *arrays, s, a, s2, r,
-                                   bool(terminal), *self._args, self._values, self.rng,
-                                   bool(choose)))
+        if self._arrays is None or self._args_for is not self.config:
+            self._step_args()
+        terminal = bool(terminal)
         choose = bool(choose) and not terminal
+        epsilon = self._epsilon
+        if self.algorithm == "dyna":  # its planning draws within the learning step
+            return int(observe_act(*self._head, s, a, s2, r, terminal, *self._learn_args,
+                                   self._planning_steps, epsilon, self._kappa, self._values,
+                                   self.rng, choose))
         u = self.rng.random() if choose and epsilon > 0.0 else 1.0  # trial.choice's draw
-        first, ties = observe_choose(ALGORITHMS[self.algorithm], *arrays, s, a, s2, r,
-                                     bool(terminal), alpha, gamma, on_policy, kappa,
-                                     self._values, choose, epsilon, u)
+        first, ties = observe_choose(*self._head, s, a, s2, r, terminal, *self._learn_args,
+                                     self._kappa, self._values, choose, epsilon, u)
         if ties == 1:  # the common case, first
-            return int(first)
+            return first
         if ties == 0:
             return -1
         if ties == -1:
