@@ -45,9 +45,7 @@ class TLearnerNode(LearnerNode):
         # it cost the loop about a fifth of its speed
         if not self.publish_goals or not self.goal_listeners:
             return
-        states, values = self.learner.successors(obs.state)
-        goal = self.learner.goal_state(obs.state)
-        self.goal_pub.publish(ros_io.goal_to_msg(obs, goal, states, values, self,
+        self.goal_pub.publish(ros_io.goal_to_msg(obs, *self.learner.goal_row(obs.state), self,
                                                  self._goal_msg))
 
 

@@ -120,19 +120,18 @@ def spec_to_msg(mdp: TabularMDP, model: str) -> EnvSpec:
     return msg
 
 
-def goal_to_msg(obs: Obs, goal: int, states: np.ndarray, values: np.ndarray, node: Node,
-                msg: GoalState | None = None) -> GoalState:
-    """The goal of ``obs.state`` and its row of T (the observed successors ``states``, in
-    ascending order, and their ``values``), stamped now (into ``msg`` if given)."""
+def goal_to_msg(obs: Obs, goal: int, goal_value: float, states: np.ndarray,
+                values: np.ndarray, node: Node, msg: GoalState | None = None) -> GoalState:
+    """The goal of ``obs.state``, its T value, and its row of T (the observed successors
+    ``states``, int32 in ascending order, and their ``values``), stamped now (into ``msg``
+    if given)."""
     msg = GoalState() if msg is None else msg
     stamp_now(msg, node)
     msg.episode, msg.step, msg.state = obs.episode, obs.step, obs.state
-    msg.goal_state = goal
+    msg.goal_state, msg.t_value = goal, goal_value
     # array.array of the field's type: rosidl takes it without checking every element
-    msg.successors = array.array("i", np.asarray(states, dtype=np.int32).tobytes())
-    msg.successor_values = array.array("d", np.asarray(values, dtype=np.float64).tobytes())
-    msg.t_value = (float(values[np.searchsorted(states, goal)])
-                   if goal != GoalState.NO_STATE else 0.0)
+    msg.successors = array.array("i", states.tobytes())
+    msg.successor_values = array.array("d", values.tobytes())
     return msg
 
 

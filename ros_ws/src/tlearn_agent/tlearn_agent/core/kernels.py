@@ -133,14 +133,24 @@ def t_learn(t_values, seen, pending, pending_reward, s, s2, r, terminal, alpha, 
 
 
 @_jit
-def goal_state(t_values, seen, s):
-    """argmax_{s'} T(s, s') over the successors observed from s (lowest state on a tie);
-    -1 if none has been observed yet."""
-    goal = -1
+def goal_row(t_values, seen, s):
+    """The goal of s, argmax_{s'} T(s, s') over the successors observed from s (lowest
+    state on a tie; -1 if none has been observed yet), its T value (0 if none), and the
+    row: the observed successors in ascending order (int32) and their T values."""
+    n = 0
     for s2 in range(1, t_values.shape[1]):
-        if seen[s, s2] and (goal == -1 or t_values[s, s2] > t_values[s, goal]):
-            goal = s2
-    return goal
+        if seen[s, s2]:
+            n += 1
+    states = np.empty(n, dtype=np.int32)
+    values = np.empty(n)
+    goal, goal_value, i = -1, 0.0, 0
+    for s2 in range(1, t_values.shape[1]):
+        if seen[s, s2]:
+            states[i], values[i] = s2, t_values[s, s2]
+            i += 1
+            if goal == -1 or t_values[s, s2] > goal_value:
+                goal, goal_value = s2, t_values[s, s2]
+    return goal, goal_value, states, values
 
 
 @_jit

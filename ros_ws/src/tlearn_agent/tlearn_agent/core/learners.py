@@ -274,13 +274,16 @@ class TLearner(_CompiledStep, Learner):
     def goal_state(self, s: int) -> int:
         """argmax_{s'} T(s, s') over the observed successors of s (lowest on a tie), -1 if
         none observed yet: the state a downstream skill controller should make for."""
-        return int(k.goal_state(self.t_values, self.seen, self.check_state(s)))
+        return int(self.goal_row(s)[0])
 
     def successors(self, s: int) -> tuple[np.ndarray, np.ndarray]:
         """The observed successors of s and their T values (the row T(s, .))."""
-        s = self.check_state(s)
-        states = np.flatnonzero(self.seen[s])
-        return states, self.t_values[s, states].copy()
+        return self.goal_row(s)[2:]
+
+    def goal_row(self, s: int) -> tuple[int, float, np.ndarray, np.ndarray]:
+        """``goal_state(s)``, its T value (0 if none) and ``successors(s)``, from one
+        compiled call (what the T-learner node publishes for every step)."""
+        return k.goal_row(self.t_values, self.seen, self.check_state(s))
 
     def prefers(self, s: int, preferred: int, alternative: int) -> bool:
         """T(s, preferred) > T(s, alternative): the report's behaviour shift when (1, 3, 2)."""
