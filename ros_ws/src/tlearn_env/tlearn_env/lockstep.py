@@ -53,6 +53,7 @@ class LockStepEnv:
 
     def __init__(self, mdp: TabularMDP, seed: int | None = None):
         self.mdp = mdp
+        self.n_actions = mdp.n_actions
         self.episode = 0
         self.counts: Counter[str] = Counter()
         self.owner = ""  # the agent that answered this episode first
@@ -71,6 +72,15 @@ class LockStepEnv:
         """Take one answer; returns (verdict, current observation). The verdict is
         ``"applied"``, ``"next_episode"``, ``"first_action"`` (the next episode started and
         its first action applied) or one of ``IGNORED_KINDS``."""
+        cur = self.current
+        if step == cur.step and episode == cur.episode and agent == self.owner \
+                and not cur.terminal and 0 <= action < self.n_actions:
+            # the common case, first: the owner's action for the current step (what _judge
+            # calls "applied" once the owner is set)
+            s2, reward, terminated, _ = self.mdp.advance(action)
+            self.current = Obs(cur.episode, step + 1, s2, reward, terminated, cur.state, action)
+            self.counts["applied"] += 1
+            return "applied", self.current
         verdict = self._judge(episode, step, action, agent)
         if verdict == "first_action":
             self.reset()
@@ -80,7 +90,7 @@ class LockStepEnv:
             return "first_action", self.current
         if verdict == "applied":
             s = self.current.state
-            s2, reward, terminated, _, _ = self.mdp.step(action)
+            s2, reward, terminated, _ = self.mdp.advance(action)
             self.current = Obs(self.episode, self.current.step + 1, s2, reward, terminated,
                                s, action)
         elif verdict == "next_episode":
@@ -92,7 +102,7 @@ class LockStepEnv:
         if self.current.terminal and (episode, step) == (self.current.episode + 1, 0):
             if self.owner and agent != self.owner:
                 return "other_agent"
-            if not 0 <= action < self.mdp.n_actions:
+            if not 0 <= action < self.n_actions:
                 return "out_of_range"
             return "first_action"
         if (episode, step) != self.current.key:
@@ -103,7 +113,7 @@ class LockStepEnv:
             if action != END_OF_EPISODE:
                 return "not_end_of_episode"
             return "next_episode"
-        if not 0 <= action < self.mdp.n_actions:
+        if not 0 <= action < self.n_actions:
             return "out_of_range"
         self.owner = agent
         return "applied"

@@ -107,6 +107,12 @@ class TabularMDP:
     def __post_init__(self) -> None:
         self.terminal_states = tuple(int(s) for s in self.terminal_states)
         self._validate()
+        # outcomes as plain Python numbers: step reads them from here (cheaper than
+        # indexing the compiled table, and the same values)
+        self.P = {int(s): {int(a): [(float(p), int(s2), float(r), bool(t))
+                                    for p, s2, r, t in outcomes]
+                           for a, outcomes in row.items()}
+                  for s, row in self.P.items()}
         if not self.state_labels:
             self.state_labels = tuple(str(s) for s in range(1, self.n_states + 1))
         self.table = self._compile()
@@ -228,14 +234,19 @@ class TabularMDP:
                 or not 0 <= action < self.n_actions:
             raise ValueError(
                 f"{self.name}: action {action} is out of range; allowed: 0..{self.n_actions - 1}")
-        action = int(action)
-        t = self.table
+        s2, reward, terminated, prob = self.advance(int(action))
+        return s2, reward, terminated, False, {"prob": prob}
+
+    def advance(self, action: int) -> tuple[int, float, bool, float]:
+        """``step`` without its checks, for a caller that made them (the lock-step env):
+        apply ``action`` (an int in range) in the current, non-terminal state; returns
+        (next_state, reward, terminated, probability of that outcome)."""
         s = self.state
+        outcomes = self.P[s][action]
         # the draw of sample_outcome, made here: a generator passed into compiled code
         # costs more than the rest of the step
-        k = 0 if t.n_out[s, action] == 1 else outcome_at(t.out_prob, t.n_out, s, action,
-                                                          self.rng.random())
-        s2 = int(t.out_next[s, action, k])
+        k = 0 if len(outcomes) == 1 else outcome_at(self.table.out_prob, self.table.n_out, s,
+                                                    action, self.rng.random())
+        prob, s2, reward, terminated = outcomes[k]
         self.state = s2
-        return (s2, float(t.out_reward[s, action, k]), bool(t.out_terminal[s, action, k]),
-                False, {"prob": float(t.out_prob[s, action, k])})
+        return s2, reward, terminated, prob
