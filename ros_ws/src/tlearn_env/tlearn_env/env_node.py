@@ -55,8 +55,11 @@ class EnvNode(Node):
         self.spec.accepts_first_action = batch == 1  # LockStepEnv takes it; the batch env not
         self.spec_pub = self.create_publisher(EnvSpec, "env_spec", ros_io.LATCHED_QOS)
         self.spec_pub.publish(self.spec)
+        stats_period = ros_io.declare(self, "stats_period", 1.0, ros_io.descriptor(
+            "seconds between env_stats reports", (0.01, 3600.0), read_only=True),
+            "0.01 .. 3600")
         self.stats_pub = self.create_publisher(EnvStats, "env_stats", ros_io.STEP_QOS)
-        self.create_timer(1.0, self._publish_stats)
+        self.create_timer(stats_period, self._publish_stats)
         if batch > 1:
             self.batch = BatchEnvIO(self, mdp, batch, self.resend_period)
             self.env = self.batch.env
