@@ -12,6 +12,11 @@
 - the in-process core: steps a second of the compiled trial loop per learner, and the wall
   time of ``scripts/reproduce --actions 101 --trials 50``.
 
+The ping-pongs and the loops are measured interleaved: all of their processes start at once,
+each pair in its own namespace, and in each round every pair runs in turn while the others
+are paused (SIGSTOP). A round's ratios thus come from measurements seconds apart; the
+medians over the rounds are reported.
+
 A benchmark, not a test: it asserts nothing. Discovery stays on this host.
 """
 
@@ -21,6 +26,7 @@ import argparse
 import json
 import os
 import platform
+import signal
 import subprocess
 import sys
 import tempfile
@@ -30,6 +36,8 @@ from pathlib import Path
 import numpy as np
 
 BATCH = 50
+#: Seconds of each measurement that runs alone (the batched loop, the in-process core).
+ALONE_SECONDS = 5.0
 
 
 def _context_node(name: str):
@@ -81,51 +89,53 @@ def _busy_wait(like_nodes: bool) -> float:
     return ros_io.BUSY_WAIT_DEFAULT if like_nodes else 0.0
 
 
+def _bench_node(name: str, executor_name: str, like_nodes: bool, work) -> int:
+    """Main of a ping-pong child, run like the nodes (``ros_io.run``): ``work(node)`` makes
+    its topics."""
+    from rclpy.node import Node
+    from tlearn_env import ros_io
+
+    def make() -> Node:
+        node = Node(name)
+        node.executor_name, node.busy_wait = executor_name, _busy_wait(like_nodes)
+        work(node)
+        return node
+
+    return ros_io.run(make)
+
+
 def pong(executor_name: str, like_nodes: bool) -> int:
-    """The child of the ping-pong: answers each ``ping`` Observation with a ``pong`` Action."""
-    import rclpy
+    """One side of the ping-pong: answers each ``ping`` Observation with a ``pong`` Action."""
     from tlearn_env import ros_io
     from tlearn_msgs.msg import Action, Observation
 
-    rclpy.init()
-    node = rclpy.create_node("bench_pong")
-    pub = node.create_publisher(Action, "pong", ros_io.STEP_QOS)
+    def work(node) -> None:
+        pub = node.create_publisher(Action, "pong", ros_io.STEP_QOS)
 
-    def on_ping(msg: Observation) -> None:
-        answer = Action()
-        answer.episode, answer.step, answer.action = msg.episode, msg.step, 0
-        answer.agent = "bench_pong"
-        pub.publish(answer)
+        def on_ping(msg: Observation) -> None:
+            answer = Action()
+            answer.episode, answer.step, answer.action = msg.episode, msg.step, 0
+            answer.agent = "bench_pong"
+            pub.publish(answer)
 
-    sub = node.create_subscription(Observation, "ping", on_ping, ros_io.STEP_QOS)
-    if like_nodes:
-        ros_io.step_subscription(node, sub)
-    try:
-        ros_io.spin(node, executor_name, busy_wait=_busy_wait(like_nodes))
-    except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+        sub = node.create_subscription(Observation, "ping", on_ping, ros_io.STEP_QOS)
+        if like_nodes:
+            ros_io.step_subscription(node, sub)
+
+    return _bench_node("bench_pong", executor_name, like_nodes, work)
 
 
-def pingpong(executor_name: str, seconds: float, like_nodes: bool = True) -> float:
-    """Round trips a second between this process and a ``pong`` child. ``like_nodes``: both
-    spun as the nodes are, by ``ros_io.spin`` with their subscriptions served by the
-    StepWaiter (single-threaded executor) with the nodes' default ``busy_wait``; else by
-    the executor alone, plain rclpy."""
+def ping(executor_name: str, like_nodes: bool) -> int:
+    """The other side: sends the next ``ping`` on each ``pong`` and reports its round trips
+    on ``env_stats`` (as ``applied_steps``) every ``STATS_PERIOD`` s, as an env reports its
+    steps, so both kinds of pair are measured alike."""
     from tlearn_env import ros_io
     from tlearn_env.lockstep import Obs
-    from tlearn_msgs.msg import Action, Observation
+    from tlearn_msgs.msg import Action, EnvStats, Observation
 
-    child = subprocess.Popen([sys.executable, "-m", "tlearn_agent.bench", "--pong",
-                              "--executor", executor_name,
-                              *(["--like-nodes"] if like_nodes else [])],
-                             start_new_session=True)
-    context, node = _context_node("bench_ping")
-    try:
+    def work(node) -> None:
         pub = node.create_publisher(Observation, "ping", ros_io.STEP_QOS)
+        stats_pub = node.create_publisher(EnvStats, "env_stats", ros_io.STEP_QOS)
         count = [0]
         template = ros_io.obs_to_msg(Obs(1, 0, 1), node)
 
@@ -144,99 +154,223 @@ def pingpong(executor_name: str, seconds: float, like_nodes: bool = True) -> flo
                 pub.publish(template)
             seen[0] = count[0]
 
-        node.create_timer(0.5, resend_if_stalled)
+        def report() -> None:
+            stats_pub.publish(ros_io.env_stats_to_msg(1, 1, count[0], {"applied": count[0]},
+                                                      (), node))
 
+        node.create_timer(0.5, resend_if_stalled)
+        node.create_timer(STATS_PERIOD, report)
         sub = node.create_subscription(Action, "pong", on_pong, ros_io.STEP_QOS)
         if like_nodes:
             ros_io.step_subscription(node, sub)
-        busy = _busy_wait(like_nodes)
 
-        rate = _rate(node, executor_name, lambda: count[0], seconds,
-                     ready=lambda: pub.get_subscription_count() and sub.get_publisher_count(),
-                     on_ready=lambda: pub.publish(template), busy_wait=busy)
+    return _bench_node("bench_ping", executor_name, like_nodes, work)
+
+
+#: Seconds between the ``env_stats`` reports of the measured pairs.
+STATS_PERIOD = 0.1
+
+
+class Pair:
+    """Two processes that measure one thing (a ping-pong, or env_node and a learner), in a
+    namespace of their own, with the rate read from their ``env_stats`` reports."""
+
+    def __init__(self, key: str, procs: list, listen: tuple = ()):
+        self.key = key
+        self.namespace = f"/bench_{key}"
+        self.procs = procs
+        self.listen = listen  # (type, topic) a downstream user subscribes to
+        self.reports: list[tuple[float, int, int]] = []  # (stamp, applied, episodes)
+
+    def signal(self, signum: int) -> None:
+        for p in self.procs:
+            if p.poll() is None:
+                os.kill(p.pid, signum)
+
+    def rate(self, since: int) -> np.ndarray | None:
+        """Steps and episodes a second over the reports from index ``since`` on: the median
+        of the rates between consecutive reports (a re-send after a pause, or any other
+        hiccup shorter than half the window, does not count)."""
+        window = np.array(self.reports[since:], dtype=float)
+        if len(window) < 3:
+            return None
+        steps = np.diff(window, axis=0)
+        return np.median(steps[:, 1:] / steps[:, :1], axis=0)
+
+
+def _start_pairs(executor_name: str, n: int, logs: Path) -> list[Pair]:
+    """Every pair of a round, started (each in its own namespace)."""
+    from tlearn_env import processes
+    from tlearn_msgs.msg import GoalState
+
+    def child(role: str, key: str, like_nodes: bool):
+        return subprocess.Popen(
+            [sys.executable, "-m", "tlearn_agent.bench", f"--{role}", "--executor",
+             executor_name, *(["--like-nodes"] if like_nodes else []),
+             "--ros-args", "-r", f"__ns:=/bench_{key}"],
+            start_new_session=True, stdout=open(logs / f"{role}_{key}.log", "ab"),
+            stderr=subprocess.STDOUT)
+
+    def nodes(key: str, learner: str, learner_params: dict):
+        common = {"executor": executor_name, "seed": 1}
+        ns = f"/bench_{key}"
+        # env_timeout: a learner paused with its env is not to report it silent
+        return [processes.start("tlearn_env", "env_node", ns,
+                                {**common, "n": n, "stats_period": STATS_PERIOD},
+                                log_path=logs / f"env_{key}.log"),
+                processes.start("tlearn_agent", learner, ns,
+                                {**common, "env_timeout": 3600.0, **learner_params},
+                                log_path=logs / f"{key}.log")]
+
+    pairs = []
+    for key, like_nodes in (("pingpong", True), ("pingpong_raw_rclpy", False)):
+        pairs.append(Pair(key, [child("ping", key, like_nodes), child("pong", key, like_nodes)]))
+    pairs.append(Pair("t", nodes("t", "t_learner", {})))
+    pairs.append(Pair("t_goal", nodes("t_goal", "t_learner", {}),
+                      ((GoalState, "goal_state"),)))
+    pairs.append(Pair("q", nodes("q", "q_learner", {})))
+    return pairs
+
+
+def interleaved(executor_name: str, seconds: float, n: int, logs: Path,
+                repeat: int, settle: float = 1.0) -> tuple[list[dict], dict[str, int]]:
+    """The ping-pongs and the lock-step loops, measured in turn, ``repeat`` rounds of
+    ``seconds`` each. Every pair runs as its own processes from the start; all but the one
+    measured are paused (SIGSTOP), so each round measures all of them within a few seconds
+    of each other and the ratios within a round see the same machine: on a small VM the
+    speed drifts by a fifth over a minute, more than the differences measured. After a
+    pause a pair runs ``settle`` seconds before it is measured; a window in which it made
+    no steps (seen with the EventsExecutor: a learner deaf for seconds after SIGCONT) is
+    measured again, and counted. Returns the rates by round and pair, and those counts."""
+    from tlearn_env import ros_io
+    from tlearn_msgs.msg import EnvStats
+
+    pairs = _start_pairs(executor_name, n, logs)
+    context, node = _context_node("bench_monitor")
+    for pair in pairs:
+        def on_stats(m: EnvStats, reports=pair.reports) -> None:
+            stamp = m.header.stamp.sec + m.header.stamp.nanosec * 1e-9
+            reports.append((stamp, m.applied_steps, m.episodes_started))
+
+        node.create_subscription(EnvStats, f"{pair.namespace}/env_stats", on_stats,
+                                 ros_io.STEP_QOS)
+        for other_type, other_topic in pair.listen:  # served like a skill controller's
+            ros_io.step_subscription(node, node.create_subscription(
+                other_type, f"{pair.namespace}/{other_topic}", lambda m: None,
+                ros_io.STEP_QOS))
+    # the schedule: all pairs running until each has reported steps, then in turn
+    schedule = [(pair, number) for number in range(repeat) for pair in pairs]
+    state = {"phase": "ready", "until": time.monotonic() + 60.0, "at": 0, "tries": 0}
+    results: list[dict] = [{} for _ in range(repeat)]
+    stalls = {pair.key: 0 for pair in pairs}
+
+    def stopping() -> bool:
+        now = time.monotonic()
+        dead = [(pair.key, p.returncode) for pair in pairs for p in pair.procs
+                if p.poll() is not None]
+        if dead:
+            raise RuntimeError(f"a process exited during the measurement: {dead}; see {logs}")
+        if state["phase"] == "ready":
+            if all(pair.reports and pair.reports[-1][1] > 0 for pair in pairs):
+                for pair in pairs:
+                    pair.signal(signal.SIGSTOP)
+                state.update(phase="next")
+            elif now > state["until"]:
+                silent = [pair.key for pair in pairs if not pair.reports
+                          or pair.reports[-1][1] == 0]
+                raise RuntimeError(f"no steps from {silent} within 60 s; see {logs}")
+            return False
+        if state["phase"] == "next":
+            if state["at"] == len(schedule):
+                return True
+            pair, _ = schedule[state["at"]]
+            pair.signal(signal.SIGCONT)
+            state.update(phase="settle", until=now + settle)
+            return False
+        if now < state["until"]:
+            return False
+        pair, number = schedule[state["at"]]
+        if state["phase"] == "settle":
+            state.update(phase="measure", until=now + seconds, since=len(pair.reports))
+            return False
+        rate = pair.rate(state["since"])
+        if rate is None or rate[0] == 0:  # stalled for most of the window: once more
+            stalls[pair.key] += 1
+            state["tries"] += 1
+            if state["tries"] > 3:
+                raise RuntimeError(f"{pair.key} made no steps in 4 windows of {seconds:g} s; "
+                                   f"see {logs}")
+            state.update(phase="settle", until=now + settle)
+            return False
+        pair.signal(signal.SIGSTOP)
+        results[number][pair.key] = rate
+        state.update(phase="next", at=state["at"] + 1, tries=0)
+        return False
+
+    try:
+        ros_io.spin(node, "single", stopping)
+    finally:
+        node.destroy_node()
+        import rclpy
+        rclpy.try_shutdown(context=context)
+        for pair in pairs:
+            pair.signal(signal.SIGCONT)
+        from tlearn_env import processes
+        for pair in pairs:
+            for p in pair.procs:
+                processes.stop(p)
+    for key, count in stalls.items():
+        if count:
+            print(f"  {key}: {count} window(s) without steps after a pause, measured again",
+                  flush=True)
+    return results, stalls
+
+
+def _pair(learner: str, executor_name: str, seconds: float, logs: Path, env_params: dict,
+          learner_params: dict) -> np.ndarray:
+    """Start env_node and ``learner`` as processes, measure their steps and episodes a
+    second from ``env_stats`` (after a 1 s warm-up), stop them."""
+    from tlearn_env import processes, ros_io
+    from tlearn_msgs.msg import EnvStats
+
+    common = {"executor": executor_name, "seed": 1}
+    tag = "_".join(f"{k}{v}" for k, v in learner_params.items())
+    procs = [processes.start("tlearn_env", "env_node",
+                             params={**common, **env_params, "stats_period": STATS_PERIOD},
+                             log_path=logs / f"env_{learner}{tag}.log"),
+             processes.start("tlearn_agent", learner, params={**common, **learner_params},
+                             log_path=logs / f"{learner}{tag}.log")]
+    context, node = _context_node("bench_monitor")
+    pair = Pair(learner, procs)
+
+    def on_stats(m: EnvStats) -> None:
+        pair.reports.append((m.header.stamp.sec + m.header.stamp.nanosec * 1e-9,
+                             m.applied_steps, m.episodes_started))
+
+    node.create_subscription(EnvStats, "env_stats", on_stats, ros_io.STEP_QOS)
+    marks = []
+
+    def mark() -> int:
+        marks.append(len(pair.reports))
+        return 0
+
+    try:
+        if _rate(node, "single", mark, seconds,
+                 ready=lambda: pair.reports and pair.reports[-1][1] > 0) is None:
+            raise RuntimeError("no steps in env_stats within 30 s; see the node logs")
+        dead = [p.returncode for p in procs if p.poll() is not None]
+        if dead:
+            raise RuntimeError(f"a node exited during the measurement: {dead}")
+        rate = pair.rate(marks[0])
         if rate is None:
-            raise RuntimeError("the ping-pong child did not answer within 30 s")
+            raise RuntimeError(f"too few env_stats reports in {seconds:g} s")
         return rate
     finally:
         node.destroy_node()
         import rclpy
         rclpy.try_shutdown(context=context)
-        child.terminate()
-        child.wait(10)
-
-
-def _measure(seconds: float, procs, listen: tuple = ()) -> np.ndarray:
-    """Applied steps and episodes a second of the env in ``procs``, from its ``env_stats``
-    reports (once a second: a monitor that wakes up for every episode would take CPU from
-    the loop it measures), between the first report after a 1 s warm-up and the last one
-    within ``seconds``, by the reports' stamps. Also subscribes to each (type, topic) in
-    ``listen``, as a downstream user would."""
-    from tlearn_env import ros_io
-    from tlearn_msgs.msg import EnvStats
-
-    context, node = _context_node("bench_monitor")
-    reports: list[tuple[float, int, int]] = []
-
-    def on_stats(m: EnvStats) -> None:
-        stamp = m.header.stamp.sec + m.header.stamp.nanosec * 1e-9
-        reports.append((stamp, m.applied_steps, m.episodes_started))
-
-    node.create_subscription(EnvStats, "env_stats", on_stats, ros_io.STEP_QOS)
-    for other_type, other_topic in listen:  # served like a skill controller's
-        ros_io.step_subscription(node, node.create_subscription(
-            other_type, other_topic, lambda m: None, ros_io.STEP_QOS))
-    marks = []  # how many reports had come at the start and at the end of the measurement
-
-    def mark() -> int:
-        marks.append(len(reports))
-        return 0
-
-    try:
-        if _rate(node, "single", mark, seconds,
-                 ready=lambda: reports and reports[-1][1] > 0) is None:
-            raise RuntimeError("no steps in env_stats within 30 s; see the node logs")
-        dead = [p.returncode for p in procs if p.poll() is not None]
-        if dead:
-            raise RuntimeError(f"a node exited during the measurement: {dead}")
-        window = reports[marks[0]:marks[1]]
-        if len(window) < 2:
-            raise RuntimeError(f"{len(window)} env_stats reports in {seconds:g} s; want 2 or "
-                               "more (--seconds 3 or longer)")
-        (t0, s0, e0), (t1, s1, e1) = window[0], window[-1]
-        return np.array([(s1 - s0) / (t1 - t0), (e1 - e0) / (t1 - t0)])
-    finally:
-        node.destroy_node()
-        import rclpy
-        rclpy.try_shutdown(context=context)
-
-
-def _pair(learner: str, executor_name: str, seconds: float, logs: Path, env_params: dict,
-          learner_params: dict, listen: tuple = ()) -> np.ndarray:
-    """Start env_node and ``learner`` as processes, ``_measure`` them, stop them."""
-    from tlearn_env import processes
-
-    common = {"executor": executor_name, "seed": 1}
-    tag = "_".join(f"{k}{v}" for k, v in learner_params.items())
-    procs = [processes.start("tlearn_env", "env_node", params={**common, **env_params},
-                             log_path=logs / f"env_{learner}{tag}.log"),
-             processes.start("tlearn_agent", learner, params={**common, **learner_params},
-                             log_path=logs / f"{learner}{tag}.log")]
-    try:
-        return _measure(seconds, procs, listen)
-    finally:
         for p in procs:
             processes.stop(p)
-
-
-def lockstep(learner: str, executor_name: str, seconds: float, n: int, logs: Path,
-             learner_params: dict | None = None, goals: bool = False) -> np.ndarray:
-    """Steps and episodes a second of env_node + ``learner`` as two processes, with their
-    default parameters (with a subscriber on ``goal_state`` if ``goals``: the T-learner
-    publishes it only when someone listens)."""
-    from tlearn_msgs.msg import GoalState
-
-    return _pair(learner, executor_name, seconds, logs, {"n": n}, learner_params or {},
-                 ((GoalState, "goal_state"),) if goals else ())
 
 
 def batched(executor_name: str, seconds: float, logs: Path) -> float:
@@ -321,28 +455,32 @@ def reproduce_seconds() -> float:
         return time.monotonic() - start
 
 
-def loop_round(ex: str, sec: float, n: int, logs: Path, number: int) -> dict:
-    """One round of the cross-process measurements, back to back, with the ratios within
-    the round (the machine's speed drifts between rounds)."""
-    one = {"pingpong_rt_per_s": pingpong(ex, sec),
-           "pingpong_raw_rclpy_rt_per_s": pingpong(ex, sec, like_nodes=False)}
-    one["lockstep_steps_per_s"], one["lockstep_episodes_per_s"] = lockstep(
-        "t_learner", ex, sec, n, logs)
-    one["lockstep_t_goal_steps_per_s"] = lockstep("t_learner", ex, sec, n, logs, goals=True)[0]
-    one["lockstep_q_steps_per_s"] = lockstep("q_learner", ex, sec, n, logs)[0]
-    for name in ("", "t_goal_", "q_"):
-        for ceiling, suffix in (("pingpong_rt_per_s", ""),
-                                ("pingpong_raw_rclpy_rt_per_s", "raw_rclpy_")):
-            one[f"lockstep_{name}to_{suffix}pingpong_ratio"] = (
-                one[f"lockstep_{name}steps_per_s"] / one[ceiling])
-    one["goal_state_speed_ratio"] = (one["lockstep_t_goal_steps_per_s"]
-                                     / one["lockstep_steps_per_s"])
-    print(f"  round {number}: ping-pong {one['pingpong_rt_per_s']:,.0f} "
-          f"(plain rclpy {one['pingpong_raw_rclpy_rt_per_s']:,.0f}) round trips/s; T "
-          f"{one['lockstep_steps_per_s']:,.0f}, T with a goal_state subscriber "
-          f"{one['lockstep_t_goal_steps_per_s']:,.0f}, Q {one['lockstep_q_steps_per_s']:,.0f} "
-          "steps/s", flush=True)
-    return one
+def loop_rounds(ex: str, sec: float, n: int, logs: Path,
+                repeat: int) -> tuple[list[dict], dict[str, int]]:
+    """The cross-process measurements, interleaved, with the ratios within each round; and
+    the windows measured again (by pair)."""
+    rounds = []
+    results, stalls = interleaved(ex, sec, n, logs, repeat)
+    for number, rates in enumerate(results, 1):
+        one = {"pingpong_rt_per_s": float(rates["pingpong"][0]),
+               "pingpong_raw_rclpy_rt_per_s": float(rates["pingpong_raw_rclpy"][0])}
+        one["lockstep_steps_per_s"], one["lockstep_episodes_per_s"] = map(float, rates["t"])
+        one["lockstep_t_goal_steps_per_s"] = float(rates["t_goal"][0])
+        one["lockstep_q_steps_per_s"] = float(rates["q"][0])
+        for name in ("", "t_goal_", "q_"):
+            for ceiling, suffix in (("pingpong_rt_per_s", ""),
+                                    ("pingpong_raw_rclpy_rt_per_s", "raw_rclpy_")):
+                one[f"lockstep_{name}to_{suffix}pingpong_ratio"] = (
+                    one[f"lockstep_{name}steps_per_s"] / one[ceiling])
+        one["goal_state_speed_ratio"] = (one["lockstep_t_goal_steps_per_s"]
+                                         / one["lockstep_steps_per_s"])
+        print(f"  round {number}: ping-pong {one['pingpong_rt_per_s']:,.0f} "
+              f"(plain rclpy {one['pingpong_raw_rclpy_rt_per_s']:,.0f}) round trips/s; T "
+              f"{one['lockstep_steps_per_s']:,.0f}, T with a goal_state subscriber "
+              f"{one['lockstep_t_goal_steps_per_s']:,.0f}, Q "
+              f"{one['lockstep_q_steps_per_s']:,.0f} steps/s", flush=True)
+        rounds.append(one)
+    return rounds, stalls
 
 
 def main(argv=None) -> int:
@@ -350,31 +488,37 @@ def main(argv=None) -> int:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--json", type=Path, help="write the figures to this file")
     p.add_argument("--executor", default="single", choices=("single", "events"))
-    p.add_argument("--seconds", type=float, default=5.0, help="length of each measurement")
+    p.add_argument("--seconds", type=float, default=2.0,
+                   help="length of each cross-process measurement (one pair in one round)")
     p.add_argument("--n", type=int, default=4, help="balance beam size of the lock-step runs")
-    p.add_argument("--repeat", type=int, default=3,
+    p.add_argument("--repeat", type=int, default=7,
                    help="rounds of the cross-process measurements (medians are reported)")
     p.add_argument("--skip-reproduce", action="store_true",
                    help="do not time the 101-action reproduction")
+    p.add_argument("--ping", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--pong", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--like-nodes", action="store_true", help=argparse.SUPPRESS)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if "--ros-args" in argv:  # a ping-pong child's namespace: rclpy.init reads it
+        argv = argv[:argv.index("--ros-args")]
     args = p.parse_args(argv)
     if args.repeat < 1 or args.seconds <= 0:
         p.error("--repeat must be >= 1 and --seconds > 0")
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    if args.pong:
-        return pong(args.executor, args.like_nodes)
+    if args.ping or args.pong:
+        return (ping if args.ping else pong)(args.executor, args.like_nodes)
     from tlearn_env import ros_io
 
     logs = Path(tempfile.mkdtemp(prefix="tlearn-bench-"))
     ex, sec = args.executor, args.seconds
-    print(f"measuring with the {ex} executor, {sec:g} s each (node logs in {logs})", flush=True)
+    print(f"measuring with the {ex} executor, {args.repeat} rounds of {sec:g} s for each "
+          f"pair (node logs in {logs})", flush=True)
     r: dict = {"executor": ex, "seconds_per_measurement": sec,
                "machine": {"platform": platform.platform(), "cpus": os.cpu_count(),
                            "processor": platform.processor() or platform.machine()}}
     r["busy_wait"] = ros_io.BUSY_WAIT_DEFAULT if ex == "single" else 0.0
     r["repeats"] = args.repeat
-    rounds = [loop_round(ex, sec, args.n, logs, i + 1) for i in range(args.repeat)]
+    rounds, r["stalled_windows"] = loop_rounds(ex, sec, args.n, logs, args.repeat)
     r["rounds"] = rounds
     for key in rounds[0]:  # medians over the rounds; ratios within each round first
         r[key] = float(np.median([one[key] for one in rounds]))
@@ -398,10 +542,10 @@ def main(argv=None) -> int:
         r[f"callback_{name}_us_per_step"] = us
         print(f"  our code per step, {name:<10} {us:6.1f} us (in one process, no transport)",
               flush=True)
-    r["batched_transitions_per_s"] = batched(ex, sec, logs)
+    r["batched_transitions_per_s"] = batched(ex, ALONE_SECONDS, logs)
     print(f"  batched, K={BATCH}, 101 actions {r['batched_transitions_per_s']:8,.0f} "
           "transitions/s", flush=True)
-    core = core_speed(sec)
+    core = core_speed(ALONE_SECONDS)
     for algorithm, rate in core.items():
         r[f"core_{algorithm}_steps_per_s"] = rate
         print(f"  core {algorithm:<19} {rate:10,.0f} steps/s (compiled trial loop)", flush=True)
