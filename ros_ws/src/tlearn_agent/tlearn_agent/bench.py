@@ -240,7 +240,7 @@ def interleaved(executor_name: str, seconds: float, n: int, logs: Path,
     of each other and the ratios within a round see the same machine: on a small VM the
     speed drifts by a fifth over a minute, more than the differences measured. After a
     pause a pair runs ``settle`` seconds before it is measured; a window in which it made
-    no steps (seen with the EventsExecutor: a learner deaf for seconds after SIGCONT) is
+    no steps (a pair can stall for seconds after SIGCONT, with either executor) is
     measured again, and counted. Returns the rates by round and pair, and those counts."""
     from tlearn_env import ros_io
     from tlearn_msgs.msg import EnvStats

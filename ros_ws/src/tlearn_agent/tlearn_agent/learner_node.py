@@ -174,14 +174,15 @@ class LearnerNode(Node):
             self.get_logger().info("observations again: carrying on")
 
     def _on_observation(self, msg: Observation) -> None:
-        self.saw_observation()
         if self.loop is None:
+            self.saw_observation()
             self.ignored_no_spec += 1
             self.kinds.warn("no_spec", "observation before env_spec: ignored until the env "
                                        "announces itself")
             return
         obs = ros_io.msg_to_obs(msg)
         verdict, _, summary = self.loop.on_observation(obs)  # the reply is sent from in there
+        self.saw_observation()
         if verdict == "invalid":
             self.kinds.warn("invalid", f"ignored an invalid observation (episode {obs.episode} "
                                        f"step {obs.step}): {self.loop.problem(obs)}")
