@@ -6,6 +6,7 @@ from __future__ import annotations
 import time
 
 import pytest
+from rclpy.parameter import Parameter
 from ros_helpers import collect, key, parameter_overrides, took_current
 from tlearn_agent.t_learner_node import TLearnerNode
 from tlearn_env import ros_io
@@ -226,3 +227,23 @@ def test_env_and_learner_in_one_executor_lose_no_step(ros):
     assert learner.loop.total_steps == env.env.counts["applied"]
     assert learner.learner.c_sa.sum() == env.env.counts["applied"]
     assert learner.loop.counts["stale"] == learner.loop.counts["invalid"] == 0
+
+
+@pytest.mark.timeout(30)
+def test_a_paused_env_holds_its_next_observation_and_sends_it_when_it_carries_on(ros):
+    env = make_env(ros, resend_period=0.1)
+    agent = Agent(ros, env)
+    ros.spin_until(lambda: agent.observations, 5.0, "the first observation")
+    assert env.set_parameters([Parameter("paused", value=True)])[0].successful
+    agent.step(A_STAR)  # still applied while paused
+    held = env.env.current
+    seen, resent = len(agent.observations), env.env.counts["resent"]
+    ros.spin_until(lambda: False, 1.0, fail=False)  # ten resend periods
+    assert len(agent.observations) == seen, "a paused env published"
+    assert env.env.counts["resent"] == resent
+    assert env.set_parameters([Parameter("paused", value=False)])[0].successful
+    ros.spin_until(lambda: any(key(m) == held.key for m in agent.observations), 5.0,
+                   "the held observation once the pause ends")
+    out = [m for m in agent.observations if key(m) == held.key]
+    assert out[0].state == held.state and out[0].previous_state == held.previous_state
+    assert not env.set_parameters([Parameter("paused", value=3)])[0].successful

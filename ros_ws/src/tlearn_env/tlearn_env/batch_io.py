@@ -53,9 +53,13 @@ class BatchEnvIO:
         ros_io.step_subscription(node, node.create_subscription(
             BatchAction, "action_batch", self._on_action, ros_io.STEP_QOS))
         node.create_timer(resend_period / 2, self._on_timer)
+        self.last_sent = time.monotonic()
         self.publish()
 
     def publish(self) -> None:
+        """Publish the current round (unless the node is paused: then when it carries on)."""
+        if self.node.paused:
+            return
         self.pub.publish(batch_obs_to_msg(self.env, self.node))
         self.last_sent = time.monotonic()
 
@@ -69,7 +73,7 @@ class BatchEnvIO:
         self.publish()
 
     def _on_timer(self) -> None:
-        if time.monotonic() - self.last_sent >= self.resend_period:
+        if not self.node.paused and time.monotonic() - self.last_sent >= self.resend_period:
             self.env.counts["resent"] += 1
             self.publish()
 

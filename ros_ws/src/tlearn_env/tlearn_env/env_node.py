@@ -44,6 +44,11 @@ class EnvNode(Node):
             read_only=True, kind=int), "1 .. 10000")
         self.executor_name = ros_io.declare_executor(self)
         self.busy_wait = ros_io.declare_busy_wait(self)
+        self.paused = ros_io.declare(self, "paused", False, ros_io.descriptor(
+            "hold the loop: while true no observation is published or re-sent (an answer "
+            "to the one out is still applied); set false, the current one goes out at once"),
+            "true or false")
+        self.add_post_set_parameters_callback(self._after_set)
         self.batch_copies = batch
         if model not in MODELS:
             raise ros_io.StartupError(self.get_name(), f"parameter model: unknown model "
@@ -77,6 +82,7 @@ class EnvNode(Node):
         self.create_timer(self.resend_period / 2, self._on_timer)
         self.silent_resends = 0
         self.current_msg = Observation()
+        self.last_sent = time.monotonic()
         self._publish()
         self.get_logger().info(
             f"{model} n={n}: {mdp.n_states} states, {mdp.n_actions} actions; waiting for "
@@ -88,6 +94,8 @@ class EnvNode(Node):
         restart of this env, whose observations may otherwise look alike."""
         if not resend:  # one message object, refilled (publish copies it out)
             ros_io.obs_to_msg(self.env.current, self, self.current_msg)
+        if self.paused:
+            return  # sent as it is when the pause ends
         self.obs_pub.publish(self.current_msg)
         self.last_sent = time.monotonic()
 
@@ -112,8 +120,19 @@ class EnvNode(Node):
             self.batch_copies, episode, step, counts, (*IGNORED_KINDS, "incompatible_qos"),
             self))
 
+    def _after_set(self, params) -> None:
+        for p in params:
+            if p.name == "paused" and p.value != self.paused:
+                self.paused = p.value
+                self.get_logger().info("paused" if p.value else "carrying on")
+                if not p.value:  # what the pause held back goes out now
+                    if self.batch_copies > 1:
+                        self.batch.publish()
+                    else:
+                        self._publish(resend=True)
+
     def _on_timer(self) -> None:
-        if time.monotonic() - self.last_sent < self.resend_period:
+        if self.paused or time.monotonic() - self.last_sent < self.resend_period:
             return
         self.env.counts["resent"] += 1
         self.silent_resends += 1
