@@ -14,7 +14,7 @@
 
 The ping-pongs and the loops are measured interleaved: all of their processes start at once,
 each pair in its own namespace, and in each round every pair runs in turn while the others
-are paused (SIGSTOP). A round's ratios thus come from measurements seconds apart; the
+are paused (the env's ``paused`` parameter; the bench's ping has one too). A round's ratios thus come from measurements seconds apart; the
 medians over the rounds are reported.
 
 A benchmark, not a test: it asserts nothing. Discovery stays on this host.
@@ -26,7 +26,6 @@ import argparse
 import json
 import os
 import platform
-import signal
 import subprocess
 import sys
 import tempfile
@@ -139,18 +138,30 @@ def ping(executor_name: str, like_nodes: bool) -> int:
         count = [0]
         template = ros_io.obs_to_msg(Obs(1, 0, 1), node)
 
+        paused = [False]  # the env's "paused": the next ping is held while true
+
         def on_pong(msg: Action) -> None:
             if msg.step != template.step:
                 return  # the answer to a re-sent ping
             count[0] += 1
             template.step = count[0]
-            pub.publish(template)
+            if not paused[0]:
+                pub.publish(template)
 
+        def after_set(params) -> None:
+            for p in params:
+                if p.name == "paused" and p.value != paused[0]:
+                    paused[0] = p.value
+                    if not p.value:
+                        pub.publish(template)
+
+        node.declare_parameter("paused", False)
+        node.add_post_set_parameters_callback(after_set)
         seen = [-1]
 
         def resend_if_stalled() -> None:
             # the first ping can be lost while discovery completes on the other side
-            if seen[0] == count[0]:
+            if seen[0] == count[0] and not paused[0]:
                 pub.publish(template)
             seen[0] = count[0]
 
@@ -173,19 +184,27 @@ STATS_PERIOD = 0.1
 
 class Pair:
     """Two processes that measure one thing (a ping-pong, or env_node and a learner), in a
-    namespace of their own, with the rate read from their ``env_stats`` reports."""
+    namespace of their own, with the rate read from their ``env_stats`` reports. The first
+    (``driver``, the ping or the env) holds the loop while its ``paused`` parameter is true;
+    the other then waits, blocked."""
 
-    def __init__(self, key: str, procs: list, listen: tuple = ()):
+    def __init__(self, key: str, procs: list, driver: str = "", listen: tuple = ()):
         self.key = key
         self.namespace = f"/bench_{key}"
         self.procs = procs
+        self.driver = f"{self.namespace}/{driver}"
         self.listen = listen  # (type, topic) a downstream user subscribes to
         self.reports: list[tuple[float, int, int]] = []  # (stamp, applied, episodes)
+        self.client = None
 
-    def signal(self, signum: int) -> None:
-        for p in self.procs:
-            if p.poll() is None:
-                os.kill(p.pid, signum)
+    def pause(self, node, paused: bool):
+        """Ask the driver to pause or carry on; returns the future of the call."""
+        from rclpy.parameter import Parameter
+        from rclpy.parameter_client import AsyncParameterClient
+
+        if self.client is None:
+            self.client = AsyncParameterClient(node, self.driver)
+        return self.client.set_parameters([Parameter("paused", value=paused)])
 
     def rate(self, since: int) -> np.ndarray | None:
         """Steps and episodes a second over the reports from index ``since`` on: the median
@@ -224,11 +243,12 @@ def _start_pairs(executor_name: str, n: int, logs: Path) -> list[Pair]:
 
     pairs = []
     for key, like_nodes in (("pingpong", True), ("pingpong_raw_rclpy", False)):
-        pairs.append(Pair(key, [child("ping", key, like_nodes), child("pong", key, like_nodes)]))
-    pairs.append(Pair("t", nodes("t", "t_learner", {})))
-    pairs.append(Pair("t_goal", nodes("t_goal", "t_learner", {}),
+        pairs.append(Pair(key, [child("ping", key, like_nodes), child("pong", key, like_nodes)],
+                          "bench_ping"))
+    pairs.append(Pair("t", nodes("t", "t_learner", {}), "env"))
+    pairs.append(Pair("t_goal", nodes("t_goal", "t_learner", {}), "env",
                       ((GoalState, "goal_state"),)))
-    pairs.append(Pair("q", nodes("q", "q_learner", {})))
+    pairs.append(Pair("q", nodes("q", "q_learner", {}), "env"))
     return pairs
 
 
@@ -236,13 +256,14 @@ def interleaved(executor_name: str, seconds: float, n: int, logs: Path,
                 repeat: int, settle: float = 1.0) -> tuple[list[dict], dict[str, int]]:
     """The ping-pongs and the lock-step loops, measured in turn, ``repeat`` rounds of
     ``seconds`` each. Every pair runs as its own processes from the start; all but the one
-    measured are paused (SIGSTOP), so each round measures all of them within a few seconds
-    of each other and the ratios within a round see the same machine: on a small VM the
-    speed drifts by a fifth over a minute, more than the differences measured. After a
-    pause a pair runs ``settle`` seconds before it is measured; a window in which it made
-    no steps (a pair can stall for seconds after SIGCONT, with either executor) is
-    measured again, and counted. Returns the rates by round and pair, and those counts."""
-    from tlearn_env import ros_io
+    measured are paused (their ``paused`` parameter: both processes then wait, blocked), so
+    each round measures all of them within a few seconds of each other and the ratios within
+    a round see the same machine: on a small VM the speed drifts by a fifth over a minute,
+    more than the differences measured. After its pause a pair runs ``settle`` seconds before
+    it is measured; a window in which it made no steps is measured again, and counted.
+    Returns the rates by round and pair, and those counts. (Pausing the processes with
+    SIGSTOP instead left Fast DDS's shared-memory links stalled for seconds, some for good.)"""
+    from tlearn_env import processes, ros_io
     from tlearn_msgs.msg import EnvStats
 
     pairs = _start_pairs(executor_name, n, logs)
@@ -260,9 +281,16 @@ def interleaved(executor_name: str, seconds: float, n: int, logs: Path,
                 ros_io.STEP_QOS))
     # the schedule: all pairs running until each has reported steps, then in turn
     schedule = [(pair, number) for number in range(repeat) for pair in pairs]
-    state = {"phase": "ready", "until": time.monotonic() + 60.0, "at": 0, "tries": 0}
+    state = {"phase": "ready", "until": time.monotonic() + 60.0, "at": 0, "tries": 0,
+             "calls": []}
     results: list[dict] = [{} for _ in range(repeat)]
     stalls = {pair.key: 0 for pair in pairs}
+
+    def calls_done() -> bool:
+        for future in state["calls"]:
+            if future.done() and not all(r.successful for r in future.result().results):
+                raise RuntimeError(f"a pair refused to pause or carry on; see {logs}")
+        return all(future.done() for future in state["calls"])
 
     def stopping() -> bool:
         now = time.monotonic()
@@ -270,24 +298,25 @@ def interleaved(executor_name: str, seconds: float, n: int, logs: Path,
                 if p.poll() is not None]
         if dead:
             raise RuntimeError(f"a process exited during the measurement: {dead}; see {logs}")
+        if now > state["until"] + 30.0:
+            raise RuntimeError(f"the bench stalled ({state['phase']}); see {logs}")
         if state["phase"] == "ready":
             if all(pair.reports and pair.reports[-1][1] > 0 for pair in pairs):
-                for pair in pairs:
-                    pair.signal(signal.SIGSTOP)
-                state.update(phase="next")
+                state.update(phase="pausing", calls=[pair.pause(node, True) for pair in pairs])
             elif now > state["until"]:
                 silent = [pair.key for pair in pairs if not pair.reports
                           or pair.reports[-1][1] == 0]
                 raise RuntimeError(f"no steps from {silent} within 60 s; see {logs}")
             return False
-        if state["phase"] == "next":
+        if state["phase"] == "pausing":
+            if not calls_done():
+                return False
             if state["at"] == len(schedule):
                 return True
             pair, _ = schedule[state["at"]]
-            pair.signal(signal.SIGCONT)
-            state.update(phase="settle", until=now + settle)
+            state.update(phase="settle", until=now + settle, calls=[pair.pause(node, False)])
             return False
-        if now < state["until"]:
+        if now < state["until"] or not calls_done():
             return False
         pair, number = schedule[state["at"]]
         if state["phase"] == "settle":
@@ -302,9 +331,9 @@ def interleaved(executor_name: str, seconds: float, n: int, logs: Path,
                                    f"see {logs}")
             state.update(phase="settle", until=now + settle)
             return False
-        pair.signal(signal.SIGSTOP)
         results[number][pair.key] = rate
-        state.update(phase="next", at=state["at"] + 1, tries=0)
+        state.update(phase="pausing", at=state["at"] + 1, tries=0,
+                     calls=[pair.pause(node, True)])
         return False
 
     try:
@@ -314,15 +343,11 @@ def interleaved(executor_name: str, seconds: float, n: int, logs: Path,
         import rclpy
         rclpy.try_shutdown(context=context)
         for pair in pairs:
-            pair.signal(signal.SIGCONT)
-        from tlearn_env import processes
-        for pair in pairs:
             for p in pair.procs:
                 processes.stop(p)
     for key, count in stalls.items():
         if count:
-            print(f"  {key}: {count} window(s) without steps after a pause, measured again",
-                  flush=True)
+            print(f"  {key}: {count} window(s) without steps, measured again", flush=True)
     return results, stalls
 
 
