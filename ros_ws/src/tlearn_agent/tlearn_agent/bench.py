@@ -26,6 +26,7 @@ import argparse
 import json
 import os
 import platform
+import signal
 import subprocess
 import sys
 import tempfile
@@ -532,6 +533,8 @@ def main(argv=None) -> int:
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     if args.ping or args.pong:
         return (ping if args.ping else pong)(args.executor, args.like_nodes)
+    # SIGTERM ends the bench as Ctrl-C does: through the finally blocks that stop its children
+    signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
     from tlearn_env import ros_io
 
     logs = Path(tempfile.mkdtemp(prefix="tlearn-bench-"))
