@@ -280,8 +280,10 @@ def interleaved(executor_name: str, seconds: float, n: int, logs: Path,
             ros_io.step_subscription(node, node.create_subscription(
                 other_type, f"{pair.namespace}/{other_topic}", lambda m: None,
                 ros_io.STEP_QOS))
-    # the schedule: all pairs running until each has reported steps, then in turn
-    schedule = [(pair, number) for number in range(repeat) for pair in pairs]
+    # the schedule: all pairs running until each has reported steps, then in turn, in the
+    # other order every other round (so that no pair always comes after the same one)
+    schedule = [(pair, number) for number in range(repeat)
+                for pair in (pairs if number % 2 == 0 else pairs[::-1])]
     state = {"phase": "ready", "until": time.monotonic() + 60.0, "at": 0, "tries": 0,
              "calls": []}
     results: list[dict] = [{} for _ in range(repeat)]
