@@ -5,6 +5,7 @@ one learner node, one message per round each way (``observation_batch``, ``actio
 
 from __future__ import annotations
 
+import array
 import time
 
 import numpy as np
@@ -16,17 +17,25 @@ from .lockstep import BatchLockStepEnv
 from .models import TabularMDP
 
 
+def as_field(typecode: str, values: np.ndarray) -> array.array:
+    """``values`` as the array.array a numeric sequence field of that type code holds
+    (``"I"`` uint32, ``"i"`` int32, ``"d"`` float64): rosidl copies it whole, where a list
+    is converted element by element."""
+    dtype = {"I": np.uint32, "i": np.int32, "d": np.float64}[typecode]
+    return array.array(typecode, np.ascontiguousarray(values, dtype=dtype).tobytes())
+
+
 def batch_obs_to_msg(env: BatchLockStepEnv, node: Node) -> BatchObservation:
     msg = BatchObservation()
     ros_io.stamp_now(msg, node)
     msg.round = env.round
-    msg.episode = env.episode.tolist()
-    msg.step = env.step.tolist()
-    msg.state = env.state.tolist()
-    msg.reward = env.reward.tolist()
+    msg.episode = as_field("I", env.episode)
+    msg.step = as_field("I", env.step)
+    msg.state = as_field("i", env.state)
+    msg.reward = as_field("d", env.reward)
     msg.terminal = env.terminal.tolist()
-    msg.previous_state = env.previous_state.tolist()
-    msg.action = env.action.tolist()
+    msg.previous_state = as_field("i", env.previous_state)
+    msg.action = as_field("i", env.action)
     return msg
 
 
@@ -137,7 +146,7 @@ class BatchLearnerIO:
             return
         answer = BatchAction()
         answer.round = msg.round
-        answer.action = actions.astype(np.int32).tolist()
+        answer.action = as_field("i", actions)
         answer.agent = self.node.get_name()
         self.pub.publish(answer)
         self.last_round, self.last_answer = msg.round, answer
