@@ -75,13 +75,9 @@ class LockStepEnv:
         cur = self.current
         if step == cur.step and episode == cur.episode and agent == self.owner \
                 and not cur.terminal and 0 <= action < self.n_actions:
-            # the common case, first: the owner's action for the current step (what _judge
-            # calls "applied" once the owner is set)
-            s2, reward, terminated, _ = self.mdp.advance(action)
-            self.current = Obs(cur.episode, step + 1, s2, reward, terminated, cur.state, action)
-            self.counts["applied"] += 1
-            return "applied", self.current
-        verdict = self._judge(episode, step, action, agent)
+            verdict = "applied"  # the common case, first: the owner's action for this step
+        else:
+            verdict = self._judge(episode, step, action, agent)
         if verdict == "first_action":
             self.reset()
             self.counts["next_episode"] += 1
@@ -89,10 +85,8 @@ class LockStepEnv:
             self.counts["first_action"] += 1
             return "first_action", self.current
         if verdict == "applied":
-            s = self.current.state
             s2, reward, terminated, _ = self.mdp.advance(action)
-            self.current = Obs(self.episode, self.current.step + 1, s2, reward, terminated,
-                               s, action)
+            self.current = Obs(cur.episode, step + 1, s2, reward, terminated, cur.state, action)
         elif verdict == "next_episode":
             self.reset()
         self.counts[verdict] += 1
