@@ -12,6 +12,8 @@ from hypothesis import strategies as st
 from tlearn_agent.core import (DynaQConfig, DynaQLearner, QConfig, QLearner, TConfig, TD0Learner,
                                TLearner)
 from tlearn_agent.core import kernels as k
+from tlearn_agent.core import trial
+from tlearn_agent.core.trial import ALGORITHMS
 from tlearn_env.models import balance_beam, two_path
 
 A, G, KAPPA = 0.5, 0.85, 0.75
@@ -445,21 +447,32 @@ def test_learner_rejects_config_of_another_learner():
 # -- action selection: ties and epsilon ---------------------------------------------------------
 
 
-def test_random_argmax_breaks_ties_uniformly():
+def act(learner, s, epsilon):
+    """The compiled loop's epsilon-greedy choice (``trial.act``) on ``learner``'s tables."""
+    return int(trial.act(ALGORITHMS[learner.algorithm], *learner._compiled_arrays(), s,
+                         epsilon, 0.0, 0.9, learner._values, learner.rng))
+
+
+def test_a_tie_is_broken_uniformly_over_the_tied_best():
+    # best_and_ties, then nth_best with one draw integers(0, ties): the compiled act's way
     g = np.random.default_rng(2011)
     values = np.array([1.0, 0.0, 1.0, 1.0, 0.5, 1.0])
+    first, ties = k.best_and_ties(values)
     counts = np.zeros(6, dtype=int)
     for _ in range(4000):
-        counts[k.random_argmax(values, g)] += 1
+        counts[k.nth_best(values, first, g.integers(0, ties))] += 1
     assert counts[1] == 0 and counts[4] == 0  # never a non-best index
     assert chi_square(counts[[0, 2, 3, 5]], [0.25] * 4) < CHI2_999[3]
 
 
-def test_random_argmax_single_best_draws_nothing():
-    g = np.random.default_rng(5)
-    state = g.bit_generator.state
-    assert k.random_argmax(np.array([0.0, 3.0, 1.0]), g) == 1
-    assert g.bit_generator.state == state
+@pytest.mark.parametrize("compiled", [False, True])
+def test_a_single_best_draws_nothing(compiled):
+    L = QLearner(6, 3, QConfig(epsilon=0.0), rng=np.random.default_rng(5))
+    L.q_values[1] = [0.0, 3.0, 1.0]
+    state = L.rng.bit_generator.state
+    chosen = act(L, 1, 0.0) if compiled else L.select_action(1)
+    assert chosen == 1
+    assert L.rng.bit_generator.state == state
 
 
 def test_select_action_without_exploration_is_uniform_over_ties():
@@ -502,13 +515,13 @@ def test_epsilon_point_one_explores_about_a_tenth_of_the_time():
     assert abs(other / draws - 0.08) < 0.015
 
 
-def test_kernel_select_action_epsilon_zero_and_one():
-    g = np.random.default_rng(8)
-    values = np.array([0.0, 0.0, 5.0])
-    assert {int(k.select_action(values, 0.0, g)) for _ in range(500)} == {2}
+def test_compiled_act_epsilon_zero_and_one():
+    L = QLearner(6, 3, rng=np.random.default_rng(8))
+    L.q_values[1] = [0.0, 0.0, 5.0]
+    assert {act(L, 1, 0.0) for _ in range(500)} == {2}
     counts = np.zeros(3, dtype=int)
     for _ in range(3000):
-        counts[k.select_action(values, 1.0, g)] += 1
+        counts[act(L, 1, 1.0)] += 1
     assert chi_square(counts, [1 / 3] * 3) < CHI2_999[2]
 
 

@@ -48,25 +48,6 @@ def nth_best(values, first, pick):
     return first  # unreachable
 
 
-@_jit_inline
-def random_argmax(values, rng):
-    """Index of a maximum of ``values``, ties broken uniformly at random (one draw,
-    ``rng.integers(0, ties)``, only if there is a tie)."""
-    first, ties = best_and_ties(values)
-    if ties == 1:
-        return first
-    return nth_best(values, first, rng.integers(0, ties))
-
-
-@_jit
-def select_action(values, epsilon, rng):
-    """Epsilon-greedy choice over action values: a uniform random action with probability
-    epsilon, else a uniformly chosen one of the tied-best."""
-    if epsilon > 0.0 and rng.random() < epsilon:
-        return rng.integers(0, values.shape[0])
-    return random_argmax(values, rng)
-
-
 @_jit
 def greedy_within(values, allowed):
     """True if every tied-best action of ``values`` is ``allowed`` (a boolean mask)."""
