@@ -49,46 +49,6 @@ def _context_node(name: str):
     return context, Node(name, context=context)
 
 
-def _rate(node, executor_name: str, count, seconds: float, ready=lambda: True,
-          on_ready=lambda: None, busy_wait: float = 0.0, patience: float = 30.0):
-    """Spin ``node`` once, as the nodes spin (``ros_io.spin``), through three phases: until
-    ``ready()`` (then ``on_ready()``; at most ``patience`` s), a 1 s warm-up, ``seconds`` of
-    measurement. Returns the rate of the running total ``count()``, or None if never ready.
-    (One spin throughout: an EventsExecutor misses what arrives while no node is added.)"""
-    from tlearn_env import ros_io
-
-    phase = {"name": "ready", "until": time.monotonic() + patience}
-    marks = {}
-
-    def stopping() -> bool:
-        now = time.monotonic()
-        if phase["name"] == "ready":
-            if ready():
-                on_ready()
-                phase.update(name="warm", until=now + 1.0)
-            return now > phase["until"]
-        if now < phase["until"]:
-            return False
-        if phase["name"] == "warm":
-            marks["start"] = (now, count())
-            phase.update(name="measure", until=now + seconds)
-            return False
-        marks["end"] = (now, count())
-        return True
-
-    ros_io.spin(node, executor_name, stopping, busy_wait)
-    if "end" not in marks:
-        return None
-    (t0, n0), (t1, n1) = marks["start"], marks["end"]
-    return (n1 - n0) / (t1 - t0)
-
-
-def _busy_wait(like_nodes: bool) -> float:
-    from tlearn_env import ros_io
-
-    return ros_io.BUSY_WAIT_DEFAULT if like_nodes else 0.0
-
-
 def _bench_node(name: str, executor_name: str, like_nodes: bool, work) -> int:
     """Main of a ping-pong child, run like the nodes (``ros_io.run``): ``work(node)`` makes
     its topics."""
@@ -97,7 +57,8 @@ def _bench_node(name: str, executor_name: str, like_nodes: bool, work) -> int:
 
     def make() -> Node:
         node = Node(name)
-        node.executor_name, node.busy_wait = executor_name, _busy_wait(like_nodes)
+        node.executor_name = executor_name
+        node.busy_wait = ros_io.BUSY_WAIT_DEFAULT if like_nodes else 0.0  # spun as nodes are
         work(node)
         return node
 
@@ -198,6 +159,11 @@ class Pair:
         self.reports: list[tuple[float, int, int]] = []  # (stamp, applied, episodes)
         self.client = None
 
+    def on_stats(self, m) -> None:
+        """Keep one ``env_stats`` report."""
+        self.reports.append((m.header.stamp.sec + m.header.stamp.nanosec * 1e-9,
+                             m.applied_steps, m.episodes_started))
+
     def pause(self, node, paused: bool):
         """Ask the driver to pause or carry on; returns the future of the call."""
         from rclpy.parameter import Parameter
@@ -270,11 +236,7 @@ def interleaved(executor_name: str, seconds: float, n: int, logs: Path,
     pairs = _start_pairs(executor_name, n, logs)
     context, node = _context_node("bench_monitor")
     for pair in pairs:
-        def on_stats(m: EnvStats, reports=pair.reports) -> None:
-            stamp = m.header.stamp.sec + m.header.stamp.nanosec * 1e-9
-            reports.append((stamp, m.applied_steps, m.episodes_started))
-
-        node.create_subscription(EnvStats, f"{pair.namespace}/env_stats", on_stats,
+        node.create_subscription(EnvStats, f"{pair.namespace}/env_stats", pair.on_stats,
                                  ros_io.STEP_QOS)
         for other_type, other_topic in pair.listen:  # served like a skill controller's
             ros_io.step_subscription(node, node.create_subscription(
@@ -370,26 +332,26 @@ def _pair(learner: str, executor_name: str, seconds: float, logs: Path, env_para
                              log_path=logs / f"{learner}{tag}.log")]
     context, node = _context_node("bench_monitor")
     pair = Pair(learner, procs)
+    node.create_subscription(EnvStats, "env_stats", pair.on_stats, ros_io.STEP_QOS)
+    # until the first steps (at most 30 s), a 1 s warm-up, then the window
+    phase = {"name": "ready", "until": time.monotonic() + 30.0}
 
-    def on_stats(m: EnvStats) -> None:
-        pair.reports.append((m.header.stamp.sec + m.header.stamp.nanosec * 1e-9,
-                             m.applied_steps, m.episodes_started))
-
-    node.create_subscription(EnvStats, "env_stats", on_stats, ros_io.STEP_QOS)
-    marks = []
-
-    def mark() -> int:
-        marks.append(len(pair.reports))
-        return 0
+    def stopping() -> bool:
+        now = time.monotonic()
+        if phase["name"] == "ready" and pair.reports and pair.reports[-1][1] > 0:
+            phase.update(name="warm", until=now + 1.0)
+        elif phase["name"] == "warm" and now >= phase["until"]:
+            phase.update(name="measure", until=now + seconds, since=len(pair.reports))
+        return now >= phase["until"]
 
     try:
-        if _rate(node, "single", mark, seconds,
-                 ready=lambda: pair.reports and pair.reports[-1][1] > 0) is None:
+        ros_io.spin(node, "single", stopping)
+        if phase["name"] != "measure":
             raise RuntimeError("no steps in env_stats within 30 s; see the node logs")
         dead = [p.returncode for p in procs if p.poll() is not None]
         if dead:
             raise RuntimeError(f"a node exited during the measurement: {dead}")
-        rate = pair.rate(marks[0])
+        rate = pair.rate(phase["since"])
         if rate is None:
             raise RuntimeError(f"too few env_stats reports in {seconds:g} s")
         return rate
