@@ -37,4 +37,5 @@ def test_interleaved_measures_every_pair_and_leaves_no_process(tmp_path, monkeyp
         assert set(rates) == {"pingpong", "pingpong_raw_rclpy", "t", "t_goal", "q"}
         assert all(np.all(np.isfinite(r)) and r[0] > 0 for r in rates.values()), rates
     assert set(stalls) == set(results[0]) and all(v >= 0 for v in stalls.values())
-    assert len(started) == 10 and all(p.poll() is not None for p in started)
+    # two processes a pair, and the goal_state listener of t_goal
+    assert len(started) == 11 and all(p.poll() is not None for p in started)

@@ -6,7 +6,7 @@
   executor alone (plain rclpy);
 - the env <-> learner lock-step loop for T and for Q as separate processes, as they run by
   default (steps a second), its ratio to both ceilings, and T with a goal_state subscriber
-  (its share of T's speed without one);
+  in a process of its own (T's speed with it, as a share of T's speed without);
 - the batched loop (env and T-learner with batch:=50, 101 actions), transitions a second;
 - our own code per step: the env's and the learners' callbacks in one process, no transport;
 - the in-process core: steps a second of the compiled trial loop per learner, and the wall
@@ -140,6 +140,21 @@ def ping(executor_name: str, like_nodes: bool) -> int:
     return _bench_node("bench_ping", executor_name, like_nodes, work)
 
 
+def listen(executor_name: str) -> int:
+    """A downstream user of ``goal_state``, in a process of its own as a skill controller or
+    ``ros2 topic echo`` would be: takes every message (through the same wait set as the
+    nodes' step topics) and does nothing with it. It blocks while it waits rather than
+    polling: a third process polling on two cores slows the loop more than it listens."""
+    from tlearn_env import ros_io
+    from tlearn_msgs.msg import GoalState
+
+    def work(node) -> None:
+        ros_io.step_subscription(node, node.create_subscription(
+            GoalState, "goal_state", lambda msg: None, ros_io.STEP_QOS))
+
+    return _bench_node("bench_listener", executor_name, False, work)
+
+
 #: Seconds between the ``env_stats`` reports of the measured pairs.
 STATS_PERIOD = 0.1
 
@@ -150,12 +165,11 @@ class Pair:
     (``driver``, the ping or the env) holds the loop while its ``paused`` parameter is true;
     the other then waits, blocked."""
 
-    def __init__(self, key: str, procs: list, driver: str = "", listen: tuple = ()):
+    def __init__(self, key: str, procs: list, driver: str = ""):
         self.key = key
         self.namespace = f"/bench_{key}"
         self.procs = procs
         self.driver = f"{self.namespace}/{driver}"
-        self.listen = listen  # (type, topic) a downstream user subscribes to
         self.reports: list[tuple[float, int, int]] = []  # (stamp, applied, episodes)
         self.client = None
 
@@ -187,9 +201,8 @@ class Pair:
 def _start_pairs(executor_name: str, n: int, logs: Path) -> list[Pair]:
     """Every pair of a round, started (each in its own namespace)."""
     from tlearn_env import processes
-    from tlearn_msgs.msg import GoalState
 
-    def child(role: str, key: str, like_nodes: bool):
+    def child(role: str, key: str, like_nodes: bool = False):
         return subprocess.Popen(
             [sys.executable, "-m", "tlearn_agent.bench", f"--{role}", "--executor",
              executor_name, *(["--like-nodes"] if like_nodes else []),
@@ -213,8 +226,8 @@ def _start_pairs(executor_name: str, n: int, logs: Path) -> list[Pair]:
         pairs.append(Pair(key, [child("ping", key, like_nodes), child("pong", key, like_nodes)],
                           "bench_ping"))
     pairs.append(Pair("t", nodes("t", "t_learner", {}), "env"))
-    pairs.append(Pair("t_goal", nodes("t_goal", "t_learner", {}), "env",
-                      ((GoalState, "goal_state"),)))
+    pairs.append(Pair("t_goal", [*nodes("t_goal", "t_learner", {}),
+                                 child("listen", "t_goal")], "env"))
     pairs.append(Pair("q", nodes("q", "q_learner", {}), "env"))
     return pairs
 
@@ -238,10 +251,6 @@ def interleaved(executor_name: str, seconds: float, n: int, logs: Path,
     for pair in pairs:
         node.create_subscription(EnvStats, f"{pair.namespace}/env_stats", pair.on_stats,
                                  ros_io.STEP_QOS)
-        for other_type, other_topic in pair.listen:  # served like a skill controller's
-            ros_io.step_subscription(node, node.create_subscription(
-                other_type, f"{pair.namespace}/{other_topic}", lambda m: None,
-                ros_io.STEP_QOS))
     # the schedule: all pairs running until each has reported steps, then in turn, in the
     # other order every other round (so that no pair always comes after the same one)
     schedule = [(pair, number) for number in range(repeat)
@@ -488,6 +497,7 @@ def main(argv=None) -> int:
     p.add_argument("--ping", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--pong", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--like-nodes", action="store_true", help=argparse.SUPPRESS)
+    p.add_argument("--listen", action="store_true", help=argparse.SUPPRESS)
     argv = sys.argv[1:] if argv is None else list(argv)
     if "--ros-args" in argv:  # a ping-pong child's namespace: rclpy.init reads it
         argv = argv[:argv.index("--ros-args")]
@@ -495,6 +505,8 @@ def main(argv=None) -> int:
     if args.repeat < 1 or args.seconds <= 0:
         p.error("--repeat must be >= 1 and --seconds > 0")
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    if args.listen:
+        return listen(args.executor)
     if args.ping or args.pong:
         return (ping if args.ping else pong)(args.executor, args.like_nodes)
     # SIGTERM ends the bench as Ctrl-C does: through the finally blocks that stop its children
