@@ -348,3 +348,34 @@ def test_beam_non_skilled_action_falls_to_16_about_half_the_time():
         falls += s2 == 16
         assert terminated == (s2 == 16)
     assert abs(falls / n_draws - 0.5) < 0.04
+
+
+def test_compiled_for_is_the_dispatchers_code_for_those_types():
+    from tlearn_env.models.mdp import compiled_for, outcome_at
+
+    t = balance_beam(3).table
+    direct = compiled_for(outcome_at, t.out_prob, t.n_out, 1, 0, 0.5)
+    assert direct is not outcome_at
+    for s in range(1, t.n_out.shape[0]):
+        for a in range(t.n_out.shape[1]):
+            for u in (0.0, 0.3, 0.5, 0.7, 0.999):
+                assert direct(t.out_prob, t.n_out, s, a, u) == outcome_at(t.out_prob, t.n_out,
+                                                                          s, a, u)
+
+    def plain(x):  # not compiled (as every numba function is with NUMBA_DISABLE_JIT)
+        return x
+
+    assert compiled_for(plain, 1) is plain
+
+
+def test_the_learners_compiled_step_is_looked_up_again_after_a_load():
+    from tlearn_agent.core import TLearner
+
+    learner = TLearner(5, 3, rng=np.random.default_rng(0))
+    learner.step(1, 0, 2, 0.0, False)
+    before = learner._observe_choose
+    learner.load_tables({name: table.copy() for name, table in learner.tables.items()})
+    assert learner._args_for is None
+    learner.step(2, 1, 3, 1.0, False)
+    assert learner._observe_choose is not None and learner._args_for is learner.config
+    assert before is learner._observe_choose  # the same types: the same compiled code

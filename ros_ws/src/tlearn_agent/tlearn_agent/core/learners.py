@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from tlearn_env.models.mdp import compiled_for
 
 from . import kernels as k
 from .config import DynaQConfig, QConfig, SkillConfig, TConfig, TD0Config
@@ -164,6 +165,7 @@ class Learner:
         for name, table in self.tables.items():
             setattr(self, name, table)
         self._arrays = None
+        self._args_for = None  # the compiled step is looked up again for these tables
 
 
 #: Stand-ins for the tables a learner does not have, in the compiled step's argument list
@@ -204,6 +206,10 @@ class _CompiledStep:
         self._learn_args = (float(c.alpha), float(c.gamma), bool(getattr(c, "on_policy", False)))
         self._kappa = float(getattr(c, "kappa", 0.0))
         self._planning_steps = int(getattr(c, "planning_steps", 0))
+        if self.algorithm != "dyna":  # the types step() calls it with, always
+            self._observe_choose = compiled_for(
+                observe_choose, *self._head, 1, 0, 1, 0.0, False, *self._learn_args,
+                self._kappa, self._values, True, self._epsilon, 0.5)
         self._args_for = c
 
     def step(self, s, a, s2, r, terminal, choose=True):
@@ -220,8 +226,9 @@ class _CompiledStep:
                                    self._planning_steps, epsilon, self._kappa, self._values,
                                    self.rng, choose))
         u = self.rng.random() if choose and epsilon > 0.0 else 1.0  # trial.choice's draw
-        first, ties = observe_choose(*self._head, s, a, s2, r, terminal, *self._learn_args,
-                                     self._kappa, self._values, choose, epsilon, u)
+        first, ties = self._observe_choose(*self._head, s, a, s2, r, terminal,
+                                           *self._learn_args, self._kappa, self._values,
+                                           choose, epsilon, u)
         if ties == 1:  # the common case, first
             return first
         if ties == 0:
@@ -283,7 +290,13 @@ class TLearner(_CompiledStep, Learner):
     def goal_row(self, s: int) -> tuple[int, float, np.ndarray, np.ndarray]:
         """``goal_state(s)``, its T value (0 if none) and ``successors(s)``, from one
         compiled call (what the T-learner node publishes for every step)."""
-        return k.goal_row(self.t_values, self.seen, self.check_state(s))
+        if self._goal_row is None:
+            self._goal_row = compiled_for(k.goal_row, self.t_values, self.seen, 1)
+        return self._goal_row(self.t_values, self.seen, self.check_state(s))
+
+    def _bind(self) -> None:
+        super()._bind()
+        self._goal_row = None  # looked up again for the tables now bound
 
     def prefers(self, s: int, preferred: int, alternative: int) -> bool:
         """T(s, preferred) > T(s, alternative): the report's behaviour shift when (1, 3, 2)."""
