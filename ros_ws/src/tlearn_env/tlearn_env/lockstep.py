@@ -15,9 +15,10 @@ from __future__ import annotations
 from collections import Counter
 from typing import NamedTuple
 
+import numba
 import numpy as np
 
-from .models import TabularMDP, step_many
+from .models import TabularMDP, sample_outcome
 
 NO_STATE = -1
 NO_ACTION = -1
@@ -117,6 +118,50 @@ class LockStepEnv:
         self.owner = ""
 
 
+#: ``_answer_round``'s verdicts, by its return code.
+_ROUND_VERDICTS = ("applied", "not_end_of_episode", "out_of_range")
+
+
+@numba.njit(cache=True, nogil=True)
+def _answer_round(out_prob, out_next, out_reward, out_terminal, n_out, start_state, actions,
+                  rng, episode, step, state, reward, terminal, previous_state, action):
+    """One answer of K actions to a round, judged whole, then applied to every copy in
+    place: a copy at a terminal state starts its next episode, the others take their
+    action, with the outcomes drawn in copy order from one generator. Returns (verdict code,
+    copies moved, episodes started); 1 (a terminal copy not answered END_OF_EPISODE) or 2 (an
+    action out of range) change nothing and draw nothing."""
+    k = state.shape[0]
+    n_actions = n_out.shape[1]
+    for c in range(k):
+        if terminal[c] and actions[c] != END_OF_EPISODE:
+            return 1, 0, 0
+    for c in range(k):
+        if not terminal[c] and not 0 <= actions[c] < n_actions:
+            return 2, 0, 0
+    moved = started = 0
+    for c in range(k):
+        if terminal[c]:
+            started += 1
+            episode[c] += 1
+            step[c] = 0
+            state[c] = start_state
+            reward[c] = 0.0
+            terminal[c] = False
+            previous_state[c] = NO_STATE
+            action[c] = NO_ACTION
+        else:
+            s, a = state[c], actions[c]
+            o = sample_outcome(out_prob, n_out, s, a, rng)
+            moved += 1
+            previous_state[c] = s
+            action[c] = a
+            state[c] = out_next[s, a, o]
+            reward[c] = out_reward[s, a, o]
+            terminal[c] = out_terminal[s, a, o]
+            step[c] += 1
+    return 0, moved, started
+
+
 class BatchLockStepEnv:
     """K independent copies of a ``TabularMDP`` behind one lock-step protocol: one round of
     K observations, one answer of K actions. A copy at a terminal state takes
@@ -140,60 +185,44 @@ class BatchLockStepEnv:
         self.terminal = np.ones(k, dtype=bool)  # so that the first round starts episode 1
         self.previous_state = np.full(k, NO_STATE, dtype=np.int32)
         self.action = np.full(k, NO_ACTION, dtype=np.int32)
-        self._next = (np.zeros(k, dtype=np.int64), np.zeros(k), np.zeros(k, dtype=bool))
         self.reset()
 
     def reset(self, seed: int | None = None) -> None:
         """Start a new episode in every copy."""
         self.mdp.reset(seed)
         self.terminal[:] = True
-        self._advance(np.full(self.copies, END_OF_EPISODE))
+        self._apply(np.full(self.copies, END_OF_EPISODE, dtype=np.int64))
 
     def answer(self, round_: int, actions, agent: str = "") -> str:
         """Take one answer: ``"applied"`` or why not (stale, future, wrong_size,
         out_of_range, not_end_of_episode)."""
-        verdict = self._judge(round_, actions)
-        if verdict == "applied":
-            self._advance(np.asarray(actions))
+        if round_ != self.round:
+            verdict = "stale" if round_ < self.round else "future"
         else:
+            actions = np.asarray(actions)
+            if actions.shape != (self.copies,):
+                verdict = "wrong_size"
+            elif actions.dtype.kind not in "iu":
+                # a number that is not an integer names no action (nor END_OF_EPISODE)
+                integral = actions.dtype.kind == "f" and np.all(np.isfinite(actions)) \
+                    and np.all(actions == np.floor(actions))
+                verdict = self._apply(actions.astype(np.int64)) if integral else "out_of_range"
+            else:
+                verdict = self._apply(actions.astype(np.int64, copy=False))
+        if verdict != "applied":
             self.counts[verdict] += 1
         return verdict
 
-    def _judge(self, round_: int, actions) -> str:
-        if round_ != self.round:
-            return "stale" if round_ < self.round else "future"
-        actions = np.asarray(actions)
-        if actions.shape != (self.copies,):
-            return "wrong_size"
-        live = ~self.terminal
-        if np.any(actions[self.terminal] != END_OF_EPISODE):
-            return "not_end_of_episode"
-        if np.any((actions[live] < 0) | (actions[live] >= self.mdp.n_actions)):
-            return "out_of_range"
-        return "applied"
-
-    def _advance(self, actions: np.ndarray) -> None:
-        live = ~self.terminal
+    def _apply(self, actions: np.ndarray) -> str:
+        """Judge ``actions`` (int64, one per copy) and, if valid, apply them: one compiled
+        call (``_answer_round``)."""
         t = self.mdp.table
-        s2, r, term = self._next
-        step_many(t.out_prob, t.out_next, t.out_reward, t.out_terminal, t.n_out,
-                  self.state.astype(np.int64), actions.astype(np.int64), live, self.mdp.rng,
-                  s2, r, term)
-        ended = self.terminal.copy()
-        self.counts["applied"] += int(live.sum())
-        self.counts["episodes"] += int(ended.sum())
-        self.previous_state[live] = self.state[live]
-        self.action[live] = actions[live]
-        self.state[live] = s2[live]
-        self.reward[live] = r[live]
-        self.step[live] += 1
-        self.terminal[live] = term[live]
-        # copies whose episode ended start the next one
-        self.episode[ended] += 1
-        self.step[ended] = 0
-        self.state[ended] = self.mdp.start_state
-        self.reward[ended] = 0.0
-        self.previous_state[ended] = NO_STATE
-        self.action[ended] = NO_ACTION
-        self.terminal[ended] = False
-        self.round += 1
+        code, moved, started = _answer_round(
+            t.out_prob, t.out_next, t.out_reward, t.out_terminal, t.n_out, self.mdp.start_state,
+            actions, self.mdp.rng, self.episode, self.step, self.state, self.reward,
+            self.terminal, self.previous_state, self.action)
+        if code == 0:
+            self.counts["applied"] += moved
+            self.counts["episodes"] += started
+            self.round += 1
+        return _ROUND_VERDICTS[code]

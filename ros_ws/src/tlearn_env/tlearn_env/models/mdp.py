@@ -60,22 +60,6 @@ def sample_outcome(out_prob, n_out, s, a, rng):
     return outcome_at(out_prob, n_out, s, a, rng.random())
 
 
-@numba.njit(cache=True, nogil=True)
-def step_many(out_prob, out_next, out_reward, out_terminal, n_out, states, actions, active,
-              rng, next_states, rewards, terminals):
-    """``TabularMDP.step`` for many copies at once: copy k (where ``active[k]``) takes
-    ``actions[k]`` from ``states[k]``; outcomes drawn in copy order from one generator."""
-    for c in range(states.shape[0]):
-        if not active[c]:
-            continue
-        s = states[c]
-        a = actions[c]
-        o = sample_outcome(out_prob, n_out, s, a, rng)
-        next_states[c] = out_next[s, a, o]
-        rewards[c] = out_reward[s, a, o]
-        terminals[c] = out_terminal[s, a, o]
-
-
 @dataclass
 class CompiledTable:
     """The table ``P`` as dense arrays for compiled code (outcome k of (s, a) in slot k)."""
