@@ -19,12 +19,28 @@ END_OF_EPISODE = -1
 
 @numba.njit(cache=True, nogil=True)
 def _round(algo, t_values, seen, c_sas, c_sa, pending, pending_reward, q_values, v_values,
-           r_sas, terminal_seen, pairs, n_pairs, has_transition, previous_state, action, state,
+           r_sas, terminal_seen, pairs, n_pairs, step, previous_state, action, state,
            reward, terminal, alpha, gamma, epsilon, kappa, on_policy, planning_steps, rng,
            values, check_states, optimal, shift_s, shift_to, shift_alt, to_actions,
            alt_actions, out_action, out_converged, out_prefers):
-    for c in range(state.shape[0]):
-        if has_transition[c]:
+    """The round: every copy checked first (a code > 0 names the first kind of fault, in
+    the order of ``_FAULTS``, and nothing is learned or drawn), then learned and answered.
+    Returns 0 or that code."""
+    n_states, n_actions = c_sa.shape[1] - 1, c_sa.shape[2]
+    k = state.shape[0]
+    for c in range(k):
+        if not 1 <= state[c] <= n_states:
+            return 1
+    for c in range(k):
+        if step[c] > 0 and not (1 <= previous_state[c] <= n_states
+                                and 0 <= action[c] < n_actions):
+            return 2
+    for c in range(k):
+        if not np.isfinite(reward[c]):
+            return 3
+    for c in range(k):
+        has_transition = step[c] > 0
+        if has_transition:
             learn(algo, t_values[c], seen[c], c_sas[c], c_sa[c], pending[c], pending_reward[c],
                   q_values[c], v_values[c], r_sas[c], terminal_seen[c], pairs[c], n_pairs[c],
                   previous_state[c], action[c], state[c], reward[c], terminal[c], alpha, gamma,
@@ -40,12 +56,18 @@ def _round(algo, t_values, seen, c_sas, c_sa, pending, pending_reward, q_values,
                 q_values[c], v_values[c], r_sas[c], terminal_seen[c], pairs[c], n_pairs[c],
                 shift_s, shift_to, shift_alt, to_actions, alt_actions, kappa, gamma, values)
         else:
-            if not has_transition[c]:
+            if not has_transition:
                 pending[c][0] = 0  # a fresh episode: nothing waits for a backup
             out_action[c] = act(algo, t_values[c], seen[c], c_sas[c], c_sa[c], pending[c],
                                 pending_reward[c], q_values[c], v_values[c], r_sas[c],
                                 terminal_seen[c], pairs[c], n_pairs[c], state[c], epsilon,
                                 kappa, gamma, values, rng)
+    return 0
+
+
+#: What ``_round``'s fault codes 1, 2, 3 mean.
+_FAULTS = ("", "a state is out of range 1..{n_states}",
+           "a previous_state or action is out of range", "a reward is NaN or infinite")
 
 
 class BatchLearner:
@@ -96,27 +118,23 @@ class BatchLearner:
         """One round: learn from each copy's transition (where ``step > 0``) and answer
         each copy. Returns (actions, converged, prefers) arrays of length K; the flags are
         set for copies at a terminal state. Inputs are validated first."""
-        k, n_states, n_actions = self.copies, self.n_states, self.n_actions
-        arrays = [np.asarray(x) for x in (previous_state, action, state, reward, terminal,
-                                          step)]
-        if any(x.shape != (k,) for x in arrays):
+        k, n_states = self.copies, self.n_states
+        ints = [np.asarray(x) for x in (previous_state, action, state, step)]
+        reward, terminal = np.asarray(reward), np.asarray(terminal)
+        if any(x.shape != (k,) for x in (*ints, reward, terminal)):
             raise ValueError(f"every field must have {k} entries (one per copy)")
-        previous_state, action, state, reward, terminal, step = arrays
-        moved = step > 0
-        if np.any((state < 1) | (state > n_states)):
-            raise ValueError(f"a state is out of range 1..{n_states}")
-        if np.any(moved & ((previous_state < 1) | (previous_state > n_states)
-                           | (action < 0) | (action >= n_actions))):
-            raise ValueError("a previous_state or action is out of range")
-        if not np.all(np.isfinite(reward)):
-            raise ValueError("a reward is NaN or infinite")
+        # as the compiled round takes them (no copy where they are so already)
+        previous_state, action, state, step = (np.asarray(x, dtype=np.int64) for x in ints)
         c = self.config
         out_action, out_conv, out_pref = self._out
-        _round(self.code, *self.tables, moved, previous_state.astype(np.int64),
-               action.astype(np.int64), state.astype(np.int64), reward.astype(np.float64),
-               terminal.astype(np.bool_), float(c.alpha), float(c.gamma), float(c.epsilon),
-               float(getattr(c, "kappa", 0.0)), bool(getattr(c, "on_policy", False)),
-               int(getattr(c, "planning_steps", 0)), self.rng, self.values, self.check_states,
-               self.optimal, self.shift_s, self.shift_to, self.shift_alt, self.to_actions,
-               self.alt_actions, out_action, out_conv, out_pref)
+        fault = _round(self.code, *self.tables, step, previous_state, action, state,
+                       np.asarray(reward, dtype=np.float64), np.asarray(terminal, dtype=np.bool_),
+                       float(c.alpha), float(c.gamma), float(c.epsilon),
+                       float(getattr(c, "kappa", 0.0)), bool(getattr(c, "on_policy", False)),
+                       int(getattr(c, "planning_steps", 0)), self.rng, self.values,
+                       self.check_states, self.optimal, self.shift_s, self.shift_to,
+                       self.shift_alt, self.to_actions, self.alt_actions, out_action, out_conv,
+                       out_pref)
+        if fault:
+            raise ValueError(_FAULTS[fault].format(n_states=n_states))
         return out_action.copy(), out_conv.copy(), out_pref.copy()
