@@ -14,8 +14,8 @@
 
 The ping-pongs and the loops are measured interleaved: all of their processes start at once,
 each pair in its own namespace, and in each round every pair runs in turn while the others
-are paused (the env's ``paused`` parameter; the bench's ping has one too). A round's ratios thus come from measurements seconds apart; the
-medians over the rounds are reported.
+are paused (the env's ``paused`` parameter; the bench's ping has one too). A round's ratios
+thus come from measurements seconds apart; the medians over the rounds are reported.
 
 A benchmark, not a test: it asserts nothing. Discovery stays on this host.
 """
@@ -499,7 +499,7 @@ def main(argv=None) -> int:
     p.add_argument("--like-nodes", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--listen", action="store_true", help=argparse.SUPPRESS)
     argv = sys.argv[1:] if argv is None else list(argv)
-    if "--ros-args" in argv:  # a ping-pong child's namespace: rclpy.init reads it
+    if "--ros-args" in argv:  # a child's namespace (ping, pong, listener): rclpy reads it
         argv = argv[:argv.index("--ros-args")]
     args = p.parse_args(argv)
     if args.repeat < 1 or args.seconds <= 0:

@@ -5,7 +5,6 @@ one learner node, one message per round each way (``observation_batch``, ``actio
 
 from __future__ import annotations
 
-import array
 import time
 
 import numpy as np
@@ -13,16 +12,9 @@ from rclpy.node import Node
 from tlearn_msgs.msg import BatchAction, BatchEpisodeStats, BatchObservation
 
 from . import ros_io
+from .ros_io import as_field
 from .lockstep import BatchLockStepEnv
 from .models import TabularMDP
-
-
-def as_field(typecode: str, values: np.ndarray) -> array.array:
-    """``values`` as the array.array a numeric sequence field of that type code holds
-    (``"I"`` uint32, ``"i"`` int32, ``"d"`` float64): rosidl copies it whole, where a list
-    is converted element by element."""
-    dtype = {"I": np.uint32, "i": np.int32, "d": np.float64}[typecode]
-    return array.array(typecode, np.ascontiguousarray(values, dtype=dtype).tobytes())
 
 
 def batch_obs_to_msg(env: BatchLockStepEnv, node: Node) -> BatchObservation:

@@ -120,6 +120,14 @@ def spec_to_msg(mdp: TabularMDP, model: str) -> EnvSpec:
     return msg
 
 
+def as_field(typecode: str, values: np.ndarray) -> array.array:
+    """``values`` as the array.array a numeric sequence field of that type code holds
+    (``"I"`` uint32, ``"i"`` int32, ``"d"`` float64): rosidl copies it whole, where a list
+    is converted element by element (no copy on our side if ``values`` is of that type)."""
+    dtype = {"I": np.uint32, "i": np.int32, "d": np.float64}[typecode]
+    return array.array(typecode, np.ascontiguousarray(values, dtype=dtype).tobytes())
+
+
 def goal_to_msg(obs: Obs, goal: int, goal_value: float, states: np.ndarray,
                 values: np.ndarray, node: Node, msg: GoalState | None = None) -> GoalState:
     """The goal of ``obs.state``, its T value, and its row of T (the observed successors
@@ -129,9 +137,8 @@ def goal_to_msg(obs: Obs, goal: int, goal_value: float, states: np.ndarray,
     stamp_now(msg, node)
     msg.episode, msg.step, msg.state = obs.episode, obs.step, obs.state
     msg.goal_state, msg.t_value = goal, goal_value
-    # array.array of the field's type: rosidl takes it without checking every element
-    msg.successors = array.array("i", states.tobytes())
-    msg.successor_values = array.array("d", values.tobytes())
+    msg.successors = as_field("i", states)
+    msg.successor_values = as_field("d", values)
     return msg
 
 

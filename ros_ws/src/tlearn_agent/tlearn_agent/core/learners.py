@@ -216,7 +216,7 @@ class _CompiledStep:
         # called for every step of a learner node: kept lean (its cost is mostly the
         # interpreter's, and on a lock-step link the env waits for it)
         s, a, s2, r = self.check_transition(s, a, s2, r)
-        if self._arrays is None or self._args_for is not self.config:
+        if self._args_for is not self.config:  # a new config, or tables bound anew (_bind)
             self._step_args()
         terminal = bool(terminal)
         choose = bool(choose) and not terminal
