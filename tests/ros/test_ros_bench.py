@@ -21,6 +21,24 @@ def test_a_pairs_rate_is_the_median_of_its_report_intervals():
     assert pair.rate(5) is None  # two reports: too few for a rate
 
 
+def test_the_median_ci_holds_the_median_and_narrows_with_more_rounds():
+    rng = np.random.default_rng(3)
+    few, many = rng.normal(0.8, 0.1, 7), rng.normal(0.8, 0.1, 60)
+    for values in (few, many):
+        low, high = bench.median_ci(values)
+        assert low <= np.median(values) <= high
+        assert bench.median_ci(values) == (low, high)  # seeded: the same rounds, the same CI
+    assert np.diff(bench.median_ci(many)) < np.diff(bench.median_ci(few))
+    assert bench.median_ci([0.9]) == (0.9, 0.9)
+    assert bench.median_ci([0.5, 0.5, 0.5]) == (0.5, 0.5)
+
+
+@pytest.mark.parametrize("values", [[], [0.8, float("nan")], [[0.8, 0.9]]])
+def test_the_median_ci_refuses_what_is_not_a_list_of_numbers(values):
+    with pytest.raises(ValueError, match="non-empty list of finite numbers"):
+        bench.median_ci(values)
+
+
 @pytest.mark.timeout(240)
 def test_interleaved_measures_every_pair_and_leaves_no_process(tmp_path, monkeypatch):
     started = []

@@ -454,6 +454,28 @@ def reproduce_seconds() -> float:
         return time.monotonic() - start
 
 
+def median_ci(values, level: float = 0.95, resamples: int = 10_000,
+              seed: int = 0) -> tuple[float, float]:
+    """A percentile bootstrap confidence interval for the median of ``values`` (the rounds of
+    one ratio): how far the median of a run this long may be from the machine's, with the
+    round-to-round noise seen in it. Seeded: the same rounds give the same interval."""
+    values = np.asarray(values, dtype=float)
+    if values.ndim != 1 or values.size == 0 or not np.all(np.isfinite(values)):
+        raise ValueError(f"median_ci needs a non-empty list of finite numbers, got {values!r}")
+    if not 0.0 < level < 1.0:
+        raise ValueError(f"level must be between 0 and 1, got {level!r}")
+    draws = np.random.default_rng(seed).integers(0, values.size, (resamples, values.size))
+    medians = np.median(values[draws], axis=1)
+    tail = (1.0 - level) / 2.0 * 100.0
+    low, high = np.percentile(medians, [tail, 100.0 - tail])
+    return float(low), float(high)
+
+
+#: The per-round ratios whose medians get a confidence interval (``<key>_ci95``).
+RATIO_KEYS = ("lockstep_to_pingpong_ratio", "lockstep_q_to_pingpong_ratio",
+              "lockstep_t_goal_to_pingpong_ratio", "goal_state_speed_ratio")
+
+
 def loop_rounds(ex: str, sec: float, n: int, logs: Path,
                 repeat: int) -> tuple[list[dict], dict[str, int]]:
     """The cross-process measurements, interleaved, with the ratios within each round; and
@@ -490,8 +512,9 @@ def main(argv=None) -> int:
     p.add_argument("--seconds", type=float, default=2.0,
                    help="length of each cross-process measurement (one pair in one round)")
     p.add_argument("--n", type=int, default=4, help="balance beam size of the lock-step runs")
-    p.add_argument("--repeat", type=int, default=7,
-                   help="rounds of the cross-process measurements (medians are reported)")
+    p.add_argument("--repeat", type=int, default=15,
+                   help="rounds of the cross-process measurements (medians are reported, the "
+                        "ratios' with a bootstrap 95%% confidence interval)")
     p.add_argument("--skip-reproduce", action="store_true",
                    help="do not time the 101-action reproduction")
     p.add_argument("--ping", action="store_true", help=argparse.SUPPRESS)
@@ -526,6 +549,8 @@ def main(argv=None) -> int:
     r["rounds"] = rounds
     for key in rounds[0]:  # medians over the rounds; ratios within each round first
         r[key] = float(np.median([one[key] for one in rounds]))
+    for key in RATIO_KEYS:
+        r[f"{key}_ci95"] = median_ci([one[key] for one in rounds])
     print(f"  medians of {args.repeat} rounds:")
     print(f"  ping-pong ceiling        {r['pingpong_rt_per_s']:10,.0f} round trips/s "
           "(spun as the nodes spin)", flush=True)
@@ -535,12 +560,14 @@ def main(argv=None) -> int:
                        ("lockstep_t_goal_steps_per_s", "  T, goal_state listened"),
                        ("lockstep_q_steps_per_s", "lock-step env + Q")):
         name = key[len("lockstep_"):-len("steps_per_s")]
+        low, high = r[f"lockstep_{name}to_pingpong_ratio_ci95"]
         print(f"  {label:<24} {r[key]:10,.0f} steps/s "
-              f"({r[f'lockstep_{name}to_pingpong_ratio']:.2f} of the ceiling, "
-              f"{r[f'lockstep_{name}to_raw_rclpy_pingpong_ratio']:.2f} of plain rclpy)",
-              flush=True)
-    print(f"  goal_state subscriber: T at {r['goal_state_speed_ratio']:.2f} of its speed without",
-          flush=True)
+              f"({r[f'lockstep_{name}to_pingpong_ratio']:.2f} of the ceiling, 95% CI "
+              f"{low:.2f}-{high:.2f}; {r[f'lockstep_{name}to_raw_rclpy_pingpong_ratio']:.2f} "
+              "of plain rclpy)", flush=True)
+    low, high = r["goal_state_speed_ratio_ci95"]
+    print(f"  goal_state subscriber: T at {r['goal_state_speed_ratio']:.2f} of its speed without "
+          f"(95% CI {low:.2f}-{high:.2f})", flush=True)
     costs = callback_costs(args.n)
     for name, us in costs.items():
         r[f"callback_{name}_us_per_step"] = us
