@@ -180,3 +180,76 @@ def test_deferred_agent_sends_when_it_acts():
     assert (verdict, reply, sent) == ("new", None, [])
     reply = agent.act_now()
     assert sent == [reply] and agent.act_now() is None and sent == [reply]
+
+
+class EveryCaseLoop(AgentLoop):
+    """The loop without its short path for the common case."""
+
+    on_observation = AgentLoop._on_any_observation
+
+
+@pytest.mark.parametrize("kwargs", [{"start_state": "start"}, {"start_state": None},
+                                    {"start_state": "start", "answers": False}])
+@pytest.mark.parametrize("learner_class", [TLearner, QLearner])
+def test_the_short_path_of_the_common_case_changes_nothing(learner_class, kwargs):
+    """The same stream (lost and re-sent observations, strays that are stale, invalid or a
+    NaN reward, an env restart) into the loop and into the loop without its short path:
+    the same verdicts, replies, summaries, sends, counts, tables and state after each."""
+    kwargs = dict(kwargs)
+    mdp = balance_beam(3, rng=np.random.default_rng(4))
+    start = mdp.start_state if kwargs.pop("start_state") else None
+    sent = {"short": [], "every": []}
+    loops = {name: cls(learner_class(mdp.n_states, mdp.n_actions,
+                                     rng=np.random.default_rng(1)),
+                       start_state=start, send=sent[name].append, **kwargs)
+             for name, cls in (("short", AgentLoop), ("every", EveryCaseLoop))}
+    general = []  # the observations the short path handed on
+    every_case = loops["short"]._on_any_observation
+    loops["short"]._on_any_observation = lambda obs: general.append(obs) or every_case(obs)
+    env, stray_rng = LockStepEnv(mdp), np.random.default_rng(9)
+    seen, outputs, stray = [], {name: [] for name in loops}, None
+    for i in range(8000):
+        obs = env.current
+        draw = stray_rng.random()
+        if draw < 0.02 and seen:  # the last stray again (the one a stale verdict keeps)
+            obs = stray
+        elif draw < 0.05 and seen:  # a stray from earlier
+            obs = stray = seen[int(stray_rng.integers(0, len(seen)))]
+        elif draw < 0.07:
+            obs = obs._replace(state=mdp.n_states + 1)
+        elif draw < 0.08:
+            obs = obs._replace(reward=float("nan"))
+        if i == 4000:  # the env restarts: episodes count from 1 again
+            env = LockStepEnv(mdp)
+            obs = env.current
+            for loop in loops.values():
+                loop.env_restarted()
+        seen.append(obs)
+        replies = {}
+        for name, loop in loops.items():
+            out = loop.on_observation(obs)
+            outputs[name].append((out, loop.started, loop._stale, loop.last_key, loop.current,
+                                  loop.last_reply, loop._steps, loop._return, loop._episode))
+            replies[name] = out[1]
+        assert replies["short"] == replies["every"]
+        reply = replies["short"]
+        if reply is None:
+            if not kwargs.get("answers", True):  # nobody answers: the env moves on by itself
+                env.answer(env.current.episode, env.current.step,
+                           END_OF_EPISODE if env.current.terminal else 0, "other")
+            continue
+        if stray_rng.random() > 0.1:  # else lost: the env re-sends
+            env.answer(reply.episode, reply.step, reply.action, "agent")
+    assert outputs["short"] == outputs["every"]
+    assert sent["short"] == sent["every"]
+    short, every = loops["short"], loops["every"]
+    assert short.counts == every.counts and short.total_steps == every.total_steps
+    assert short.counts["taken"] > 3000 and short.counts["stale"] > 50
+    assert short.counts["invalid"] > 50
+    if kwargs.get("answers", True):
+        assert short.counts["duplicate"] > 50
+        assert len(general) < 8000 - 2500  # the short path took most steps
+    else:
+        assert len(general) == 8000  # an agent that does not answer: every case
+    for name, table in short.learner.tables.items():
+        assert np.array_equal(table, every.learner.tables[name]), name

@@ -379,3 +379,68 @@ def test_the_learners_compiled_step_is_looked_up_again_after_a_load():
     learner.step(2, 1, 3, 1.0, False)
     assert learner._observe_choose is not None and learner._args_for is learner.config
     assert before is learner._observe_choose  # the same types: the same compiled code
+
+
+@pytest.mark.parametrize("bit_generator", [np.random.PCG64, np.random.MT19937,
+                                           np.random.Philox, np.random.SFC64])
+def test_a_draw_in_compiled_code_is_the_generators_own_next_draw(bit_generator):
+    """``next_double`` from ``draw_addresses(rng)`` draws what ``rng.random()`` would and
+    moves the same state: interleaved with the generator's own draws, the same stream."""
+    import numba
+    from tlearn_env.models.mdp import draw_addresses, next_double
+
+    draw = numba.njit(lambda fn, state: next_double(fn, state))
+    ours, reference = (np.random.Generator(bit_generator(11)) for _ in range(2))
+    addresses = draw_addresses(ours)
+    drawn = [draw(*addresses) if i % 3 else float(ours.integers(0, 7)) for i in range(600)]
+    assert drawn == [reference.random() if i % 3 else float(reference.integers(0, 7))
+                     for i in range(600)]
+
+
+def test_the_env_draws_from_its_generator_of_the_moment():
+    """``advance`` draws through the addresses of the model's generator, and of the new one
+    after ``reset(seed)`` or an assignment: the outcomes of ``sample_outcome`` with it."""
+    from tlearn_env.models import sample_outcome
+
+    mdp = balance_beam(3)
+    table = mdp.table
+    for rng_of in (lambda: mdp.reset(5), lambda: setattr(mdp, "rng", np.random.default_rng(6))):
+        rng_of()
+        reference = copy.deepcopy(mdp.rng)
+        for _ in range(300):
+            s, a = mdp.state, int(reference.integers(0, mdp.n_actions))
+            mdp.rng.integers(0, mdp.n_actions)  # the same draw, to stay in step
+            k = sample_outcome(table.out_prob, table.n_out, s, a, reference)
+            s2, *_ = mdp.advance(a)
+            assert s2 == mdp.P[s][a][k][1]
+            if mdp.is_terminal(s2):
+                mdp.reset()
+
+
+def test_the_draws_work_with_numbas_compilation_turned_off(tmp_path):
+    """With ``NUMBA_DISABLE_JIT`` (for debugging) ``next_double`` is a ctypes call: the env
+    and a learner draw the same as compiled."""
+    import os
+    import subprocess
+    import sys
+
+    script = tmp_path / "draws.py"
+    script.write_text(
+        "import numpy as np\n"
+        "from tlearn_env.models import balance_beam\n"
+        "from tlearn_agent.core import TLearner\n"
+        "mdp = balance_beam(2, rng=np.random.default_rng(3))\n"
+        "learner = TLearner(mdp.n_states, mdp.n_actions, rng=np.random.default_rng(4))\n"
+        "s, a, out = mdp.reset()[0], 0, []\n"
+        "for _ in range(200):\n"
+        "    s2, r, done, _ = mdp.advance(a)\n"
+        "    a = learner.step(s, a, s2, r, done)\n"
+        "    out.append((s2, a))\n"
+        "    s = s2\n"
+        "    if done:\n"
+        "        s, a = mdp.reset()[0], 0\n"
+        "print(out)\n")
+    runs = [subprocess.run([sys.executable, str(script)], capture_output=True, text=True,
+                           env={**os.environ, "NUMBA_DISABLE_JIT": flag}, check=True).stdout
+            for flag in ("0", "1")]
+    assert runs[0] == runs[1] and runs[0].count("(") == 200

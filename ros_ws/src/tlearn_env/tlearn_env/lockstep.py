@@ -43,6 +43,8 @@ class Obs(NamedTuple):
         return (self.episode, self.step)
 
 
+_new_tuple = tuple.__new__  # a named tuple made from a tuple of all its fields
+
 #: Why an answer was not applied (the counter names in env_stats and logs).
 IGNORED_KINDS = ("stale", "future", "out_of_range", "not_end_of_episode", "other_agent",
                  "wrong_size")
@@ -87,7 +89,8 @@ class LockStepEnv:
             return "first_action", self.current
         if verdict == "applied":
             s2, reward, terminated, _ = self.mdp.advance(action)
-            self.current = Obs(cur.episode, step + 1, s2, reward, terminated, cur.state, action)
+            self.current = _new_tuple(Obs, (cur.episode, step + 1, s2, reward, terminated,
+                                             cur.state, action, 0))  # every step: no __new__
         elif verdict == "next_episode":
             self.reset()
         self.counts[verdict] += 1

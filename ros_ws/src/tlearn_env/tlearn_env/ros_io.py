@@ -98,10 +98,10 @@ def obs_to_msg(obs: Obs, node: Node, msg: Observation | None = None) -> Observat
     return msg
 
 
-def msg_to_obs(msg: Observation) -> Obs:
-    stamp = msg.header.stamp
-    return Obs(msg.episode, msg.step, msg.state, msg.reward, msg.terminal, msg.previous_state,
-               msg.action, stamp.sec * 1_000_000_000 + stamp.nanosec)
+def msg_to_obs(msg: Observation, _new=tuple.__new__) -> Obs:
+    stamp = msg.header.stamp  # (the Obs made from a tuple: a learner does this every step)
+    return _new(Obs, (msg.episode, msg.step, msg.state, msg.reward, msg.terminal,
+                      msg.previous_state, msg.action, stamp.sec * 1_000_000_000 + stamp.nanosec))
 
 
 def spec_key(model: str, n: int) -> str:

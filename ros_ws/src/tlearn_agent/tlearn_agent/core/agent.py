@@ -42,6 +42,8 @@ class EpisodeSummary:
     policy_converged: bool
 
 
+_new_tuple = tuple.__new__  # a named tuple made from a tuple, without its __new__'s frame
+
 #: How many observations taken lately an agent remembers, to know them when re-sent.
 RECENT = 32
 
@@ -82,6 +84,7 @@ class AgentLoop:
         self.optimal = optimal
         self.check_states = check_states
         self.send = send
+        self._n_states, self._n_actions = learner.n_states, learner.n_actions
         self.counts: Counter[str] = Counter()
         self.last_key: tuple[int, int] = (0, -1)
         self.last_reply: Reply | None = None
@@ -135,6 +138,34 @@ class AgentLoop:
         """Take one observation: (verdict, reply or None, summary if it ended an episode).
         With ``send``, the reply is handed to it as soon as it is known, before the books are
         kept: the env works on it while this agent finishes."""
+        episode, step, state, reward, terminal, previous_state, action, _ = obs
+        if step > 0 and not terminal and episode == self._episode and self.answers \
+                and not self.defer and (episode, step) > self.last_key \
+                and 1 <= state <= self._n_states and 1 <= previous_state <= self._n_states \
+                and 0 <= action < self._n_actions and -math.inf < reward < math.inf \
+                and obs not in self.recent:
+            # the common case, first: the next step of the episode under way, valid, answered
+            # at once; what _on_any_observation does for it, without the other cases (a test
+            # checks that both give the same verdicts, replies, counts and tables)
+            self.started = None
+            self.last_key = (episode, step)
+            self.current = obs
+            self.last_reply = reply = _new_tuple(Reply, (episode, step, self.learner.step(
+                previous_state, action, state, reward, False, True)))
+            if self.send is not None:
+                self.send(reply)
+            self._remember(obs, reply)
+            self._steps += 1
+            self.total_steps += 1
+            self._return += reward
+            self.counts["taken"] += 1
+            self._stale = None
+            return "new", reply, None
+        return self._on_any_observation(obs)
+
+    def _on_any_observation(self, obs: Obs) -> tuple[str, Reply | None,
+                                                      EpisodeSummary | None]:
+        """``on_observation`` for every case (the common one included)."""
         verdict = self.classify(obs)
         if verdict != "new":
             self.counts[verdict] += 1

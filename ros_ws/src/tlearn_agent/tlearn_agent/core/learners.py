@@ -12,11 +12,11 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from tlearn_env.models.mdp import compiled_for
+from tlearn_env.models.mdp import compiled_for, draw_addresses
 
 from . import kernels as k
 from .config import DynaQConfig, QConfig, SkillConfig, TConfig, TD0Config
-from .trial import ALGORITHMS, converged, new_tables, observe_act, observe_choose
+from .trial import ALGORITHMS, converged, new_tables, observe_act, observe_draw_choose
 
 
 class Learner:
@@ -174,13 +174,14 @@ _ABSENT = new_tables(1, 1, 0.0)._asdict()
 
 
 class _CompiledStep:
-    """``step`` as one compiled call (``trial.observe_choose``, for Dyna-Q
+    """``step`` as one compiled call (``trial.observe_draw_choose``, for Dyna-Q
     ``trial.observe_act``) and the epsilon-greedy draws: the same kernels and random draws
     as ``observe`` + ``select_action``, one call into compiled code instead of four or five
     (a test checks the two give the same tables and actions)."""
 
     _arrays = None
     _args_for = None
+    _draws_from = None  # the generator _draw_addresses are of
 
     def _compiled_arrays(self) -> tuple:
         if self._arrays is None:
@@ -208,8 +209,8 @@ class _CompiledStep:
         self._planning_steps = int(getattr(c, "planning_steps", 0))
         if self.algorithm != "dyna":  # the types step() calls it with, always
             self._observe_choose = compiled_for(
-                observe_choose, *self._head, 1, 0, 1, 0.0, False, *self._learn_args,
-                self._kappa, self._values, True, self._epsilon, 0.5)
+                observe_draw_choose, *self._head, 1, 0, 1, 0.0, False, *self._learn_args,
+                self._kappa, self._values, True, self._epsilon, 1, 1)
         self._args_for = c
 
     def step(self, s, a, s2, r, terminal, choose=True):
@@ -225,10 +226,12 @@ class _CompiledStep:
             return int(observe_act(*self._head, s, a, s2, r, terminal, *self._learn_args,
                                    self._planning_steps, epsilon, self._kappa, self._values,
                                    self.rng, choose))
-        u = self.rng.random() if choose and epsilon > 0.0 else 1.0  # trial.choice's draw
+        if self._draws_from is not self.rng:  # trial.choice's draw is made in there
+            self._draw_addresses = draw_addresses(self.rng)
+            self._draws_from = self.rng
         first, ties = self._observe_choose(*self._head, s, a, s2, r, terminal,
                                            *self._learn_args, self._kappa, self._values,
-                                           choose, epsilon, u)
+                                           choose, epsilon, *self._draw_addresses)
         if ties == 1:  # the common case, first
             return first
         if ties == 0:

@@ -22,6 +22,7 @@ from dataclasses import asdict, dataclass
 import numba
 import numpy as np
 from tlearn_env.models import Solution, TabularMDP, sample_outcome
+from tlearn_env.models.mdp import next_double
 
 from . import kernels as k
 from .config import DynaQConfig, QConfig, TConfig, TD0Config
@@ -162,6 +163,21 @@ def observe_choose(algo, t_values, seen, c_sas, c_sa, pending, pending_reward, q
     return choice(algo, t_values, seen, c_sas, c_sa, pending, pending_reward, q_values,
                   v_values, r_sas, terminal_seen, pairs, n_pairs, s2, epsilon, kappa, gamma,
                   values, u)
+
+
+@numba.njit(cache=True, nogil=True)
+def observe_draw_choose(algo, t_values, seen, c_sas, c_sa, pending, pending_reward, q_values,
+                        v_values, r_sas, terminal_seen, pairs, n_pairs, s, a, s2, r, terminal,
+                        alpha, gamma, on_policy, kappa, values, choose, epsilon, fn_address,
+                        state_address):
+    """``observe_choose`` with its draw ``u`` made here (if ``choose`` and ``epsilon`` > 0,
+    else 1.0), from the generator whose ``draw_addresses`` are given: the same draw from the
+    same generator state as ``rng.random()``, without its Python."""
+    u = next_double(fn_address, state_address) if choose and epsilon > 0.0 else 1.0
+    return observe_choose(algo, t_values, seen, c_sas, c_sa, pending, pending_reward,
+                          q_values, v_values, r_sas, terminal_seen, pairs, n_pairs, s, a, s2,
+                          r, terminal, alpha, gamma, on_policy, kappa, values, choose, epsilon,
+                          u)
 
 
 @numba.njit(cache=True, nogil=True, inline="always")

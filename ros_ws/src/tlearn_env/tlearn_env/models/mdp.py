@@ -9,11 +9,14 @@ state therefore have ``n_states + 1`` rows and row 0 is never used.
 
 from __future__ import annotations
 
+import ctypes
 import math
 from dataclasses import dataclass, field
 
 import numba
 import numpy as np
+from llvmlite import ir
+from numba.extending import intrinsic
 
 #: One outcome of taking an action: (probability, next_state, reward, terminated).
 Outcome = tuple[float, int, float, bool]
@@ -31,6 +34,41 @@ def compiled_for(dispatcher, *example):
     if compile_ is None:
         return dispatcher
     return compile_(tuple(numba.typeof(value) for value in example))
+
+
+# -- uniform draws from a NumPy generator, inside compiled code --------------------------
+
+def draw_addresses(rng: np.random.Generator) -> tuple[int, int]:
+    """(address of the C function ``next_double``, address of its state) of ``rng``'s bit
+    generator, for ``next_double`` in compiled code: one call there draws what
+    ``rng.random()`` draws and moves the same state, without ``rng.random()``'s layers of
+    Python (on a cold cache, a node's single most expensive line after its compiled call).
+    Valid while ``rng`` lives; no lock is taken, so one thread at a time."""
+    ct = rng.bit_generator.ctypes
+    return ctypes.cast(ct.next_double, ctypes.c_void_p).value, ct.state_address
+
+
+if numba.config.DISABLE_JIT:
+    def next_double(fn_address, state_address):
+        """``rng.random()`` of the generator whose ``draw_addresses`` these are."""
+        function = ctypes.CFUNCTYPE(ctypes.c_double, ctypes.c_void_p)(fn_address)
+        return function(ctypes.c_void_p(state_address))
+else:
+    @intrinsic
+    def next_double(typingctx, fn_address, state_address):
+        """``rng.random()`` of the generator whose ``draw_addresses`` these are: a call of
+        its bit generator's ``next_double(state)``, as ``Generator.random`` makes it."""
+        if not (isinstance(fn_address, numba.types.Integer)
+                and isinstance(state_address, numba.types.Integer)):
+            return None
+
+        def codegen(context, builder, signature, args):
+            voidptr = ir.IntType(8).as_pointer()
+            function = builder.inttoptr(
+                args[0], ir.FunctionType(ir.DoubleType(), [voidptr]).as_pointer())
+            return builder.call(function, [builder.inttoptr(args[1], voidptr)])
+
+        return numba.types.float64(fn_address, state_address), codegen
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
@@ -58,6 +96,12 @@ def sample_outcome(out_prob, n_out, s, a, rng):
     if n_out[s, a] == 1:
         return 0
     return outcome_at(out_prob, n_out, s, a, rng.random())
+
+
+@numba.njit(cache=True, nogil=True)
+def outcome_drawn(out_prob, n_out, s, a, fn_address, state_address):
+    """``outcome_at`` with its draw made here, from the generator of ``draw_addresses``."""
+    return outcome_at(out_prob, n_out, s, a, next_double(fn_address, state_address))
 
 
 @dataclass
@@ -236,12 +280,16 @@ class TabularMDP:
         return s2, reward, terminated, False, {"prob": prob}
 
     _outcome_code = None
+    _draws_from = None  # the generator _draw_addresses are of
 
-    def _outcome_at(self):
-        """``outcome_at``'s compiled code for this model's table (see ``compiled_for``)."""
+    def _outcome_drawn(self):
+        """``outcome_drawn``'s compiled code for this model's table (see ``compiled_for``)."""
         if self._outcome_code is None:
-            self._outcome_code = compiled_for(outcome_at, self.table.out_prob,
-                                              self.table.n_out, 1, 0, 0.5)
+            self._outcome_code = compiled_for(outcome_drawn, self.table.out_prob,
+                                              self.table.n_out, 1, 0, 1, 1)
+        if self._draws_from is not self.rng:  # a generator of its own after reset(seed)
+            self._draw_addresses = draw_addresses(self.rng)
+            self._draws_from = self.rng
         return self._outcome_code
 
     def advance(self, action: int) -> tuple[int, float, bool, float]:
@@ -250,10 +298,10 @@ class TabularMDP:
         (next_state, reward, terminated, probability of that outcome)."""
         s = self.state
         outcomes = self.P[s][action]
-        # the draw of sample_outcome, made here: a generator passed into compiled code
-        # costs more than the rest of the step
-        k = 0 if len(outcomes) == 1 else self._outcome_at()(
-            self.table.out_prob, self.table.n_out, s, action, self.rng.random())
+        # the draw of sample_outcome, from the same generator state: a generator passed
+        # into compiled code costs more than the rest of the step, so its addresses are
+        k = 0 if len(outcomes) == 1 else self._outcome_drawn()(
+            self.table.out_prob, self.table.n_out, s, action, *self._draw_addresses)
         prob, s2, reward, terminated = outcomes[k]
         self.state = s2
         return s2, reward, terminated, prob
