@@ -9,6 +9,7 @@ import subprocess
 import numpy as np
 import pytest
 from tlearn_agent import bench
+from tlearn_env import ros_io
 
 
 def test_a_pairs_rate_is_the_median_of_its_report_intervals():
@@ -49,6 +50,9 @@ def test_interleaved_measures_every_pair_and_leaves_no_process(tmp_path, monkeyp
         return started[-1]
 
     monkeypatch.setattr(subprocess, "Popen", keep)
+    # and with the step timers of --profile on: every node that answers writes its medians
+    monkeypatch.setenv(ros_io.STEP_TIMES_ENV, str(tmp_path / "step_times"))
+    (tmp_path / "step_times").mkdir()
     results, stalls = bench.interleaved("single", 0.6, 2, tmp_path, 2, settle=0.3)
     assert len(results) == 2
     for rates in results:
@@ -57,3 +61,12 @@ def test_interleaved_measures_every_pair_and_leaves_no_process(tmp_path, monkeyp
     assert set(stalls) == set(results[0]) and all(v >= 0 for v in stalls.values())
     # two processes a pair, and the goal_state listener of t_goal
     assert len(started) == 11 and all(p.poll() is not None for p in started)
+    times = bench.step_times(tmp_path / "step_times")
+    answering = {f"/bench_{key}/{name}" for key in ("pingpong", "t", "t_goal", "q")
+                 for name in (("bench_ping", "bench_pong") if key == "pingpong"
+                              else ("env", "q_learner" if key == "q" else "t_learner"))}
+    assert set(times) == answering  # not plain rclpy's ping-pong, nor the listener
+    for node, one in times.items():
+        assert one["steps"] > 100, (node, one)
+        assert all(one[part] >= 0 for part in ros_io.STEP_PARTS), (node, one)
+        assert one["publish"] > 0 and one["take"] > 0, (node, one)

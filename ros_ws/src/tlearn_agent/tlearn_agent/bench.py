@@ -504,6 +504,21 @@ def loop_rounds(ex: str, sec: float, n: int, logs: Path,
     return rounds, stalls
 
 
+def step_times(directory: Path) -> dict[str, dict]:
+    """The step timings the processes of a ``--profile`` run wrote (``ros_io.TimedStepWaiter``),
+    by node, printed as a table: medians in microseconds."""
+    from tlearn_env.ros_io import STEP_PARTS
+
+    found = (json.loads(path.read_text()) for path in sorted(directory.glob("*.json")))
+    times = {one.pop("node"): one for one in found if one.get("steps")}
+    print("  median microseconds of a step, inside the running processes:", flush=True)
+    print(f"  {'node':<26}{'steps':>8}" + "".join(f"{part:>15}" for part in STEP_PARTS))
+    for node, one in times.items():
+        print(f"  {node:<26}{one['steps']:>8,}"
+              + "".join(f"{one[part]:>15.1f}" for part in STEP_PARTS), flush=True)
+    return times
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="scripts/bench", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -517,6 +532,11 @@ def main(argv=None) -> int:
                         "ratios' with a bootstrap 95%% confidence interval)")
     p.add_argument("--skip-reproduce", action="store_true",
                    help="do not time the 101-action reproduction")
+    p.add_argument("--profile", action="store_true",
+                   help="also time the parts of every step inside the running processes "
+                        "(wait, take, work before the answer's publish, the publish, work "
+                        "after), single-threaded executor only; adds about a microsecond a "
+                        "step")
     p.add_argument("--ping", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--pong", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--like-nodes", action="store_true", help=argparse.SUPPRESS)
@@ -527,6 +547,9 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     if args.repeat < 1 or args.seconds <= 0:
         p.error("--repeat must be >= 1 and --seconds > 0")
+    if args.profile and args.executor != "single":
+        p.error("--profile times the steps the single-threaded executor's StepWaiter serves; "
+                "with --executor events there is none")
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     if args.listen:
         return listen(args.executor)
@@ -545,8 +568,15 @@ def main(argv=None) -> int:
                            "processor": platform.processor() or platform.machine()}}
     r["busy_wait"] = ros_io.BUSY_WAIT_DEFAULT if ex == "single" else 0.0
     r["repeats"] = args.repeat
+    r["profiled"] = args.profile
+    if args.profile:  # the children time their steps and write the medians there
+        os.environ[ros_io.STEP_TIMES_ENV] = str(logs / "step_times")
+        (logs / "step_times").mkdir()
     rounds, r["stalled_windows"] = loop_rounds(ex, sec, args.n, logs, args.repeat)
     r["rounds"] = rounds
+    if args.profile:
+        os.environ.pop(ros_io.STEP_TIMES_ENV)
+        r["step_times_us"] = step_times(logs / "step_times")
     for key in rounds[0]:  # medians over the rounds; ratios within each round first
         r[key] = float(np.median([one[key] for one in rounds]))
     for key in RATIO_KEYS:

@@ -10,12 +10,14 @@ from __future__ import annotations
 import array
 import contextlib
 import dataclasses
+import json
 import os
 import signal
 import sys
 import time
 from collections import Counter
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 import rclpy
@@ -388,6 +390,72 @@ class StepWaiter:
                     others_due = time.monotonic() + self.period
 
 
+#: A directory in this environment variable: every node ``spin`` serves through a
+#: ``StepWaiter`` times its lock-step steps and writes the medians there as it stops
+#: (``scripts/bench --profile``). Unset, nothing is timed.
+STEP_TIMES_ENV = "TLEARN_STEP_TIMES"
+
+#: The parts of a step ``TimedStepWaiter`` times, in the order they happen (microseconds).
+STEP_PARTS = ("wait", "take", "before_publish", "publish", "after_publish")
+
+
+class TimedStepWaiter(StepWaiter):
+    """A ``StepWaiter`` that times each lock-step message it takes: the wait since the last
+    step's callback ended (polling or blocked), the take, the callback's work before its
+    first publish (the answer), that publish, and the callback's work after it. ``write``
+    saves the medians over the steps (the first 500 left out: start-up), with their count,
+    as JSON in ``directory``, one file per process."""
+
+    def __init__(self, node: Node, subscriptions, directory: str, **kwargs):
+        super().__init__(node, subscriptions, **kwargs)
+        self.path = Path(directory) / f"{node.get_name()}-{os.getpid()}.json"
+        self.node_name = node.get_fully_qualified_name()
+        self.rows: list[tuple[int, ...]] = []
+        self._ended = self._publish_ended = None
+        self._published = 0  # not None: no step under way
+        for pub in node.publishers:
+            pub.publish = self._timed(pub.publish)
+
+    def _timed(self, publish):
+        def timed(msg) -> None:
+            if self._published is None:  # the first publish of the step: its answer
+                self._published = time.perf_counter_ns()
+                publish(msg)
+                self._publish_ended = time.perf_counter_ns()
+            else:
+                publish(msg)
+        return timed
+
+    def _take(self) -> int:
+        taken = 0
+        for sub in self.subscriptions:
+            asked = time.perf_counter_ns()
+            msg_info = sub.handle.take_message(sub.msg_type, sub.raw)
+            if msg_info is not None:
+                taken += 1
+                took = time.perf_counter_ns()
+                self._published = None
+                sub.callback(msg_info[0])
+                ended = time.perf_counter_ns()
+                if self._published is not None and self._ended is not None:
+                    self.rows.append((asked - self._ended, took - asked,
+                                      self._published - took,
+                                      self._publish_ended - self._published,
+                                      ended - self._publish_ended))
+                self._published = 0  # publishing between steps (a timer) is not timed
+                self._ended = ended
+        return taken
+
+    def write(self) -> None:
+        rows = np.array(self.rows[500:], dtype=float) / 1e3
+        summary = {"node": self.node_name, "steps": len(rows)}
+        if len(rows):
+            summary.update(zip(STEP_PARTS, np.median(rows, axis=0).round(2).tolist()))
+        tmp = self.path.with_name(f".{self.path.name}.tmp")
+        tmp.write_text(json.dumps(summary) + "\n")
+        os.replace(tmp, self.path)
+
+
 def spin(node: Node, executor_name: str = "single", stopping=lambda: False,
          busy_wait: float = 0.0) -> None:
     """Spin until shutdown or ``stopping()``. A loop of ``spin_once`` with a timeout, not
@@ -399,8 +467,11 @@ def spin(node: Node, executor_name: str = "single", stopping=lambda: False,
     executor = make_executor(executor_name, node.context)
     executor.add_node(node)
     steps = node.__dict__.get("step_subscriptions")
-    waiter = (StepWaiter(node, steps, busy_wait=busy_wait)
-              if steps and executor_name == "single" else None)
+    waiter = None
+    if steps and executor_name == "single":
+        timed_to = os.environ.get(STEP_TIMES_ENV)
+        waiter = (TimedStepWaiter(node, steps, timed_to, busy_wait=busy_wait) if timed_to
+                  else StepWaiter(node, steps, busy_wait=busy_wait))
     try:
         while rclpy.ok(context=node.context) and not stopping():
             executor.spin_once(timeout_sec=0.2)
@@ -409,6 +480,8 @@ def spin(node: Node, executor_name: str = "single", stopping=lambda: False,
     finally:
         executor.remove_node(node)
         executor.shutdown()
+        if isinstance(waiter, TimedStepWaiter):
+            waiter.write()
 
 
 def run(make_node: Callable[[], Node], args=None) -> int:
