@@ -4,6 +4,7 @@ windows: this checks that the measurement works, not how fast anything is."""
 
 from __future__ import annotations
 
+import json
 import subprocess
 
 import numpy as np
@@ -70,3 +71,24 @@ def test_interleaved_measures_every_pair_and_leaves_no_process(tmp_path, monkeyp
         assert one["steps"] > 100, (node, one)
         assert all(one[part] >= 0 for part in ros_io.STEP_PARTS), (node, one)
         assert one["publish"] > 0 and one["take"] > 0, (node, one)
+
+
+def test_pool_takes_the_rounds_of_several_runs_together(tmp_path, capsys):
+    def run(executor, ratios):
+        path = tmp_path / f"{executor}-{len(list(tmp_path.iterdir()))}.json"
+        path.write_text(json.dumps({"executor": executor, "rounds": [
+            {key: value for key in bench.RATIO_KEYS} for value in ratios]}))
+        return path
+
+    a, b = run("single", [0.7, 0.8, 0.9]), run("single", [1.0, 1.1])
+    pooled = bench.pool([a, b])
+    for key in bench.RATIO_KEYS:
+        median, low, high, count = pooled[key]
+        assert (median, count) == (pytest.approx(0.9), 5) and low <= median <= high
+    assert "5 rounds of 2 runs, single executor" in capsys.readouterr().out
+    with pytest.raises(ValueError, match="different executors"):
+        bench.pool([a, run("events", [0.8])])
+    broken = tmp_path / "broken.json"
+    broken.write_text('{"executor": "single"')
+    with pytest.raises(ValueError, match="not a scripts/bench --json file"):
+        bench.pool([a, broken])

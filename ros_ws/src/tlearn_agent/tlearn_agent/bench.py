@@ -504,6 +504,31 @@ def loop_rounds(ex: str, sec: float, n: int, logs: Path,
     return rounds, stalls
 
 
+def pool(paths: list[Path]) -> dict[str, tuple[float, float, float, int]]:
+    """The rounds of several runs (their ``--json`` files) together: for each ratio, the
+    median, its bootstrap 95% CI and the number of rounds; printed. A file that is not a
+    bench result, or of runs with different executors, is refused."""
+    rounds, executors = [], set()
+    for path in paths:
+        try:
+            run = json.loads(Path(path).read_text())
+            executors.add(run["executor"])
+            rounds += [{key: float(one[key]) for key in RATIO_KEYS} for one in run["rounds"]]
+        except (OSError, ValueError, KeyError, TypeError) as err:
+            raise ValueError(f"{path}: not a scripts/bench --json file with rounds ({err!r})")
+    if len(executors) != 1:
+        raise ValueError(f"runs of different executors ({', '.join(sorted(executors))}) "
+                         "do not pool: give the runs of one executor")
+    print(f"{len(rounds)} rounds of {len(paths)} runs, {executors.pop()} executor:")
+    out = {}
+    for key in RATIO_KEYS:
+        values = [one[key] for one in rounds]
+        low, high = median_ci(values)
+        out[key] = (float(np.median(values)), low, high, len(values))
+        print(f"  {key:<36} {out[key][0]:.2f} (95% CI {low:.2f}-{high:.2f})", flush=True)
+    return out
+
+
 def step_times(directory: Path) -> dict[str, dict]:
     """The step timings the processes of a ``--profile`` run wrote (``ros_io.TimedStepWaiter``),
     by node, printed as a table: medians in microseconds."""
@@ -537,6 +562,9 @@ def main(argv=None) -> int:
                         "(wait, take, work before the answer's publish, the publish, work "
                         "after), single-threaded executor only; adds about a microsecond a "
                         "step")
+    p.add_argument("--pool", type=Path, nargs="+", metavar="JSON",
+                   help="measure nothing: the median and 95%% CI of each ratio over the rounds "
+                        "of these earlier runs together (their --json files)")
     p.add_argument("--ping", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--pong", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--like-nodes", action="store_true", help=argparse.SUPPRESS)
@@ -551,6 +579,12 @@ def main(argv=None) -> int:
         p.error("--profile times the steps the single-threaded executor's StepWaiter serves; "
                 "with --executor events there is none")
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    if args.pool:
+        try:
+            pool(args.pool)
+        except ValueError as err:
+            p.error(str(err))
+        return 0
     if args.listen:
         return listen(args.executor)
     if args.ping or args.pong:
