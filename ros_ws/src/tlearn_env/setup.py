@@ -10,7 +10,7 @@ setup(
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
     ],
-    install_requires=["setuptools", "numpy", "numba"],
+    install_requires=["setuptools", "numpy", "numba", "llvmlite"],  # llvmlite: the draw intrinsic
     zip_safe=True,
     maintainer="tlearn maintainers",
     maintainer_email="tlearn-maintainers@example.com",
