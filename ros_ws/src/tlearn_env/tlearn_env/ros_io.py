@@ -403,8 +403,11 @@ class TimedStepWaiter(StepWaiter):
     """A ``StepWaiter`` that times each lock-step message it takes: the wait since the last
     step's callback ended (polling or blocked), the take, the callback's work before its
     first publish (the answer), that publish, and the callback's work after it. ``write``
-    saves the medians over the steps (the first 500 left out: start-up), with their count,
-    as JSON in ``directory``, one file per process."""
+    saves the medians over the steps (the first 500 left out: start-up; at most the first
+    ``MAX_STEPS`` kept, so a long run does not grow without end), with their count, as JSON
+    in ``directory``, one file per process."""
+
+    MAX_STEPS = 200_000
 
     def __init__(self, node: Node, subscriptions, directory: str, **kwargs):
         super().__init__(node, subscriptions, **kwargs)
@@ -437,7 +440,8 @@ class TimedStepWaiter(StepWaiter):
                 self._published = None
                 sub.callback(msg_info[0])
                 ended = time.perf_counter_ns()
-                if self._published is not None and self._ended is not None:
+                if self._published is not None and self._ended is not None \
+                        and len(self.rows) < self.MAX_STEPS:
                     self.rows.append((asked - self._ended, took - asked,
                                       self._published - took,
                                       self._publish_ended - self._published,

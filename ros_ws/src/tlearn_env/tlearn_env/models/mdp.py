@@ -299,7 +299,8 @@ class TabularMDP:
         s = self.state
         outcomes = self.P[s][action]
         # the draw of sample_outcome, from the same generator state: a generator passed
-        # into compiled code costs more than the rest of the step, so its addresses are
+        # into compiled code costs more than the rest of the step, so the call gets the
+        # addresses of its bit generator's next_double and state instead
         k = 0 if len(outcomes) == 1 else self._outcome_drawn()(
             self.table.out_prob, self.table.n_out, s, action, *self._draw_addresses)
         prob, s2, reward, terminated = outcomes[k]
