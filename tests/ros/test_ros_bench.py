@@ -43,18 +43,21 @@ def test_the_median_ci_refuses_what_is_not_a_list_of_numbers(values):
 
 @pytest.mark.timeout(240)
 def test_interleaved_measures_every_pair_and_leaves_no_process(tmp_path, monkeypatch):
-    started = []
+    started, pinned = [], []
     popen = subprocess.Popen
 
     def keep(*args, **kwargs):
         started.append(popen(*args, **kwargs))
+        pinned.append((kwargs.get("env") or {}).get(ros_io.CPUS_ENV))
         return started[-1]
 
     monkeypatch.setattr(subprocess, "Popen", keep)
     # and with the step timers of --profile on: every node that answers writes its medians
     monkeypatch.setenv(ros_io.STEP_TIMES_ENV, str(tmp_path / "step_times"))
     (tmp_path / "step_times").mkdir()
-    results, stalls = bench.interleaved("single", 0.6, 2, tmp_path, 2, settle=0.3)
+    monkeypatch.delenv(ros_io.CPUS_ENV, raising=False)
+    cpus = bench.two_cpus()  # each pair's processes one to each CPU (None on one CPU)
+    results, stalls = bench.interleaved("single", 0.6, 2, tmp_path, 2, settle=0.3, cpus=cpus)
     assert len(results) == 2
     for rates in results:
         assert set(rates) == {"pingpong", "pingpong_raw_rclpy", "t", "t_goal", "q"}
@@ -62,6 +65,10 @@ def test_interleaved_measures_every_pair_and_leaves_no_process(tmp_path, monkeyp
     assert set(stalls) == set(results[0]) and all(v >= 0 for v in stalls.values())
     # two processes a pair, and the goal_state listener of t_goal
     assert len(started) == 11 and all(p.poll() is not None for p in started)
+    if cpus is not None:  # the drivers on the first CPU, the others on the second
+        driver, other = map(str, cpus)
+        assert pinned == [driver, other] * 2 + [driver, other, driver, other, None,
+                                                driver, other], pinned
     times = bench.step_times(tmp_path / "step_times")
     answering = {f"/bench_{key}/{name}" for key in ("pingpong", "t", "t_goal", "q")
                  for name in (("bench_ping", "bench_pong") if key == "pingpong"

@@ -3,10 +3,13 @@ with a message naming it; SIGINT and SIGTERM end a running node cleanly and quic
 
 from __future__ import annotations
 
+import os
 import time
+from pathlib import Path
 
 import pytest
 from ros_helpers import SIGNALS, assert_clean_exit, collect
+from tlearn_env import ros_io
 from tlearn_msgs.msg import Action, Observation
 
 BAD_PARAMETERS = [
@@ -61,3 +64,45 @@ def test_signal_ends_running_nodes_cleanly(ros, procs, signal_name, executor):
         rc = proc.wait(5.0 - (time.monotonic() - signalled) + 0.01)
         assert_clean_exit(proc, rc)
     assert time.monotonic() - signalled <= 5.0
+
+
+def _threads_cpus(pid: int) -> dict[int, str]:
+    """Each thread of ``pid``: the CPUs it may run on (as /proc writes them)."""
+    out = {}
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        for line in (task / "status").read_text().splitlines():
+            if line.startswith("Cpus_allowed_list:"):
+                out[int(task.name)] = line.split(":", 1)[1].strip()
+    return out
+
+
+@pytest.mark.timeout(30)
+def test_tlearn_cpus_pins_every_thread_of_a_node(procs, monkeypatch):
+    cpu = max(os.sched_getaffinity(0))  # the last CPU this test may use
+    monkeypatch.setenv(ros_io.CPUS_ENV, str(cpu))
+    proc = procs.start("tlearn_env", "env_node")
+    deadline = time.monotonic() + 15.0
+    while "waiting for answers" not in proc.log() and time.monotonic() < deadline:
+        time.sleep(0.2)  # until the node is up: numpy's and the middleware's threads started
+    threads = _threads_cpus(proc.pid)
+    assert len(threads) >= 5, f"expected numpy's and the middleware's threads, got {threads}"
+    assert set(threads.values()) == {str(cpu)}, threads
+
+
+@pytest.mark.timeout(30)
+@pytest.mark.parametrize("value", ["x", "0,", "99999", "-1"])
+def test_a_bad_tlearn_cpus_stops_start_up_with_a_message(procs, monkeypatch, value):
+    monkeypatch.setenv(ros_io.CPUS_ENV, value)
+    proc = procs.start("tlearn_agent", "t_learner")
+    rc = proc.wait(10.0)
+    log = proc.log()
+    assert rc == 2, log
+    assert "cannot start" in log and ros_io.CPUS_ENV in log and "Traceback" not in log, log
+    allowed = ",".join(map(str, sorted(os.sched_getaffinity(0))))
+    assert allowed in log, f"the message does not say which CPUs are allowed:\n{log}"
+
+
+def test_pin_to_cpus_without_text_leaves_the_process_alone():
+    before = os.sched_getaffinity(0)
+    assert ros_io.pin_to_cpus(None) is None and ros_io.pin_to_cpus("  ") is None
+    assert os.sched_getaffinity(0) == before

@@ -15,7 +15,9 @@
 The ping-pongs and the loops are measured interleaved: all of their processes start at once,
 each pair in its own namespace, and in each round every pair runs in turn while the others
 are paused (the env's ``paused`` parameter; the bench's ping has one too). A round's ratios
-thus come from measurements seconds apart; the medians over the rounds are reported.
+thus come from measurements seconds apart; the medians over the rounds are reported. Each
+pair's two processes are pinned to the first two CPUs, one each (``--no-pin``: not), so that
+the ceiling and the loops run with the same placement.
 
 A benchmark, not a test: it asserts nothing. Discovery stays on this host.
 """
@@ -198,17 +200,36 @@ class Pair:
         return np.median(steps[:, 1:] / steps[:, :1], axis=0)
 
 
-def _start_pairs(executor_name: str, n: int, logs: Path) -> list[Pair]:
-    """Every pair of a round, started (each in its own namespace)."""
+def pinned_env(cpu: int | None) -> dict | None:
+    """The environment of a child pinned to ``cpu`` (``ros_io.CPUS_ENV``); None: unpinned."""
+    from tlearn_env import ros_io
+
+    return None if cpu is None else {**os.environ, ros_io.CPUS_ENV: str(cpu)}
+
+
+def two_cpus() -> tuple[int, int] | None:
+    """The first two CPUs this process may use (a pair's driver goes on the first, the
+    other on the second), or None with fewer than two."""
+    cpus = sorted(os.sched_getaffinity(0))
+    return (cpus[0], cpus[1]) if len(cpus) >= 2 else None
+
+
+def _start_pairs(executor_name: str, n: int, logs: Path,
+                 cpus: tuple[int, int] | None = None) -> list[Pair]:
+    """Every pair of a round, started (each in its own namespace); with ``cpus``, each
+    pair's driver (ping, env) pinned to the first, the other (pong, learner) to the second.
+    The goal_state listener, a third process, is left to the scheduler."""
     from tlearn_env import processes
 
-    def child(role: str, key: str, like_nodes: bool = False):
+    driver_cpu, other_cpu = cpus if cpus else (None, None)
+
+    def child(role: str, key: str, like_nodes: bool = False, cpu: int | None = None):
         return subprocess.Popen(
             [sys.executable, "-m", "tlearn_agent.bench", f"--{role}", "--executor",
              executor_name, *(["--like-nodes"] if like_nodes else []),
              "--ros-args", "-r", f"__ns:=/bench_{key}"],
             start_new_session=True, stdout=open(logs / f"{role}_{key}.log", "ab"),
-            stderr=subprocess.STDOUT)
+            stderr=subprocess.STDOUT, env=pinned_env(cpu))
 
     def nodes(key: str, learner: str, learner_params: dict):
         common = {"executor": executor_name, "seed": 1}
@@ -216,15 +237,15 @@ def _start_pairs(executor_name: str, n: int, logs: Path) -> list[Pair]:
         # env_timeout: a learner paused with its env is not to report it silent
         return [processes.start("tlearn_env", "env_node", ns,
                                 {**common, "n": n, "stats_period": STATS_PERIOD},
-                                log_path=logs / f"env_{key}.log"),
+                                env=pinned_env(driver_cpu), log_path=logs / f"env_{key}.log"),
                 processes.start("tlearn_agent", learner, ns,
                                 {**common, "env_timeout": 3600.0, **learner_params},
-                                log_path=logs / f"{key}.log")]
+                                env=pinned_env(other_cpu), log_path=logs / f"{key}.log")]
 
     pairs = []
     for key, like_nodes in (("pingpong", True), ("pingpong_raw_rclpy", False)):
-        pairs.append(Pair(key, [child("ping", key, like_nodes), child("pong", key, like_nodes)],
-                          "bench_ping"))
+        pairs.append(Pair(key, [child("ping", key, like_nodes, driver_cpu),
+                                child("pong", key, like_nodes, other_cpu)], "bench_ping"))
     pairs.append(Pair("t", nodes("t", "t_learner", {}), "env"))
     pairs.append(Pair("t_goal", [*nodes("t_goal", "t_learner", {}),
                                  child("listen", "t_goal")], "env"))
@@ -232,8 +253,9 @@ def _start_pairs(executor_name: str, n: int, logs: Path) -> list[Pair]:
     return pairs
 
 
-def interleaved(executor_name: str, seconds: float, n: int, logs: Path,
-                repeat: int, settle: float = 1.0) -> tuple[list[dict], dict[str, int]]:
+def interleaved(executor_name: str, seconds: float, n: int, logs: Path, repeat: int,
+                settle: float = 1.0, cpus: tuple[int, int] | None = None
+                ) -> tuple[list[dict], dict[str, int]]:
     """The ping-pongs and the lock-step loops, measured in turn, ``repeat`` rounds of
     ``seconds`` each. Every pair runs as its own processes from the start; all but the one
     measured are paused (their ``paused`` parameter: both processes then wait, blocked), so
@@ -241,12 +263,15 @@ def interleaved(executor_name: str, seconds: float, n: int, logs: Path,
     a round see the same machine: on a small VM the speed drifts by a fifth over a minute,
     more than the differences measured. After its pause a pair runs ``settle`` seconds before
     it is measured; a window in which it made no steps is measured again, and counted.
+    With ``cpus`` each pair runs on those two CPUs, one process on each: where the
+    scheduler puts a pair's two processes (one CPU or two, which ones) changes a ping-pong's
+    speed by a fifth from one window to the next on a 2-CPU VM, more than the loops differ.
     Returns the rates by round and pair, and those counts. (Pausing the processes with
     SIGSTOP instead left Fast DDS's shared-memory links stalled for seconds, some for good.)"""
     from tlearn_env import processes, ros_io
     from tlearn_msgs.msg import EnvStats
 
-    pairs = _start_pairs(executor_name, n, logs)
+    pairs = _start_pairs(executor_name, n, logs, cpus)
     context, node = _context_node("bench_monitor")
     for pair in pairs:
         node.create_subscription(EnvStats, f"{pair.namespace}/env_stats", pair.on_stats,
@@ -326,19 +351,21 @@ def interleaved(executor_name: str, seconds: float, n: int, logs: Path,
 
 
 def _pair(learner: str, executor_name: str, seconds: float, logs: Path, env_params: dict,
-          learner_params: dict) -> np.ndarray:
-    """Start env_node and ``learner`` as processes, measure their steps and episodes a
-    second from ``env_stats`` (after a 1 s warm-up), stop them."""
+          learner_params: dict, cpus: tuple[int, int] | None = None) -> np.ndarray:
+    """Start env_node and ``learner`` as processes (with ``cpus``, pinned one to each),
+    measure their steps and episodes a second from ``env_stats`` (after a 1 s warm-up), stop
+    them."""
     from tlearn_env import processes, ros_io
     from tlearn_msgs.msg import EnvStats
 
     common = {"executor": executor_name, "seed": 1}
     tag = "_".join(f"{k}{v}" for k, v in learner_params.items())
+    env_cpu, learner_cpu = cpus if cpus else (None, None)
     procs = [processes.start("tlearn_env", "env_node",
                              params={**common, **env_params, "stats_period": STATS_PERIOD},
-                             log_path=logs / f"env_{learner}{tag}.log"),
+                             env=pinned_env(env_cpu), log_path=logs / f"env_{learner}{tag}.log"),
              processes.start("tlearn_agent", learner, params={**common, **learner_params},
-                             log_path=logs / f"{learner}{tag}.log")]
+                             env=pinned_env(learner_cpu), log_path=logs / f"{learner}{tag}.log")]
     context, node = _context_node("bench_monitor")
     pair = Pair(learner, procs)
     node.create_subscription(EnvStats, "env_stats", pair.on_stats, ros_io.STEP_QOS)
@@ -372,11 +399,12 @@ def _pair(learner: str, executor_name: str, seconds: float, logs: Path, env_para
             processes.stop(p)
 
 
-def batched(executor_name: str, seconds: float, logs: Path) -> float:
+def batched(executor_name: str, seconds: float, logs: Path,
+            cpus: tuple[int, int] | None = None) -> float:
     """Transitions a second of env_node + t_learner with batch:=50 on 101 actions."""
     params = {"batch": BATCH}
     return float(_pair("t_learner", executor_name, seconds, logs, {"n": 50, **params},
-                       params)[0])
+                       params, cpus)[0])
 
 
 def callback_costs(n: int, steps: int = 20_000) -> dict[str, float]:
@@ -476,12 +504,12 @@ RATIO_KEYS = ("lockstep_to_pingpong_ratio", "lockstep_q_to_pingpong_ratio",
               "lockstep_t_goal_to_pingpong_ratio", "goal_state_speed_ratio")
 
 
-def loop_rounds(ex: str, sec: float, n: int, logs: Path,
-                repeat: int) -> tuple[list[dict], dict[str, int]]:
+def loop_rounds(ex: str, sec: float, n: int, logs: Path, repeat: int,
+                cpus: tuple[int, int] | None = None) -> tuple[list[dict], dict[str, int]]:
     """The cross-process measurements, interleaved, with the ratios within each round; and
     the windows measured again (by pair)."""
     rounds = []
-    results, stalls = interleaved(ex, sec, n, logs, repeat)
+    results, stalls = interleaved(ex, sec, n, logs, repeat, cpus=cpus)
     for number, rates in enumerate(results, 1):
         one = {"pingpong_rt_per_s": float(rates["pingpong"][0]),
                "pingpong_raw_rclpy_rt_per_s": float(rates["pingpong_raw_rclpy"][0])}
@@ -562,6 +590,10 @@ def main(argv=None) -> int:
                         "(wait, take, work before the answer's publish, the publish, work "
                         "after), single-threaded executor only; adds about a microsecond a "
                         "step")
+    p.add_argument("--no-pin", action="store_true",
+                   help="leave the measured processes to the scheduler; by default each "
+                        "pair's two processes are pinned to the first two CPUs, one each, "
+                        "the ceiling's and the loops' alike")
     p.add_argument("--pool", type=Path, nargs="+", metavar="JSON",
                    help="measure nothing: the median and 95%% CI of each ratio over the rounds "
                         "of these earlier runs together (their --json files)")
@@ -595,18 +627,22 @@ def main(argv=None) -> int:
 
     logs = Path(tempfile.mkdtemp(prefix="tlearn-bench-"))
     ex, sec = args.executor, args.seconds
+    cpus = None if args.no_pin else two_cpus()
+    placed = (f"each pair pinned to CPUs {cpus[0]} and {cpus[1]}" if cpus else
+              "not pinned" + ("" if args.no_pin else ": fewer than two CPUs"))
     print(f"measuring with the {ex} executor, {args.repeat} rounds of {sec:g} s for each "
-          f"pair (node logs in {logs})", flush=True)
+          f"pair, {placed} (node logs in {logs})", flush=True)
     r: dict = {"executor": ex, "seconds_per_measurement": sec,
                "machine": {"platform": platform.platform(), "cpus": os.cpu_count(),
                            "processor": platform.processor() or platform.machine()}}
     r["busy_wait"] = ros_io.BUSY_WAIT_DEFAULT if ex == "single" else 0.0
     r["repeats"] = args.repeat
+    r["pinned_cpus"] = list(cpus) if cpus else []
     r["profiled"] = args.profile
     if args.profile:  # the children time their steps and write the medians there
         os.environ[ros_io.STEP_TIMES_ENV] = str(logs / "step_times")
         (logs / "step_times").mkdir()
-    rounds, r["stalled_windows"] = loop_rounds(ex, sec, args.n, logs, args.repeat)
+    rounds, r["stalled_windows"] = loop_rounds(ex, sec, args.n, logs, args.repeat, cpus)
     r["rounds"] = rounds
     if args.profile:
         os.environ.pop(ros_io.STEP_TIMES_ENV)
@@ -637,7 +673,7 @@ def main(argv=None) -> int:
         r[f"callback_{name}_us_per_step"] = us
         print(f"  our code per step, {name:<10} {us:6.1f} us (in one process, no transport)",
               flush=True)
-    r["batched_transitions_per_s"] = batched(ex, ALONE_SECONDS, logs)
+    r["batched_transitions_per_s"] = batched(ex, ALONE_SECONDS, logs, cpus)
     print(f"  batched, K={BATCH}, 101 actions {r['batched_transitions_per_s']:8,.0f} "
           "transitions/s", flush=True)
     core = core_speed(ALONE_SECONDS)

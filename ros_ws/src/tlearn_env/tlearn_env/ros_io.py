@@ -488,6 +488,34 @@ def spin(node: Node, executor_name: str = "single", stopping=lambda: False,
             waiter.write()
 
 
+#: CPUs to run this process on, every thread of it: comma-separated CPU numbers ("1",
+#: "0,1"), applied to the threads there are before rclpy starts its own (which inherit it). ``scripts/bench`` sets
+#: it to give the two processes of a measured pair one CPU each, the same placement for the
+#: ceiling and the loops. Unset or empty: the scheduler places the process.
+CPUS_ENV = "TLEARN_CPUS"
+
+
+def pin_to_cpus(text: str | None) -> set[int] | None:
+    """Pin this process to the CPUs ``text`` names (``CPUS_ENV``'s format); returns them,
+    or None for no text. Raises ValueError naming what was wrong and the CPUs allowed."""
+    if not text or not text.strip():
+        return None
+    allowed = os.sched_getaffinity(0)
+    try:
+        cpus = {int(part) for part in text.split(",")}
+    except ValueError:
+        cpus = set()
+    if not cpus or not cpus <= allowed:
+        raise ValueError(f"{CPUS_ENV}={text!r}: give comma-separated CPU numbers out of "
+                         f"{','.join(map(str, sorted(allowed)))} (the CPUs this process may use)")
+    # every thread there is (numpy's BLAS starts its own at import), then the ones to come
+    for task in os.listdir("/proc/self/task"):
+        with contextlib.suppress(ProcessLookupError):  # a thread that ended meanwhile
+            os.sched_setaffinity(int(task), cpus)
+    os.sched_setaffinity(0, cpus)
+    return cpus
+
+
 def run(make_node: Callable[[], Node], args=None) -> int:
     """``main()`` of every executable, after ros2/examples' talker: init, build the node,
     spin, and tear down on Ctrl-C or SIGTERM without a traceback, exit status 0. A bad
@@ -497,6 +525,11 @@ def run(make_node: Callable[[], Node], args=None) -> int:
     callback (then a publish fails) or raise KeyboardInterrupt inside native code. Ours only
     note the signal; the callback running finishes, the spin loop ends, the node is torn
     down in order."""
+    try:
+        pin_to_cpus(os.environ.get(CPUS_ENV))
+    except ValueError as err:
+        print(f"cannot start: {err}", file=sys.stderr, flush=True)
+        return 2
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     stop = []
     for signum in (signal.SIGINT, signal.SIGTERM):
