@@ -99,3 +99,44 @@ def test_pool_takes_the_rounds_of_several_runs_together(tmp_path, capsys):
     broken.write_text('{"executor": "single"')
     with pytest.raises(ValueError, match="not a scripts/bench --json file"):
         bench.pool([a, broken])
+    # a run of some pairs only (--pairs) pools on the ratios all the runs have
+    only_t = tmp_path / "only_t.json"
+    only_t.write_text(json.dumps({"executor": "single", "rounds": [
+        {"lockstep_to_pingpong_ratio": 0.6}]}))
+    assert set(bench.pool([a, only_t])) == {"lockstep_to_pingpong_ratio"}
+    assert bench.pool([a, only_t])["lockstep_to_pingpong_ratio"][3] == 4
+
+
+def test_a_rounds_figures_are_those_of_the_pairs_measured():
+    rates = {"pingpong": np.array([1000.0]), "t": np.array([800.0, 100.0]),
+             "q": np.array([700.0])}
+    one = bench.round_figures(rates)
+    assert one == pytest.approx({"pingpong_rt_per_s": 1000.0, "lockstep_steps_per_s": 800.0,
+                                 "lockstep_episodes_per_s": 100.0,
+                                 "lockstep_q_steps_per_s": 700.0,
+                                 "lockstep_to_pingpong_ratio": 0.8,
+                                 "lockstep_q_to_pingpong_ratio": 0.7})
+    every = bench.round_figures({**rates, "pingpong_raw_rclpy": np.array([500.0]),
+                                 "t_goal": np.array([400.0])})
+    assert every["goal_state_speed_ratio"] == pytest.approx(0.5)
+    assert every["lockstep_t_goal_to_raw_rclpy_pingpong_ratio"] == pytest.approx(0.8)
+    assert set(bench.RATIO_KEYS) <= set(every)
+
+
+@pytest.mark.parametrize("pairs", ["t", "pingpong,nope", "pingpong,t,t", ""])
+def test_pairs_must_name_known_pairs_once_with_the_ceiling(pairs, capsys):
+    with pytest.raises(SystemExit) as stop:
+        bench.main(["--pairs", pairs])
+    assert stop.value.code == 2
+    assert "--pairs" in capsys.readouterr().err
+
+
+@pytest.mark.timeout(120)
+def test_interleaved_measures_only_the_pairs_asked_for(tmp_path, monkeypatch):
+    monkeypatch.delenv(ros_io.STEP_TIMES_ENV, raising=False)
+    results, stalls = bench.interleaved("single", 0.6, 2, tmp_path, 1, settle=0.3,
+                                        keys=("pingpong", "t"))
+    assert set(results[0]) == set(stalls) == {"pingpong", "t"}
+    assert all(r[0] > 0 for r in results[0].values()), results
+    with pytest.raises(ValueError, match="the pairs are pingpong"):
+        bench.interleaved("single", 0.6, 2, tmp_path, 1, keys=("pingpong", "nope"))

@@ -214,9 +214,15 @@ def two_cpus() -> tuple[int, int] | None:
     return (cpus[0], cpus[1]) if len(cpus) >= 2 else None
 
 
+#: The measured pairs, in the order of a round: the ceiling spun as the nodes spin, plain
+#: rclpy's, env + T, env + T with a goal_state listener, env + Q.
+PAIRS = ("pingpong", "pingpong_raw_rclpy", "t", "t_goal", "q")
+
+
 def _start_pairs(executor_name: str, n: int, logs: Path,
-                 cpus: tuple[int, int] | None = None) -> list[Pair]:
-    """Every pair of a round, started (each in its own namespace); with ``cpus``, each
+                 cpus: tuple[int, int] | None = None,
+                 keys: tuple[str, ...] = PAIRS) -> list[Pair]:
+    """The pairs ``keys`` names, started (each in its own namespace); with ``cpus``, each
     pair's driver (ping, env) pinned to the first, the other (pong, learner) to the second.
     The goal_state listener, a third process, is left to the scheduler."""
     from tlearn_env import processes
@@ -242,20 +248,27 @@ def _start_pairs(executor_name: str, n: int, logs: Path,
                                 {**common, "env_timeout": 3600.0, **learner_params},
                                 env=pinned_env(other_cpu), log_path=logs / f"{key}.log")]
 
+    unknown = set(keys) - set(PAIRS)
+    if unknown:
+        raise ValueError(f"no pair {sorted(unknown)}: the pairs are {', '.join(PAIRS)}")
     pairs = []
     for key, like_nodes in (("pingpong", True), ("pingpong_raw_rclpy", False)):
-        pairs.append(Pair(key, [child("ping", key, like_nodes, driver_cpu),
-                                child("pong", key, like_nodes, other_cpu)], "bench_ping"))
-    pairs.append(Pair("t", nodes("t", "t_learner", {}), "env"))
-    pairs.append(Pair("t_goal", [*nodes("t_goal", "t_learner", {}),
-                                 child("listen", "t_goal")], "env"))
-    pairs.append(Pair("q", nodes("q", "q_learner", {}), "env"))
+        if key in keys:
+            pairs.append(Pair(key, [child("ping", key, like_nodes, driver_cpu),
+                                    child("pong", key, like_nodes, other_cpu)], "bench_ping"))
+    if "t" in keys:
+        pairs.append(Pair("t", nodes("t", "t_learner", {}), "env"))
+    if "t_goal" in keys:
+        pairs.append(Pair("t_goal", [*nodes("t_goal", "t_learner", {}),
+                                     child("listen", "t_goal")], "env"))
+    if "q" in keys:
+        pairs.append(Pair("q", nodes("q", "q_learner", {}), "env"))
     return pairs
 
 
 def interleaved(executor_name: str, seconds: float, n: int, logs: Path, repeat: int,
-                settle: float = 1.0, cpus: tuple[int, int] | None = None
-                ) -> tuple[list[dict], dict[str, int]]:
+                settle: float = 1.0, cpus: tuple[int, int] | None = None,
+                keys: tuple[str, ...] = PAIRS) -> tuple[list[dict], dict[str, int]]:
     """The ping-pongs and the lock-step loops, measured in turn, ``repeat`` rounds of
     ``seconds`` each. Every pair runs as its own processes from the start; all but the one
     measured are paused (their ``paused`` parameter: both processes then wait, blocked), so
@@ -271,7 +284,7 @@ def interleaved(executor_name: str, seconds: float, n: int, logs: Path, repeat: 
     from tlearn_env import processes, ros_io
     from tlearn_msgs.msg import EnvStats
 
-    pairs = _start_pairs(executor_name, n, logs, cpus)
+    pairs = _start_pairs(executor_name, n, logs, cpus, keys)
     context, node = _context_node("bench_monitor")
     for pair in pairs:
         node.create_subscription(EnvStats, f"{pair.namespace}/env_stats", pair.on_stats,
@@ -504,30 +517,45 @@ RATIO_KEYS = ("lockstep_to_pingpong_ratio", "lockstep_q_to_pingpong_ratio",
               "lockstep_t_goal_to_pingpong_ratio", "goal_state_speed_ratio")
 
 
-def loop_rounds(ex: str, sec: float, n: int, logs: Path, repeat: int,
-                cpus: tuple[int, int] | None = None) -> tuple[list[dict], dict[str, int]]:
-    """The cross-process measurements, interleaved, with the ratios within each round; and
-    the windows measured again (by pair)."""
-    rounds = []
-    results, stalls = interleaved(ex, sec, n, logs, repeat, cpus=cpus)
-    for number, rates in enumerate(results, 1):
-        one = {"pingpong_rt_per_s": float(rates["pingpong"][0]),
-               "pingpong_raw_rclpy_rt_per_s": float(rates["pingpong_raw_rclpy"][0])}
-        one["lockstep_steps_per_s"], one["lockstep_episodes_per_s"] = map(float, rates["t"])
-        one["lockstep_t_goal_steps_per_s"] = float(rates["t_goal"][0])
-        one["lockstep_q_steps_per_s"] = float(rates["q"][0])
-        for name in ("", "t_goal_", "q_"):
-            for ceiling, suffix in (("pingpong_rt_per_s", ""),
-                                    ("pingpong_raw_rclpy_rt_per_s", "raw_rclpy_")):
+#: What each pair's rate is called in the results, and how a round's line names it.
+_RATE_KEYS = {"pingpong": ("pingpong_rt_per_s", "ping-pong {:,.0f} round trips/s"),
+              "pingpong_raw_rclpy": ("pingpong_raw_rclpy_rt_per_s",
+                                     "plain rclpy {:,.0f} round trips/s"),
+              "t": ("lockstep_steps_per_s", "T {:,.0f} steps/s"),
+              "t_goal": ("lockstep_t_goal_steps_per_s",
+                         "T with a goal_state subscriber {:,.0f} steps/s"),
+              "q": ("lockstep_q_steps_per_s", "Q {:,.0f} steps/s")}
+
+
+def round_figures(rates: dict[str, np.ndarray]) -> dict[str, float]:
+    """One round's rates (by pair) as the result keys, with the ratios taken within the
+    round: each loop's to each ceiling measured, and T with a listener to T."""
+    one = {_RATE_KEYS[key][0]: float(rate[0]) for key, rate in rates.items()}
+    if "t" in rates:
+        one["lockstep_episodes_per_s"] = float(rates["t"][1])
+    for name, loop in (("", "t"), ("t_goal_", "t_goal"), ("q_", "q")):
+        for ceiling, suffix in (("pingpong", ""), ("pingpong_raw_rclpy", "raw_rclpy_")):
+            if loop in rates and ceiling in rates:
                 one[f"lockstep_{name}to_{suffix}pingpong_ratio"] = (
-                    one[f"lockstep_{name}steps_per_s"] / one[ceiling])
+                    one[_RATE_KEYS[loop][0]] / one[_RATE_KEYS[ceiling][0]])
+    if "t" in rates and "t_goal" in rates:
         one["goal_state_speed_ratio"] = (one["lockstep_t_goal_steps_per_s"]
                                          / one["lockstep_steps_per_s"])
-        print(f"  round {number}: ping-pong {one['pingpong_rt_per_s']:,.0f} "
-              f"(plain rclpy {one['pingpong_raw_rclpy_rt_per_s']:,.0f}) round trips/s; T "
-              f"{one['lockstep_steps_per_s']:,.0f}, T with a goal_state subscriber "
-              f"{one['lockstep_t_goal_steps_per_s']:,.0f}, Q "
-              f"{one['lockstep_q_steps_per_s']:,.0f} steps/s", flush=True)
+    return one
+
+
+def loop_rounds(ex: str, sec: float, n: int, logs: Path, repeat: int,
+                cpus: tuple[int, int] | None = None,
+                keys: tuple[str, ...] = PAIRS) -> tuple[list[dict], dict[str, int]]:
+    """The cross-process measurements of the pairs ``keys`` names, interleaved, with the
+    ratios within each round; and the windows measured again (by pair)."""
+    rounds = []
+    results, stalls = interleaved(ex, sec, n, logs, repeat, cpus=cpus, keys=keys)
+    for number, rates in enumerate(results, 1):
+        one = round_figures(rates)
+        print(f"  round {number}: " + "; ".join(
+            _RATE_KEYS[key][1].format(one[_RATE_KEYS[key][0]]) for key in PAIRS
+            if key in rates), flush=True)
         rounds.append(one)
     return rounds, stalls
 
@@ -541,15 +569,19 @@ def pool(paths: list[Path]) -> dict[str, tuple[float, float, float, int]]:
         try:
             run = json.loads(Path(path).read_text())
             executors.add(run["executor"])
-            rounds += [{key: float(one[key]) for key in RATIO_KEYS} for one in run["rounds"]]
+            rounds += [{key: float(one[key]) for key in RATIO_KEYS if key in one}
+                       for one in run["rounds"]]
         except (OSError, ValueError, KeyError, TypeError) as err:
             raise ValueError(f"{path}: not a scripts/bench --json file with rounds ({err!r})")
     if len(executors) != 1:
         raise ValueError(f"runs of different executors ({', '.join(sorted(executors))}) "
                          "do not pool: give the runs of one executor")
+    common = [key for key in RATIO_KEYS if rounds and all(key in one for one in rounds)]
+    if not common:
+        raise ValueError("these runs have no ratio in common (see their --pairs)")
     print(f"{len(rounds)} rounds of {len(paths)} runs, {executors.pop()} executor:")
     out = {}
-    for key in RATIO_KEYS:
+    for key in common:
         values = [one[key] for one in rounds]
         low, high = median_ci(values)
         out[key] = (float(np.median(values)), low, high, len(values))
@@ -572,6 +604,32 @@ def step_times(directory: Path) -> dict[str, dict]:
     return times
 
 
+def print_loop_medians(r: dict, repeat: int) -> None:
+    """The table of the cross-process medians in ``r``, for the pairs it has."""
+    print(f"  medians of {repeat} rounds:")
+    print(f"  ping-pong ceiling        {r['pingpong_rt_per_s']:10,.0f} round trips/s "
+          "(spun as the nodes spin)", flush=True)
+    if "pingpong_raw_rclpy_rt_per_s" in r:
+        print(f"  ping-pong, plain rclpy   {r['pingpong_raw_rclpy_rt_per_s']:10,.0f} round "
+              "trips/s (the executor alone)", flush=True)
+    for key, label in (("lockstep_steps_per_s", "lock-step env + T"),
+                       ("lockstep_t_goal_steps_per_s", "  T, goal_state listened"),
+                       ("lockstep_q_steps_per_s", "lock-step env + Q")):
+        if key not in r:
+            continue
+        name = key[len("lockstep_"):-len("steps_per_s")]
+        low, high = r[f"lockstep_{name}to_pingpong_ratio_ci95"]
+        raw = r.get(f"lockstep_{name}to_raw_rclpy_pingpong_ratio")
+        print(f"  {label:<24} {r[key]:10,.0f} steps/s "
+              f"({r[f'lockstep_{name}to_pingpong_ratio']:.2f} of the ceiling, 95% CI "
+              f"{low:.2f}-{high:.2f}" + ("" if raw is None else f"; {raw:.2f} of plain rclpy")
+              + ")", flush=True)
+    if "goal_state_speed_ratio" in r:
+        low, high = r["goal_state_speed_ratio_ci95"]
+        print(f"  goal_state subscriber: T at {r['goal_state_speed_ratio']:.2f} of its speed "
+              f"without (95% CI {low:.2f}-{high:.2f})", flush=True)
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="scripts/bench", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -590,6 +648,11 @@ def main(argv=None) -> int:
                         "(wait, take, work before the answer's publish, the publish, work "
                         "after), single-threaded executor only; adds about a microsecond a "
                         "step")
+    p.add_argument("--pairs", default=",".join(PAIRS),
+                   help="the cross-process pairs to measure, comma-separated, the ceiling "
+                        f"(pingpong) among them (default: all of {','.join(PAIRS)}); a pair "
+                        "left out is not started, so the others run without its idle "
+                        "processes")
     p.add_argument("--no-pin", action="store_true",
                    help="leave the measured processes to the scheduler; by default each "
                         "pair's two processes are pinned to the first two CPUs, one each, "
@@ -607,6 +670,10 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     if args.repeat < 1 or args.seconds <= 0:
         p.error("--repeat must be >= 1 and --seconds > 0")
+    keys = tuple(key.strip() for key in args.pairs.split(",") if key.strip())
+    if not set(keys) <= set(PAIRS) or "pingpong" not in keys or len(set(keys)) != len(keys):
+        p.error(f"--pairs {args.pairs!r}: name each pair once, pingpong (the ceiling) among "
+                f"them, out of {', '.join(PAIRS)}")
     if args.profile and args.executor != "single":
         p.error("--profile times the steps the single-threaded executor's StepWaiter serves; "
                 "with --executor events there is none")
@@ -638,11 +705,12 @@ def main(argv=None) -> int:
     r["busy_wait"] = ros_io.BUSY_WAIT_DEFAULT if ex == "single" else 0.0
     r["repeats"] = args.repeat
     r["pinned_cpus"] = list(cpus) if cpus else []
+    r["pairs"] = [key for key in PAIRS if key in keys]
     r["profiled"] = args.profile
     if args.profile:  # the children time their steps and write the medians there
         os.environ[ros_io.STEP_TIMES_ENV] = str(logs / "step_times")
         (logs / "step_times").mkdir()
-    rounds, r["stalled_windows"] = loop_rounds(ex, sec, args.n, logs, args.repeat, cpus)
+    rounds, r["stalled_windows"] = loop_rounds(ex, sec, args.n, logs, args.repeat, cpus, keys)
     r["rounds"] = rounds
     if args.profile:
         os.environ.pop(ros_io.STEP_TIMES_ENV)
@@ -650,24 +718,9 @@ def main(argv=None) -> int:
     for key in rounds[0]:  # medians over the rounds; ratios within each round first
         r[key] = float(np.median([one[key] for one in rounds]))
     for key in RATIO_KEYS:
-        r[f"{key}_ci95"] = median_ci([one[key] for one in rounds])
-    print(f"  medians of {args.repeat} rounds:")
-    print(f"  ping-pong ceiling        {r['pingpong_rt_per_s']:10,.0f} round trips/s "
-          "(spun as the nodes spin)", flush=True)
-    print(f"  ping-pong, plain rclpy   {r['pingpong_raw_rclpy_rt_per_s']:10,.0f} round trips/s "
-          "(the executor alone)", flush=True)
-    for key, label in (("lockstep_steps_per_s", "lock-step env + T"),
-                       ("lockstep_t_goal_steps_per_s", "  T, goal_state listened"),
-                       ("lockstep_q_steps_per_s", "lock-step env + Q")):
-        name = key[len("lockstep_"):-len("steps_per_s")]
-        low, high = r[f"lockstep_{name}to_pingpong_ratio_ci95"]
-        print(f"  {label:<24} {r[key]:10,.0f} steps/s "
-              f"({r[f'lockstep_{name}to_pingpong_ratio']:.2f} of the ceiling, 95% CI "
-              f"{low:.2f}-{high:.2f}; {r[f'lockstep_{name}to_raw_rclpy_pingpong_ratio']:.2f} "
-              "of plain rclpy)", flush=True)
-    low, high = r["goal_state_speed_ratio_ci95"]
-    print(f"  goal_state subscriber: T at {r['goal_state_speed_ratio']:.2f} of its speed without "
-          f"(95% CI {low:.2f}-{high:.2f})", flush=True)
+        if key in rounds[0]:
+            r[f"{key}_ci95"] = median_ci([one[key] for one in rounds])
+    print_loop_medians(r, args.repeat)
     costs = callback_costs(args.n)
     for name, us in costs.items():
         r[f"callback_{name}_us_per_step"] = us
