@@ -57,8 +57,22 @@ class Served:
         assert stopped, "spin did not return within 5 s of stopping()"
 
 
+@pytest.fixture
+def polls(monkeypatch) -> list:
+    """Each time a StepWaiter polls for the next step message (``busy_wait``), an entry."""
+    polled = []
+    poll = ros_io.StepWaiter._poll
+
+    def counted(self):
+        polled.append(1)
+        return poll(self)
+
+    monkeypatch.setattr(ros_io.StepWaiter, "_poll", counted)
+    return polled
+
+
 @pytest.mark.parametrize("busy_wait", [0.0, ros_io.BUSY_WAIT_DEFAULT])
-def test_step_messages_in_order_while_timers_and_services_are_served(ros, busy_wait):
+def test_step_messages_in_order_while_timers_and_services_are_served(ros, busy_wait, polls):
     served = Served(ros.domain_id, busy_wait)
     try:
         driver = ros.node("driver")
@@ -95,11 +109,14 @@ def test_step_messages_in_order_while_timers_and_services_are_served(ros, busy_w
             served.steps.pop(0)
         assert served.steps == answers
         ros.spin_until(lambda: served.ticks > ticks, 5.0, "the served node's timer to tick")
+        # with busy_wait it polled for the next ping (most of them), without it never did
+        assert (len(polls) > ROUND_TRIPS // 2) if busy_wait else not polls, len(polls)
     finally:
         served.close()
 
 
-def test_spin_of_an_idle_node_returns_when_stopping(ros):
+def test_spin_of_an_idle_node_returns_when_stopping(ros, polls):
     served = Served(ros.domain_id, ros_io.BUSY_WAIT_DEFAULT)
-    ros.spin_until(lambda: served.ticks >= 3, 5.0, "timer ticks of an idle node")
+    ros.spin_until(lambda: served.ticks >= 10, 5.0, "timer ticks of an idle node")
     served.close()  # asserts the spin thread ended
+    assert not polls, "an idle node polled for step messages when its timer woke it"

@@ -334,8 +334,9 @@ class StepWaiter:
 
     ``busy_wait``: seconds to keep trying to take the next message before blocking in the
     wait set. The loop is a ping-pong: while one process works the other waits, and waking a
-    blocked process costs more than the work itself on a small VM. Polling ends at the first
-    message or after ``busy_wait``, so an idle node does not poll, and yields the core
+    blocked process costs more than the work itself on a small VM. Polling starts with the
+    first message taken in a ``serve`` (until then it blocks: an idle node woken by a timer
+    does not poll), ends at the next message or after ``busy_wait``, and yields the core
     between tries to any thread that has work."""
 
     def __init__(self, node: Node, subscriptions, period: float = 0.02, busy_wait: float = 0.0):
@@ -376,8 +377,9 @@ class StepWaiter:
             handles.enter_context(self.context.handle)
             for sub in self.subscriptions:
                 handles.enter_context(sub.handle)
+            polling = False  # from the first step message on: the loop is running
             while not stopping():
-                if not (self.busy_wait and self._poll()):
+                if not (polling and self._poll()):
                     wait_set.clear_entities()
                     for sub in self.subscriptions:
                         wait_set.add_subscription(sub.handle)
@@ -385,6 +387,7 @@ class StepWaiter:
                     if not wait_set.get_ready_entities("subscription"):
                         return
                     self._take()
+                    polling = self.busy_wait > 0
                 if time.monotonic() >= others_due:
                     executor.spin_once(timeout_sec=0)
                     others_due = time.monotonic() + self.period
