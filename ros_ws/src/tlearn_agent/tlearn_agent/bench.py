@@ -200,11 +200,14 @@ class Pair:
         return np.median(steps[:, 1:] / steps[:, :1], axis=0)
 
 
-def pinned_env(cpu: int | None) -> dict | None:
-    """The environment of a child pinned to ``cpu`` (``ros_io.CPUS_ENV``); None: unpinned."""
+def pinned_envs(cpus: tuple[int, int] | None) -> tuple[dict | None, dict | None]:
+    """The environments of a pair's two children, each pinned to one of ``cpus``
+    (``ros_io.CPUS_ENV``); (None, None), the caller's environment, without."""
     from tlearn_env import ros_io
 
-    return None if cpu is None else {**os.environ, ros_io.CPUS_ENV: str(cpu)}
+    if cpus is None:
+        return None, None
+    return tuple({**os.environ, ros_io.CPUS_ENV: str(cpu)} for cpu in cpus)
 
 
 def two_cpus() -> tuple[int, int] | None:
@@ -227,15 +230,15 @@ def _start_pairs(executor_name: str, n: int, logs: Path,
     The goal_state listener, a third process, is left to the scheduler."""
     from tlearn_env import processes
 
-    driver_cpu, other_cpu = cpus if cpus else (None, None)
+    driver_env, other_env = pinned_envs(cpus)
 
-    def child(role: str, key: str, like_nodes: bool = False, cpu: int | None = None):
+    def child(role: str, key: str, like_nodes: bool = False, env: dict | None = None):
         return subprocess.Popen(
             [sys.executable, "-m", "tlearn_agent.bench", f"--{role}", "--executor",
              executor_name, *(["--like-nodes"] if like_nodes else []),
              "--ros-args", "-r", f"__ns:=/bench_{key}"],
             start_new_session=True, stdout=open(logs / f"{role}_{key}.log", "ab"),
-            stderr=subprocess.STDOUT, env=pinned_env(cpu))
+            stderr=subprocess.STDOUT, env=env)
 
     def nodes(key: str, learner: str, learner_params: dict):
         common = {"executor": executor_name, "seed": 1}
@@ -243,10 +246,10 @@ def _start_pairs(executor_name: str, n: int, logs: Path,
         # env_timeout: a learner paused with its env is not to report it silent
         return [processes.start("tlearn_env", "env_node", ns,
                                 {**common, "n": n, "stats_period": STATS_PERIOD},
-                                env=pinned_env(driver_cpu), log_path=logs / f"env_{key}.log"),
+                                env=driver_env, log_path=logs / f"env_{key}.log"),
                 processes.start("tlearn_agent", learner, ns,
                                 {**common, "env_timeout": 3600.0, **learner_params},
-                                env=pinned_env(other_cpu), log_path=logs / f"{key}.log")]
+                                env=other_env, log_path=logs / f"{key}.log")]
 
     unknown = set(keys) - set(PAIRS)
     if unknown:
@@ -254,8 +257,8 @@ def _start_pairs(executor_name: str, n: int, logs: Path,
     pairs = []
     for key, like_nodes in (("pingpong", True), ("pingpong_raw_rclpy", False)):
         if key in keys:
-            pairs.append(Pair(key, [child("ping", key, like_nodes, driver_cpu),
-                                    child("pong", key, like_nodes, other_cpu)], "bench_ping"))
+            pairs.append(Pair(key, [child("ping", key, like_nodes, driver_env),
+                                    child("pong", key, like_nodes, other_env)], "bench_ping"))
     if "t" in keys:
         pairs.append(Pair("t", nodes("t", "t_learner", {}), "env"))
     if "t_goal" in keys:
@@ -276,9 +279,8 @@ def interleaved(executor_name: str, seconds: float, n: int, logs: Path, repeat: 
     a round see the same machine: on a small VM the speed drifts by a fifth over a minute,
     more than the differences measured. After its pause a pair runs ``settle`` seconds before
     it is measured; a window in which it made no steps is measured again, and counted.
-    With ``cpus`` each pair runs on those two CPUs, one process on each: where the
-    scheduler puts a pair's two processes (one CPU or two, which ones) changes a ping-pong's
-    speed by a fifth from one window to the next on a 2-CPU VM, more than the loops differ.
+    With ``cpus`` each pair runs on those two CPUs, one process on each: left to the
+    scheduler, a round's ratios vary more on a 2-CPU VM (see the README's Speed section).
     Returns the rates by round and pair, and those counts. (Pausing the processes with
     SIGSTOP instead left Fast DDS's shared-memory links stalled for seconds, some for good.)"""
     from tlearn_env import processes, ros_io
@@ -373,12 +375,12 @@ def _pair(learner: str, executor_name: str, seconds: float, logs: Path, env_para
 
     common = {"executor": executor_name, "seed": 1}
     tag = "_".join(f"{k}{v}" for k, v in learner_params.items())
-    env_cpu, learner_cpu = cpus if cpus else (None, None)
+    env_env, learner_env = pinned_envs(cpus)
     procs = [processes.start("tlearn_env", "env_node",
                              params={**common, **env_params, "stats_period": STATS_PERIOD},
-                             env=pinned_env(env_cpu), log_path=logs / f"env_{learner}{tag}.log"),
+                             env=env_env, log_path=logs / f"env_{learner}{tag}.log"),
              processes.start("tlearn_agent", learner, params={**common, **learner_params},
-                             env=pinned_env(learner_cpu), log_path=logs / f"{learner}{tag}.log")]
+                             env=learner_env, log_path=logs / f"{learner}{tag}.log")]
     context, node = _context_node("bench_monitor")
     pair = Pair(learner, procs)
     node.create_subscription(EnvStats, "env_stats", pair.on_stats, ros_io.STEP_QOS)

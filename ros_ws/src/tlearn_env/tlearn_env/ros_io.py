@@ -492,9 +492,9 @@ def spin(node: Node, executor_name: str = "single", stopping=lambda: False,
 
 
 #: CPUs to run this process on, every thread of it: comma-separated CPU numbers ("1",
-#: "0,1"), applied to the threads there are before rclpy starts its own (which inherit it). ``scripts/bench`` sets
-#: it to give the two processes of a measured pair one CPU each, the same placement for the
-#: ceiling and the loops. Unset or empty: the scheduler places the process.
+#: "0,1"), applied to the threads there are before rclpy starts its own (which inherit it).
+#: ``scripts/bench`` sets it to give the two processes of a measured pair one CPU each, the
+#: same placement for the ceiling and the loops. Unset or empty: the scheduler places it.
 CPUS_ENV = "TLEARN_CPUS"
 
 
@@ -511,11 +511,11 @@ def pin_to_cpus(text: str | None) -> set[int] | None:
     if not cpus or not cpus <= allowed:
         raise ValueError(f"{CPUS_ENV}={text!r}: give comma-separated CPU numbers out of "
                          f"{','.join(map(str, sorted(allowed)))} (the CPUs this process may use)")
-    # every thread there is (numpy's BLAS starts its own at import), then the ones to come
+    # every thread there is, this one among them (numpy's BLAS starts its own at import);
+    # the ones started later inherit it
     for task in os.listdir("/proc/self/task"):
         with contextlib.suppress(ProcessLookupError):  # a thread that ended meanwhile
             os.sched_setaffinity(int(task), cpus)
-    os.sched_setaffinity(0, cpus)
     return cpus
 
 
