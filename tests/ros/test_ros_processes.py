@@ -4,12 +4,15 @@ with a message naming it; SIGINT and SIGTERM end a running node cleanly and quic
 from __future__ import annotations
 
 import os
+import signal
+import subprocess
+import sys
 import time
 from pathlib import Path
 
 import pytest
 from ros_helpers import SIGNALS, assert_clean_exit, collect
-from tlearn_env import ros_io
+from tlearn_env import processes, ros_io
 from tlearn_msgs.msg import Action, Observation
 
 BAD_PARAMETERS = [
@@ -106,3 +109,28 @@ def test_pin_to_cpus_without_text_leaves_the_process_alone():
     before = os.sched_getaffinity(0)
     assert ros_io.pin_to_cpus(None) is None and ros_io.pin_to_cpus("  ") is None
     assert os.sched_getaffinity(0) == before
+
+
+@pytest.mark.timeout(30)
+def test_stop_of_a_hung_process_leaves_its_python_traceback_in_the_log(tmp_path):
+    """A process that ignores SIGINT gets SIGABRT after the timeout: with the fault handler
+    its log says where it hung (here, in a function named for it)."""
+    log = tmp_path / "hung.log"
+    script = ("import signal, time\n"
+              "signal.signal(signal.SIGINT, signal.SIG_IGN)\n"
+              "def hung_here():\n"
+              "    print('up', flush=True)\n"
+              "    time.sleep(60)\n"
+              "hung_here()\n")
+    with open(log, "wb") as out:
+        proc = subprocess.Popen([sys.executable, "-c", script], stdout=out,
+                                stderr=subprocess.STDOUT, env={**os.environ,
+                                                               "PYTHONFAULTHANDLER": "1"})
+    deadline = time.monotonic() + 10.0
+    while "up" not in log.read_text() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    started = time.monotonic()
+    assert processes.stop(proc, timeout=0.5) == -signal.SIGABRT
+    assert time.monotonic() - started < 5.0
+    text = log.read_text()
+    assert "Fatal Python error: Aborted" in text and "in hung_here" in text, text

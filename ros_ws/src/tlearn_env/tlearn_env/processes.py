@@ -67,12 +67,17 @@ def start(package: str, name: str, namespace: str = "", params: dict | None = No
 
 
 def stop(proc: subprocess.Popen, timeout: float = 5.0) -> int:
-    """SIGINT, then SIGKILL after ``timeout`` seconds; returns the exit status."""
+    """SIGINT; after ``timeout`` seconds SIGABRT, which has a process started here write a
+    Python traceback of each of its threads to its log (``PYTHONFAULTHANDLER``): where it
+    hung; then SIGKILL. Returns the exit status."""
     if proc.poll() is None:
         proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+        for last_resort in (signal.SIGABRT, signal.SIGKILL):
+            try:
+                proc.wait(timeout)
+                break
+            except subprocess.TimeoutExpired:
+                proc.send_signal(last_resort)
+                timeout = 2.0
+        proc.wait()
     return proc.returncode
