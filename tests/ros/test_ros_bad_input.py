@@ -18,7 +18,6 @@ import zipfile
 import numpy as np
 import pytest
 from numpy.lib import format as npy_format
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from ros_helpers import ParamClient, collect, parameter_overrides, took_current
 from tlearn_agent.q_learner_node import QLearnerNode
 from tlearn_agent.t_learner_node import TLearnerNode
@@ -31,11 +30,6 @@ from tlearn_msgs.srv import LoadTable, SaveTable
 pytestmark = pytest.mark.timeout(60)
 
 #: Reliable, deep: a probe that publishes or collects bursts loses nothing to a full history.
-DEEP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
-                      reliability=ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.VOLATILE)
-
-
 # -- helpers ------------------------------------------------------------------------------------
 
 def announce(probe, model="balance_beam", n=4, namespace=""):
@@ -227,10 +221,10 @@ def test_bad_actions_and_observations_are_ignored_counted_logged_once(ros, capfd
     learner = ros.add(TLearnerNode(context=ros.context,
                                    parameter_overrides=parameter_overrides(seed=3)))
     probe = ros.node("probe")
-    act_pub = probe.create_publisher(Action, "action", DEEP_QOS)
-    obs_pub = probe.create_publisher(Observation, "observation", DEEP_QOS)
-    env_stats = collect(probe, EnvStats, "env_stats", DEEP_QOS)
-    episode_stats = collect(probe, EpisodeStats, "episode_stats", DEEP_QOS)
+    act_pub = probe.create_publisher(Action, "action", ros_io.RECORD_QOS)
+    obs_pub = probe.create_publisher(Observation, "observation", ros_io.RECORD_QOS)
+    env_stats = collect(probe, EnvStats, "env_stats", ros_io.RECORD_QOS)
+    episode_stats = collect(probe, EpisodeStats, "episode_stats", ros_io.RECORD_QOS)
     ros.wait_matched(act_pub)
     ros.wait_matched(obs_pub)
 

@@ -74,11 +74,6 @@ def check_round(obs: BatchObservation, copies: int) -> None:
         assert obs.terminal[k] == (obs.state[k] in FINAL_RETURN)
 
 
-def quiet_for(received, seconds: float):
-    """A predicate: nothing arrived on ``received`` for ``seconds``."""
-    return lambda: time.monotonic() - (received.times[-1] if received.times else 0.0) >= seconds
-
-
 def frozen_round(received):
     """The last round if it arrived twice in a row (the env re-sent it: nothing answers)."""
     return received[-1] if len(received) >= 2 and received[-1].round == received[-2].round \
@@ -94,12 +89,15 @@ def test_batch_t_learner_converges_in_every_copy_and_no_step_is_lost_or_doubled(
     env = procs.start("tlearn_env", "env_node", params={"batch": copies, "n": N, "seed": 1})
     learner = procs.start("tlearn_agent", "t_learner", params={"batch": copies, "seed": 2})
     probe = ros.node("watcher")
-    observations = collect(probe, BatchObservation, "observation_batch")
-    actions = collect(probe, BatchAction, "action_batch")
-    stats = collect(probe, BatchEpisodeStats, "episode_stats_batch")
+    # deep queues: a probe short of CPU for a moment still sees every round it was sent
+    observations = collect(probe, BatchObservation, "observation_batch", ros_io.RECORD_QOS)
+    actions = collect(probe, BatchAction, "action_batch", ros_io.RECORD_QOS)
+    stats = collect(probe, BatchEpisodeStats, "episode_stats_batch", ros_io.RECORD_QOS)
     env_stats = collect(probe, EnvStats, "env_stats")
-    ros.spin_until(lambda: len(observations) >= 50 and len(actions) >= 50, 30.0,
-                   "50 rounds and 50 answers")
+    # the two subscriptions match at their own moments, rounds apart
+    ros.spin_until(lambda: len({m.round for m in observations}
+                               & {a.round for a in actions}) >= 50, 30.0,
+                   "50 rounds seen with their answers")
     # the fast topics only for a while: a Python echo of every round slows the pair down
     probe.destroy_subscription(observations.subscription)
     probe.destroy_subscription(actions.subscription)
@@ -109,8 +107,7 @@ def test_batch_t_learner_converges_in_every_copy_and_no_step_is_lost_or_doubled(
     rounds = [m.round for m in observations]
     assert rounds == sorted(rounds), "observation_batch rounds went backwards"
     by_round = {m.round: m for m in observations}
-    answered = [a for a in actions if a.round in by_round]
-    assert len(answered) >= 20, "action_batch does not answer the rounds observed"
+    answered = [a for a in actions if a.round in by_round]  # 50 or more: waited for above
     for a in answered:
         obs = by_round[a.round]
         assert a.agent == "t_learner" and len(a.action) == copies
@@ -128,16 +125,11 @@ def test_batch_t_learner_converges_in_every_copy_and_no_step_is_lost_or_doubled(
             assert 0 <= c < copies
             assert state in FINAL_RETURN and ret == FINAL_RETURN[state], (c, state, ret)
 
-    # Freeze the pair: stop the env, let the learner flush its last episode ends (every
-    # 50 ms), stop the learner, then let the env go on; with nobody answering it re-sends
-    # its last round and its counts stay put.
-    env.signal(signal.SIGSTOP)
-    try:
-        ros.spin_until(quiet_for(stats, 0.5), 10.0, "the learner's last episode_stats_batch")
-        learner.signal(signal.SIGINT)
-        assert_clean_exit(learner, learner.wait(10.0))
-    finally:
-        env.signal(signal.SIGCONT)
+    # Freeze the pair: stop the learner in the middle of the run. It reports the episodes
+    # ended since its last report as it stops; with nobody answering, the env re-sends its
+    # last round and its counts stay put.
+    learner.signal(signal.SIGINT)
+    assert_clean_exit(learner, learner.wait(10.0))
     final = collect(probe, BatchObservation, "observation_batch")
     last = ros.spin_until(lambda: frozen_round(final), 10.0, "the env to re-send its last round")
     frozen_at = time.monotonic()
@@ -182,7 +174,7 @@ def test_batch_q_learner_answers_rounds_and_reports_episode_ends(ros, procs):
     procs.start("tlearn_agent", "q_learner", params={"batch": copies, "seed": 4})
     probe = ros.node("watcher")
     observations = collect(probe, BatchObservation, "observation_batch")
-    stats = collect(probe, BatchEpisodeStats, "episode_stats_batch")
+    stats = collect(probe, BatchEpisodeStats, "episode_stats_batch", ros_io.RECORD_QOS)
     env_stats = collect(probe, EnvStats, "env_stats")
     ros.spin_until(lambda: observations and observations[-1].round >= 500
                    and len(stats) >= 3, 30.0, "round 500 and 3 episode_stats_batch")

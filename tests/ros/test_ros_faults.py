@@ -18,7 +18,7 @@ from collections import Counter
 
 import numpy as np
 import pytest
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from ros_helpers import assert_clean_exit, collect, parameter_overrides
 from tlearn_agent.t_learner_node import TLearnerNode
 from tlearn_env import processes, ros_io
@@ -27,11 +27,6 @@ from tlearn_msgs.msg import Action, EnvSpec, EnvStats, EpisodeStats, Observation
 from tlearn_msgs.srv import SaveTable
 
 #: Reliable and deep, so a watcher that falls behind for a moment loses nothing.
-DEEP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
-                      reliability=ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.VOLATILE)
-
-
 # -- helpers ------------------------------------------------------------------------------------
 
 def start_with_args(procs, package, executable, params, extra, label):
@@ -100,8 +95,8 @@ def check_lockstep(env_stats, episode_stats, base_total=0, min_checked=1):
 @pytest.mark.parametrize("order", ["env_first", "learner_first", "together"])
 def test_the_first_step_completes_whatever_the_start_order(ros, procs, order):
     probe = ros.node("watcher")
-    actions = collect(probe, Action, "action", DEEP_QOS)
-    stats = collect(probe, EpisodeStats, "episode_stats", DEEP_QOS)
+    actions = collect(probe, Action, "action", ros_io.RECORD_QOS)
+    stats = collect(probe, EpisodeStats, "episode_stats", ros_io.RECORD_QOS)
     env_params = {"n": 4, "seed": 1, "resend_period": 0.5}
 
     def node_up(name):
@@ -140,10 +135,10 @@ class LossyRelay:
         self.act_pub = node.create_publisher(Action, "action", ros_io.STEP_QOS)
         self.obs_sub = node.create_subscription(
             Observation, "observation", lambda m: self._forward("observation", self.obs_pub, m),
-            DEEP_QOS)
+            ros_io.RECORD_QOS)
         self.act_sub = node.create_subscription(
             Action, "action_lossy", lambda m: self._forward("action", self.act_pub, m),
-            DEEP_QOS)
+            ros_io.RECORD_QOS)
 
     def _forward(self, direction, pub, msg) -> None:
         self.seen[direction] += 1
@@ -157,8 +152,8 @@ class LossyRelay:
 def test_dropped_messages_either_way_lose_and_double_nothing(ros, procs):
     relay = LossyRelay(ros.node("relay"))
     probe = ros.node("watcher")
-    env_stats = collect(probe, EnvStats, "env_stats", DEEP_QOS)
-    stats = collect(probe, EpisodeStats, "episode_stats", DEEP_QOS)
+    env_stats = collect(probe, EnvStats, "env_stats", ros_io.RECORD_QOS)
+    stats = collect(probe, EpisodeStats, "episode_stats", ros_io.RECORD_QOS)
     learner = start_with_args(procs, "tlearn_agent", "t_learner", {"seed": 3},
                               ["-r", "observation:=observation_lossy",
                                "-r", "action:=action_lossy"], "t_learner_lossy")
@@ -188,8 +183,8 @@ def test_dropped_messages_either_way_lose_and_double_nothing(ros, procs):
 @pytest.mark.timeout(90)
 def test_env_killed_then_restarted_learner_carries_on(ros, procs):
     probe = ros.node("watcher")
-    env_stats = collect(probe, EnvStats, "env_stats", DEEP_QOS)
-    stats = collect(probe, EpisodeStats, "episode_stats", DEEP_QOS)
+    env_stats = collect(probe, EnvStats, "env_stats", ros_io.RECORD_QOS)
+    stats = collect(probe, EpisodeStats, "episode_stats", ros_io.RECORD_QOS)
     env = procs.start("tlearn_env", "env_node", params={"n": 4, "seed": 1,
                                                         "resend_period": 0.2})
     learner = procs.start("tlearn_agent", "t_learner", params={"seed": 1, "env_timeout": 0.5})
@@ -269,8 +264,8 @@ def test_a_late_env_spec_of_a_restarted_env_makes_nothing_learned_twice(ros):
 def test_learner_killed_env_resends_and_a_new_learner_loads_the_checkpoint(ros, procs,
                                                                             tmp_path):
     probe = ros.node("watcher")
-    env_stats = collect(probe, EnvStats, "env_stats", DEEP_QOS)
-    stats = collect(probe, EpisodeStats, "episode_stats", DEEP_QOS)
+    env_stats = collect(probe, EnvStats, "env_stats", ros_io.RECORD_QOS)
+    stats = collect(probe, EpisodeStats, "episode_stats", ros_io.RECORD_QOS)
     checkpoint = tmp_path / "t_learner.npz"
     learner_params = {"seed": 1, "checkpoint_path": str(checkpoint), "checkpoint_every": 1}
     learner = procs.start("tlearn_agent", "t_learner", params=learner_params)
@@ -340,8 +335,8 @@ def test_learner_killed_env_resends_and_a_new_learner_loads_the_checkpoint(ros, 
 @pytest.mark.timeout(60)
 def test_checkpoints_are_rewritten_and_a_clean_stop_writes_a_final_one(ros, procs, tmp_path):
     probe = ros.node("watcher")
-    env_stats = collect(probe, EnvStats, "env_stats", DEEP_QOS)
-    stats = collect(probe, EpisodeStats, "episode_stats", DEEP_QOS)
+    env_stats = collect(probe, EnvStats, "env_stats", ros_io.RECORD_QOS)
+    stats = collect(probe, EpisodeStats, "episode_stats", ros_io.RECORD_QOS)
     folder = tmp_path / "tables"
     folder.mkdir()
     checkpoint = folder / "t.npz"
@@ -387,7 +382,7 @@ def test_checkpoints_are_rewritten_and_a_clean_stop_writes_a_final_one(ros, proc
 @pytest.mark.timeout(60)
 def test_a_best_effort_publisher_on_action_is_reported(ros, procs):
     probe = ros.node("probe")
-    env_stats = collect(probe, EnvStats, "env_stats", DEEP_QOS)
+    env_stats = collect(probe, EnvStats, "env_stats", ros_io.RECORD_QOS)
     env = procs.start("tlearn_env", "env_node", params={"n": 4, "seed": 1,
                                                         "resend_period": 1.0})
     wait_log(ros, env, "waiting for answers", 15.0)

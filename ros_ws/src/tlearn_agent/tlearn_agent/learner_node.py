@@ -13,6 +13,7 @@ import dataclasses
 import time
 
 import numpy as np
+import rclpy
 from rclpy.node import Node
 from tlearn_env import ros_io
 from tlearn_env.batch_io import BatchLearnerIO
@@ -91,7 +92,7 @@ class LearnerNode(Node):
                 Action, "action", ros_io.STEP_QOS,
                 event_callbacks=ros_io.qos_events(self, "action", self.kinds, True))
             self.stats_pub = self.create_publisher(EpisodeStats, "episode_stats",
-                                                   ros_io.STEP_QOS)
+                                                   ros_io.RECORD_QOS)
             ros_io.step_subscription(self, self.create_subscription(
                 Observation, "observation", self._on_observation, ros_io.STEP_QOS,
                 event_callbacks=ros_io.qos_events(self, "observation", self.kinds, False)))
@@ -225,6 +226,10 @@ class LearnerNode(Node):
     def destroy_node(self) -> None:
         if self.checkpoint_path and self.checkpoint():
             self.get_logger().info(f"tables saved to {self.checkpoint_path!r}")
+        if rclpy.ok(context=self.context):
+            if self.batch > 1:
+                self.batch_io.flush_stats()  # the episodes ended since the last report
+            ros_io.linger(self.batch_io.stats_pub if self.batch > 1 else self.stats_pub)
         super().destroy_node()
 
     def send(self, reply) -> None:

@@ -91,7 +91,7 @@ class BatchLearnerIO:
         self.counts = {"duplicate": 0, "stale": 0, "invalid": 0, "no_spec": 0}
         self.pub = node.create_publisher(BatchAction, "action_batch", ros_io.STEP_QOS)
         self.stats_pub = node.create_publisher(BatchEpisodeStats, "episode_stats_batch",
-                                               ros_io.STEP_QOS)
+                                               ros_io.RECORD_QOS)
         self.sub = ros_io.step_subscription(node, node.create_subscription(
             BatchObservation, "observation_batch", self._on_observation, ros_io.STEP_QOS))
         self.stats_period = 0.05

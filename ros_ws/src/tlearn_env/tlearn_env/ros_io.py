@@ -24,6 +24,7 @@ import rclpy
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
 from rclpy.clock import JumpThreshold
+from rclpy.duration import Duration
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
@@ -41,10 +42,23 @@ from .models import TabularMDP
 LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                          reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
-#: The lock-step topics (``observation``, ``action``, ``goal_state``, ``episode_stats``).
+#: The lock-step topics (``observation``, ``action``, ``goal_state``): only the latest
+#: message of each matters, a lost one is re-sent by the env.
 STEP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                       reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.VOLATILE)
+#: The records (``episode_stats``, ``episode_stats_batch``), which nobody re-sends: each
+#: publisher keeps its last RECORD_DEPTH, so a report lost on the way is still there when
+#: the subscriber asks for it again, at the writer's next heartbeat (seconds apart). A
+#: subscriber that must see every report, even when it is short of CPU for a moment, needs
+#: a deep queue of its own: it subscribes with this QoS too.
+RECORD_DEPTH = 1000
+RECORD_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=RECORD_DEPTH,
+                        reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.VOLATILE)
+
+#: Seconds a node that is stopping gives the subscribers of its records to receive the last.
+LINGER = 0.25
 
 EXECUTORS = ("single", "events")
 
@@ -55,6 +69,15 @@ class StartupError(Exception):
     def __init__(self, node: str, message: str):
         super().__init__(message)
         self.node = node
+
+
+def linger(publisher, seconds: float = LINGER) -> None:
+    """Give the subscribers of ``publisher`` up to ``seconds`` to receive what it published
+    last, before the node goes: a process that exits at once after a publish loses that
+    message now and then. Returns as soon as every subscriber has acknowledged it (at once
+    without subscribers); the acknowledgements often come later, at the DDS's next
+    heartbeat, so this usually takes all of ``seconds`` when someone listens."""
+    publisher.wait_for_all_acked(Duration(seconds=seconds))
 
 
 # -- conversions ---------------------------------------------------------------------------
