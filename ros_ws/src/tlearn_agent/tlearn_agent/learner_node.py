@@ -91,8 +91,10 @@ class LearnerNode(Node):
             self.action_pub = self.create_publisher(
                 Action, "action", ros_io.STEP_QOS,
                 event_callbacks=ros_io.qos_events(self, "action", self.kinds, True))
+            # one report per episode, up to hundreds a second: a history of RECORD_DEPTH
+            # would not cover the seconds to the next heartbeat anyway (see RECORD_QOS)
             self.stats_pub = self.create_publisher(EpisodeStats, "episode_stats",
-                                                   ros_io.RECORD_QOS)
+                                                   ros_io.STEP_QOS)
             ros_io.step_subscription(self, self.create_subscription(
                 Observation, "observation", self._on_observation, ros_io.STEP_QOS,
                 event_callbacks=ros_io.qos_events(self, "observation", self.kinds, False)))

@@ -47,11 +47,11 @@ LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
 STEP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                       reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.VOLATILE)
-#: The records (``episode_stats``, ``episode_stats_batch``), which nobody re-sends: each
-#: publisher keeps its last RECORD_DEPTH, so a report lost on the way is still there when
-#: the subscriber asks for it again, at the writer's next heartbeat (seconds apart). A
+#: The records (``episode_stats``, ``episode_stats_batch``), which nobody re-sends. A
 #: subscriber that must see every report, even when it is short of CPU for a moment, needs
-#: a deep queue of its own: it subscribes with this QoS too.
+#: a deep queue: it subscribes with this QoS. The batch learner also publishes with it (at
+#: most 20 reports a second), so a report lost on the way is still there when the
+#: subscriber asks for it again, at the writer's next heartbeat (seconds apart).
 RECORD_DEPTH = 1000
 RECORD_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=RECORD_DEPTH,
                         reliability=ReliabilityPolicy.RELIABLE,
