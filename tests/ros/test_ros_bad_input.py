@@ -29,7 +29,6 @@ from tlearn_msgs.srv import LoadTable, SaveTable
 
 pytestmark = pytest.mark.timeout(60)
 
-#: Reliable, deep: a probe that publishes or collects bursts loses nothing to a full history.
 # -- helpers ------------------------------------------------------------------------------------
 
 def announce(probe, model="balance_beam", n=4, namespace=""):

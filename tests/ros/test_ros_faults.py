@@ -26,7 +26,6 @@ from tlearn_env.models import make
 from tlearn_msgs.msg import Action, EnvSpec, EnvStats, EpisodeStats, Observation
 from tlearn_msgs.srv import SaveTable
 
-#: Reliable and deep, so a watcher that falls behind for a moment loses nothing.
 # -- helpers ------------------------------------------------------------------------------------
 
 def start_with_args(procs, package, executable, params, extra, label):

@@ -91,8 +91,8 @@ class LearnerNode(Node):
             self.action_pub = self.create_publisher(
                 Action, "action", ros_io.STEP_QOS,
                 event_callbacks=ros_io.qos_events(self, "action", self.kinds, True))
-            # one report per episode, up to hundreds a second: a history of RECORD_DEPTH
-            # would not cover the seconds to the next heartbeat anyway (see RECORD_QOS)
+            # one report per episode, up to hundreds a second: RECORD_QOS's history of 1000
+            # would not cover the seconds to the next heartbeat anyway
             self.stats_pub = self.create_publisher(EpisodeStats, "episode_stats",
                                                    ros_io.STEP_QOS)
             ros_io.step_subscription(self, self.create_subscription(

@@ -43,7 +43,8 @@ LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                          reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
 #: The lock-step topics (``observation``, ``action``, ``goal_state``): only the latest
-#: message of each matters, a lost one is re-sent by the env.
+#: message of each matters, a lost one is re-sent by the env. Also the single learner's
+#: ``episode_stats`` publisher (see RECORD_QOS for its subscribers).
 STEP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                       reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.VOLATILE)
@@ -52,8 +53,7 @@ STEP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
 #: a deep queue: it subscribes with this QoS. The batch learner also publishes with it (at
 #: most 20 reports a second), so a report lost on the way is still there when the
 #: subscriber asks for it again, at the writer's next heartbeat (seconds apart).
-RECORD_DEPTH = 1000
-RECORD_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=RECORD_DEPTH,
+RECORD_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                         reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.VOLATILE)
 
