@@ -603,6 +603,12 @@ def step_times(directory: Path) -> dict[str, dict]:
     for node, one in times.items():
         print(f"  {node:<26}{one['steps']:>8,}"
               + "".join(f"{one[part]:>15.1f}" for part in STEP_PARTS), flush=True)
+    print("  mean microseconds (the slow steps too; the wait left out):", flush=True)
+    for node, one in times.items():
+        means = one.get("mean", {})
+        print(f"  {node:<26}{one['steps']:>8,}{'':>15}"
+              + "".join(f"{means.get(part, float('nan')):>15.1f}" for part in STEP_PARTS[1:]),
+              flush=True)
     return times
 
 

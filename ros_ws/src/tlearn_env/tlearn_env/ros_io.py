@@ -481,6 +481,10 @@ class TimedStepWaiter(StepWaiter):
         summary = {"node": self.node_name, "steps": len(rows)}
         if len(rows):
             summary.update(zip(STEP_PARTS, np.median(rows, axis=0).round(2).tolist()))
+            # the means: the slow steps the medians leave out (an episode's end, a report),
+            # but not the wait, which spans the pauses between a bench's measurements
+            means = rows[:, 1:].mean(axis=0).round(2).tolist()
+            summary["mean"] = dict(zip(STEP_PARTS[1:], means))
         tmp = self.path.with_name(f".{self.path.name}.tmp")
         tmp.write_text(json.dumps(summary) + "\n")
         os.replace(tmp, self.path)
