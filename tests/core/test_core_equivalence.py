@@ -92,11 +92,14 @@ def test_compiled_trial_stops_at_the_first_episode_end_where_the_policy_is_optim
 
 
 
+@pytest.mark.parametrize("at_the_end", ["end_and_start", "step"])
 @pytest.mark.parametrize("case", sorted(CASES))
-def test_compiled_step_equals_observe_then_select_action(case):
+def test_compiled_step_equals_observe_then_select_action(case, at_the_end):
     """``Learner.step`` (one compiled call, what the learner nodes use) picks the same
     actions and learns the same tables as ``observe`` then ``select_action`` (the
-    uncompiled ``Learner.step``) from the same generator state."""
+    uncompiled ``Learner.step``) from the same generator state; at an episode's end, so does
+    ``end_and_start`` (the next episode's first action chosen in the same call) against
+    ``observe``, ``end_episode`` and ``select_action``."""
     _, cls, config = CASES[case]
     mdp = balance_beam(3, rng=np.random.default_rng(5))
     fused = cls(mdp.n_states, mdp.n_actions, config, rng=np.random.default_rng(9))
@@ -107,6 +110,13 @@ def test_compiled_step_equals_observe_then_select_action(case):
     episodes = 0
     for _ in range(3000):
         s2, r, terminal, _, _ = mdp.step(a)
+        if terminal and at_the_end == "end_and_start":
+            start, _ = mdp.reset()
+            a_plain = Learner.end_and_start(plain, s, a, s2, r, start)
+            assert fused.end_and_start(s, a, s2, r, start) == a_plain
+            episodes += 1
+            s, a = start, a_plain
+            continue
         a_fused = fused.step(s, a, s2, r, terminal)
         a_plain = Learner.step(plain, s, a, s2, r, terminal)
         assert a_fused == a_plain

@@ -249,7 +249,12 @@ def test_the_short_path_of_the_common_case_changes_nothing(learner_class, kwargs
     if kwargs.get("answers", True):
         assert short.counts["duplicate"] > 50
         assert len(general) < 8000 - 2500  # the short path took most steps
+        ended = sum(o.terminal for o in seen)
+        handed_on = sum(o.terminal for o in general)
+        if start is not None:  # most ends too, answered with the next episode's first action
+            assert ended > 500 and handed_on < ended / 4
     else:
         assert len(general) == 8000  # an agent that does not answer: every case
     for name, table in short.learner.tables.items():
         assert np.array_equal(table, every.learner.tables[name]), name
+

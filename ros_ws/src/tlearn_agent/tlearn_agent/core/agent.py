@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
-from tlearn_env.lockstep import END_OF_EPISODE, Obs
+from tlearn_env.lockstep import END_OF_EPISODE, NO_ACTION, NO_STATE, Obs
 
 from .learners import Learner, policy_converged
 
@@ -139,14 +139,15 @@ class AgentLoop:
         With ``send``, the reply is handed to it as soon as it is known, before the books are
         kept: the env works on it while this agent finishes."""
         episode, step, state, reward, terminal, previous_state, action, _ = obs
-        if step > 0 and not terminal and episode == self._episode and self.answers \
-                and not self.defer and (episode, step) > self.last_key \
-                and 1 <= state <= self._n_states and 1 <= previous_state <= self._n_states \
-                and 0 <= action < self._n_actions and -math.inf < reward < math.inf \
-                and obs not in self.recent:
-            # the common case, first: the next step of the episode under way, valid, answered
-            # at once; what _on_any_observation does for it, without the other cases (a test
-            # checks that both give the same verdicts, replies, counts and tables)
+        if not (step > 0 and episode == self._episode and self.answers and not self.defer
+                and (episode, step) > self.last_key and 1 <= state <= self._n_states
+                and 1 <= previous_state <= self._n_states and 0 <= action < self._n_actions
+                and -math.inf < reward < math.inf and obs not in self.recent):
+            return self._on_any_observation(obs)
+        # the next step of the episode under way, valid, answered at once: on a short path,
+        # what _on_any_observation does for it, without the other cases (a test checks that
+        # both give the same verdicts, replies, counts and tables)
+        if not terminal:  # the common case, first
             self.started = None
             self.last_key = (episode, step)
             self.current = obs
@@ -161,7 +162,26 @@ class AgentLoop:
             self.counts["taken"] += 1
             self._stale = None
             return "new", reply, None
-        return self._on_any_observation(obs)
+        if self.start_state is None:
+            return self._on_any_observation(obs)  # answered END_OF_EPISODE
+        # the episode's end, answered with the next one's first action: the learning and
+        # the choice in one call, the answer sent, then the books
+        self.started = started = _new_tuple(Obs, (episode + 1, 0, self.start_state, 0.0,
+                                                  False, NO_STATE, NO_ACTION, 0))
+        self.last_reply = reply = _new_tuple(Reply, (episode + 1, 0, self.learner.end_and_start(
+            previous_state, action, state, reward, self.start_state)))
+        if self.send is not None:
+            self.send(reply)
+        self._ended = (episode, self._steps + 1, self.total_steps + 1, self._return + reward)
+        self.total_steps += 1
+        self._episode, self._steps, self._return = episode + 1, 0, 0.0
+        self.last_key = (episode + 1, 0)
+        self.current = started
+        self._remember(started, reply)
+        self._remember(obs, reply)
+        self.counts["taken"] += 1
+        self._stale = None
+        return "new", reply, self._summary(obs)
 
     def _on_any_observation(self, obs: Obs) -> tuple[str, Reply | None,
                                                       EpisodeSummary | None]:

@@ -94,6 +94,15 @@ class Learner:
         self.observe(s, a, s2, r, terminal)
         return -1 if terminal or not choose else self.select_action(s2)
 
+    def end_and_start(self, s: int, a: int, s2: int, r: float, start: int) -> int:
+        """Learn from the transition s --a--> s2 that ended the episode, end it and choose
+        the first action of the next one, in its start state ``start``: ``observe(s, a,
+        s2, r, True)``, ``end_episode()``, ``select_action(start)``, what a learner node does
+        with a terminal observation when the env takes that action as its answer."""
+        self.observe(s, a, s2, r, True)
+        self.end_episode()
+        return self.select_action(start)
+
     def action_values(self, s: int) -> np.ndarray:
         """The values the greedy policy compares in state s, one per action (a copy)."""
         self._fill_values(self.check_state(s), self._values)
@@ -210,7 +219,7 @@ class _CompiledStep:
         if self.algorithm != "dyna":  # the types step() calls it with, always
             self._observe_choose = compiled_for(
                 observe_draw_choose, *self._head, 1, 0, 1, 0.0, False, *self._learn_args,
-                self._kappa, self._values, True, self._epsilon, 1, 1)
+                self._kappa, self._values, 1, self._epsilon, 1, 1)
         self._args_for = c
 
     def step(self, s, a, s2, r, terminal, choose=True):
@@ -220,18 +229,33 @@ class _CompiledStep:
         if self._args_for is not self.config:  # a new config, or tables bound anew (_bind)
             self._step_args()
         terminal = bool(terminal)
-        choose = bool(choose) and not terminal
-        epsilon = self._epsilon
         if self.algorithm == "dyna":  # its planning draws within the learning step
             return int(observe_act(*self._head, s, a, s2, r, terminal, *self._learn_args,
-                                   self._planning_steps, epsilon, self._kappa, self._values,
-                                   self.rng, choose))
+                                   self._planning_steps, self._epsilon, self._kappa,
+                                   self._values, self.rng, bool(choose) and not terminal))
+        return self._choose(s, a, s2, r, terminal, s2 if choose and not terminal else -1)
+
+    def end_and_start(self, s, a, s2, r, start):
+        # one compiled call, as step: the node's answer to a terminal observation
+        if self.algorithm == "dyna":
+            return super().end_and_start(s, a, s2, r, start)
+        s, a, s2, r = self.check_transition(s, a, s2, r)
+        start = self.check_state(start)
+        if self._args_for is not self.config:
+            self._step_args()
+        action = self._choose(s, a, s2, r, True, start)
+        self.end_episode()  # (the compiled update has ended it already: the same for T)
+        return action
+
+    def _choose(self, s, a, s2, r, terminal, choose_at):
+        """The compiled step (``trial.observe_draw_choose``) and the draws it leaves to
+        Python: the action chosen in ``choose_at``, or -1 if it is -1."""
         if self._draws_from is not self.rng:  # trial.choice's draw is made in there
             self._draw_addresses = draw_addresses(self.rng)
             self._draws_from = self.rng
         first, ties = self._observe_choose(*self._head, s, a, s2, r, terminal,
                                            *self._learn_args, self._kappa, self._values,
-                                           choose, epsilon, *self._draw_addresses)
+                                           choose_at, self._epsilon, *self._draw_addresses)
         if ties == 1:  # the common case, first
             return first
         if ties == 0:

@@ -149,35 +149,36 @@ def observe_act(algo, t_values, seen, c_sas, c_sa, pending, pending_reward, q_va
 @numba.njit(cache=True, nogil=True)
 def observe_choose(algo, t_values, seen, c_sas, c_sa, pending, pending_reward, q_values,
                    v_values, r_sas, terminal_seen, pairs, n_pairs, s, a, s2, r, terminal, alpha,
-                   gamma, on_policy, kappa, values, choose, epsilon, u):
+                   gamma, on_policy, kappa, values, choose_at, epsilon, u):
     """``Learner.step`` for the algorithms that learn without random draws (all but Dyna-Q):
-    ``update`` from s --a--> s2, then (``choose`` and not terminal) ``choice`` in s2 with
-    the caller's first draw ``u`` (a generator passed into compiled code costs more than
-    the rest of a step); the caller makes the rest of ``act``'s draws. Returns ``choice``'s
-    (first, ties), or (0, 0) if there is no choice to make."""
+    ``update`` from s --a--> s2, then (``choose_at`` >= 0) ``choice`` in the state
+    ``choose_at`` (s2; after a terminal s2, the next episode's start state) with the caller's
+    first draw ``u`` (a generator passed into compiled code costs more than the rest of a
+    step); the caller makes the rest of ``act``'s draws. Returns ``choice``'s (first, ties),
+    or (0, 0) if there is no choice to make."""
     update(algo, t_values, seen, c_sas, c_sa, pending, pending_reward, q_values, v_values,
            r_sas, terminal_seen, pairs, n_pairs, s, a, s2, r, terminal, alpha, gamma,
            on_policy)
-    if terminal or not choose:
+    if choose_at < 0:
         return 0, 0
     return choice(algo, t_values, seen, c_sas, c_sa, pending, pending_reward, q_values,
-                  v_values, r_sas, terminal_seen, pairs, n_pairs, s2, epsilon, kappa, gamma,
-                  values, u)
+                  v_values, r_sas, terminal_seen, pairs, n_pairs, choose_at, epsilon, kappa,
+                  gamma, values, u)
 
 
 @numba.njit(cache=True, nogil=True)
 def observe_draw_choose(algo, t_values, seen, c_sas, c_sa, pending, pending_reward, q_values,
                         v_values, r_sas, terminal_seen, pairs, n_pairs, s, a, s2, r, terminal,
-                        alpha, gamma, on_policy, kappa, values, choose, epsilon, fn_address,
+                        alpha, gamma, on_policy, kappa, values, choose_at, epsilon, fn_address,
                         state_address):
-    """``observe_choose`` with its draw ``u`` made here (if ``choose`` and ``epsilon`` > 0,
+    """``observe_choose`` with its draw ``u`` made here (if it chooses and ``epsilon`` > 0,
     else 1.0), from the generator whose ``draw_addresses`` are given: the same draw from the
     same generator state as ``rng.random()``, without its Python."""
-    u = next_double(fn_address, state_address) if choose and epsilon > 0.0 else 1.0
+    u = next_double(fn_address, state_address) if choose_at >= 0 and epsilon > 0.0 else 1.0
     return observe_choose(algo, t_values, seen, c_sas, c_sa, pending, pending_reward,
                           q_values, v_values, r_sas, terminal_seen, pairs, n_pairs, s, a, s2,
-                          r, terminal, alpha, gamma, on_policy, kappa, values, choose, epsilon,
-                          u)
+                          r, terminal, alpha, gamma, on_policy, kappa, values, choose_at,
+                          epsilon, u)
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
