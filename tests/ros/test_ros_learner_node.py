@@ -220,3 +220,27 @@ def test_save_refused_into_a_missing_folder(ros, tmp_path):
     response = ros.call(save, SaveTable.Request(path=str(path)))
     assert not response.success and "does not exist" in response.message, response.message
     assert not path.exists()
+
+
+def test_the_latest_observation_before_env_spec_is_answered_once_it_comes(ros):
+    """The env's topics may match in any order. An observation that comes before env_spec
+    waits for it (the latest one only; an earlier one is ignored and counted), so the loop
+    starts at once rather than at the env's next re-send."""
+    from tlearn_env.lockstep import Obs
+    from tlearn_msgs.msg import Action
+
+    node = ros.add(TLearnerNode(context=ros.context,
+                                parameter_overrides=parameter_overrides(seed=1)))
+    probe = ros.node("probe")
+    actions = []
+    ros.wait_matched(probe.create_subscription(Action, "action", actions.append,
+                                               ros_io.RECORD_QOS))
+    for step, state in ((0, 1), (1, 2)):  # the second one replaces the first
+        previous = (1, 0) if step else (-1, -1)
+        node._on_observation(ros_io.obs_to_msg(Obs(1, step, state, 0.0, False, *previous),
+                                               probe))
+    assert node.learner is None and not actions
+    announce_env(ros, probe)
+    ros.spin_until(lambda: actions, 10.0, "the answer to the observation held")
+    assert [(a.episode, a.step) for a in actions] == [(1, 1)]
+    assert node.ignored_no_spec == 1 and node.loop.counts["taken"] == 1

@@ -77,6 +77,7 @@ class LearnerNode(Node):
         self.loop: AgentLoop | None = None
         self.spec_text = ""
         self.ignored_no_spec = 0
+        self._early: Observation | None = None  # the last observation before env_spec
         self.last_obs_time = time.monotonic()
         self.env_silent = False
 
@@ -168,6 +169,9 @@ class LearnerNode(Node):
                               send=lambda reply: self.send(reply))  # as self.send is now
         self.get_logger().info(f"env {spec_text}: {msg.n_states} states, {msg.n_actions} "
                                f"actions; {'answering' if self.answers else 'not answering'}")
+        early, self._early = self._early, None
+        if early is not None:  # it came first (its topic matched first): taken now
+            self._on_observation(early)
 
     def saw_observation(self) -> None:
         """Note that the env is alive (for the silence warning)."""
@@ -178,10 +182,14 @@ class LearnerNode(Node):
 
     def _on_observation(self, msg: Observation) -> None:
         if self.loop is None:
+            # the env's topics can match in any order: the latest observation waits for
+            # env_spec, an earlier one is ignored (the env re-sends the one it waits for)
             self.saw_observation()
-            self.ignored_no_spec += 1
-            self.kinds.warn("no_spec", "observation before env_spec: ignored until the env "
-                                       "announces itself")
+            if self._early is not None:
+                self.ignored_no_spec += 1
+            self._early = msg
+            self.kinds.warn("no_spec", "observation before env_spec: the latest is kept until "
+                                       "the env announces itself")
             return
         obs = ros_io.msg_to_obs(msg)
         verdict, _, summary = self.loop.on_observation(obs)  # the reply is sent from in there
