@@ -258,3 +258,37 @@ def test_the_short_path_of_the_common_case_changes_nothing(learner_class, kwargs
     for name, table in short.learner.tables.items():
         assert np.array_equal(table, every.learner.tables[name]), name
 
+
+@pytest.mark.parametrize("start_state", [True, False])
+def test_an_episode_is_summed_up_only_when_wanted_and_nothing_else_changes(start_state):
+    """``wants_summary`` is asked once an episode, after the answer; where it says no the
+    episode's summary is None, and the replies, the other summaries and the tables are those
+    of a loop that always sums up."""
+    mdp = balance_beam(3, rng=np.random.default_rng(2))
+    start = mdp.start_state if start_state else None
+    asked = []
+
+    def every_other() -> bool:
+        asked.append(len(asked))
+        return len(asked) % 2 == 0
+
+    loops = {"always": loop_for(QLearner, mdp, start),
+             "asked": loop_for(QLearner, mdp, start, wants_summary=every_other)}
+    envs = {name: LockStepEnv(balance_beam(3, rng=np.random.default_rng(3))) for name in loops}
+    summaries = {name: [] for name in loops}
+    for _ in range(3000):
+        replies = {}
+        for name, loop in loops.items():
+            obs = envs[name].current
+            _, replies[name], summary = loop.on_observation(obs)
+            if obs.terminal:
+                summaries[name].append(summary)
+            reply = replies[name]
+            envs[name].answer(reply.episode, reply.step, reply.action, "a")
+        assert replies["always"] == replies["asked"]
+    ends = len(summaries["always"])
+    assert ends > 100 and len(asked) == ends and all(summaries["always"])
+    assert summaries["asked"][1::2] == summaries["always"][1::2]
+    assert summaries["asked"][0::2] == [None] * len(summaries["asked"][0::2])
+    for name, table in loops["always"].learner.tables.items():
+        assert np.array_equal(table, loops["asked"].learner.tables[name]), name

@@ -166,7 +166,8 @@ class LearnerNode(Node):
         self.loop = AgentLoop(self.learner, answers=self.answers, defer=self.defer,
                               optimal=optimal, check_states=check,
                               start_state=start_state,
-                              send=lambda reply: self.send(reply))  # as self.send is now
+                              send=lambda reply: self.send(reply),  # as self.send is now
+                              wants_summary=self._wants_summary)
         self.get_logger().info(f"env {spec_text}: {msg.n_states} states, {msg.n_actions} "
                                f"actions; {'answering' if self.answers else 'not answering'}")
         early, self._early = self._early, None
@@ -210,6 +211,13 @@ class LearnerNode(Node):
                                                          self._stats_msg))
             if self.checkpoint_every and summary.episode % self.checkpoint_every == 0:
                 self.checkpoint()
+
+    def _wants_summary(self) -> bool:
+        """Whether to sum up the episode that just ended: for a checkpoint, or for someone
+        on ``episode_stats`` (asked once an episode: the count DDS keeps of the matched
+        subscriptions). Nobody there: no convergence check, no report (a volatile topic
+        keeps nothing for a subscriber yet to come)."""
+        return self.checkpoint_every > 0 or self.stats_pub.get_subscription_count() > 0
 
     def checkpoint(self) -> bool:
         """Save the tables to ``checkpoint_path`` (atomically); False if it failed."""

@@ -70,12 +70,16 @@ class AgentLoop:
         send: called with each reply the moment it is known (a learner node publishes it
             there), before the rest of the step's work: on a lock-step link the env waits
             for nothing else. The replies are returned all the same.
+        wants_summary: asked at each episode's end, after the answer went, whether to sum
+            the episode up (its convergence check is a compiled call over the check states);
+            a learner node with nobody to report to says no. None: always.
     """
 
     def __init__(self, learner: Learner, answers: bool = True, defer: bool = False,
                  optimal: np.ndarray | None = None, check_states=None,
                  start_state: int | None = None,
-                 send: Callable[[Reply], None] | None = None):
+                 send: Callable[[Reply], None] | None = None,
+                 wants_summary: Callable[[], bool] | None = None):
         self.learner = learner
         self.start_state = start_state
         self.started: Obs | None = None  # the next episode's start, begun at a terminal
@@ -84,6 +88,7 @@ class AgentLoop:
         self.optimal = optimal
         self.check_states = check_states
         self.send = send
+        self.wants_summary = wants_summary
         self._n_states, self._n_actions = learner.n_states, learner.n_actions
         self.counts: Counter[str] = Counter()
         self.last_key: tuple[int, int] = (0, -1)
@@ -135,7 +140,8 @@ class AgentLoop:
         return "stale"
 
     def on_observation(self, obs: Obs) -> tuple[str, Reply | None, EpisodeSummary | None]:
-        """Take one observation: (verdict, reply or None, summary if it ended an episode).
+        """Take one observation: (verdict, reply or None, summary if it ended an episode and
+        ``wants_summary`` did not say no).
         With ``send``, the reply is handed to it as soon as it is known, before the books are
         kept: the env works on it while this agent finishes."""
         episode, step, state, reward, terminal, previous_state, action, _ = obs
@@ -241,8 +247,11 @@ class AgentLoop:
             self._ended = (obs.episode, self._steps, self.total_steps, self._return)
             self._steps = 0
 
-    def _summary(self, obs: Obs) -> EpisodeSummary:
-        """The summary of the episode the terminal ``obs`` ended (after its answer went)."""
+    def _summary(self, obs: Obs) -> EpisodeSummary | None:
+        """The summary of the episode the terminal ``obs`` ended (after its answer went), or
+        None if ``wants_summary`` says no."""
+        if self.wants_summary is not None and not self.wants_summary():
+            return None
         episode, steps, total_steps, episode_return = self._ended
         return EpisodeSummary(episode, steps, total_steps, episode_return, obs.state,
                               self.converged())
