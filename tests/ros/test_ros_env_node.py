@@ -12,7 +12,7 @@ from tlearn_agent.t_learner_node import TLearnerNode
 from tlearn_env import ros_io
 from tlearn_env.env_node import EnvNode
 from tlearn_env.models import make
-from tlearn_msgs.msg import Action, EnvSpec, Observation
+from tlearn_msgs.msg import Action, EnvSpec, EnvStats, Observation
 from tlearn_msgs.srv import Reset
 
 A_STAR = 8  # balance beam, n = 4
@@ -231,17 +231,22 @@ def test_env_and_learner_in_one_executor_lose_no_step(ros):
 
 @pytest.mark.timeout(30)
 def test_a_paused_env_holds_its_next_observation_and_sends_it_when_it_carries_on(ros):
-    env = make_env(ros, resend_period=0.1)
+    env = make_env(ros, resend_period=0.1, stats_period=0.05)
     agent = Agent(ros, env)
-    ros.spin_until(lambda: agent.observations, 5.0, "the first observation")
+    reports = collect(ros.node("stats_probe"), EnvStats, "env_stats", ros_io.RECORD_QOS)
+    ros.spin_until(lambda: agent.observations and len(reports) > 2, 5.0,
+                   "the first observation and env_stats reports")
     assert env.set_parameters([Parameter("paused", value=True)])[0].successful
     agent.step(A_STAR)  # still applied while paused
     held = env.env.current
-    seen, resent = len(agent.observations), env.env.counts["resent"]
-    ros.spin_until(lambda: False, 1.0, fail=False)  # ten resend periods
+    ros.spin_until(lambda: False, 0.2, fail=False)
+    seen, resent, reported = len(agent.observations), env.env.counts["resent"], len(reports)
+    ros.spin_until(lambda: False, 1.0, fail=False)  # ten resend periods, twenty stats periods
     assert len(agent.observations) == seen, "a paused env published"
     assert env.env.counts["resent"] == resent
+    assert len(reports) == reported, "a paused env reported (its timers rest)"
     assert env.set_parameters([Parameter("paused", value=False)])[0].successful
+    ros.spin_until(lambda: len(reports) > reported + 2, 5.0, "env_stats again")
     ros.spin_until(lambda: any(key(m) == held.key for m in agent.observations), 5.0,
                    "the held observation once the pause ends")
     out = [m for m in agent.observations if key(m) == held.key]

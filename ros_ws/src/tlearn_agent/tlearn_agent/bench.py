@@ -103,6 +103,7 @@ def ping(executor_name: str, like_nodes: bool) -> int:
         template = ros_io.obs_to_msg(Obs(1, 0, 1), node)
 
         paused = [False]  # the env's "paused": the next ping is held while true
+        timers = []  # rest while paused, as the env's do
 
         def on_pong(msg: Action) -> None:
             if msg.step != template.step:
@@ -116,6 +117,10 @@ def ping(executor_name: str, like_nodes: bool) -> int:
             for p in params:
                 if p.name == "paused" and p.value != paused[0]:
                     paused[0] = p.value
+                    if p.value:
+                        report()
+                    for timer in timers:
+                        timer.cancel() if p.value else timer.reset()
                     if not p.value:
                         pub.publish(template)
 
@@ -133,8 +138,8 @@ def ping(executor_name: str, like_nodes: bool) -> int:
             stats_pub.publish(ros_io.env_stats_to_msg(1, 1, count[0], {"applied": count[0]},
                                                       (), node))
 
-        node.create_timer(0.5, resend_if_stalled)
-        node.create_timer(STATS_PERIOD, report)
+        timers[:] = (node.create_timer(0.5, resend_if_stalled),
+                     node.create_timer(STATS_PERIOD, report))
         sub = node.create_subscription(Action, "pong", on_pong, ros_io.STEP_QOS)
         if like_nodes:
             ros_io.step_subscription(node, sub)

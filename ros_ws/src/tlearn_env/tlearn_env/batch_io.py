@@ -53,7 +53,7 @@ class BatchEnvIO:
         self.pub = node.create_publisher(BatchObservation, "observation_batch", ros_io.STEP_QOS)
         ros_io.step_subscription(node, node.create_subscription(
             BatchAction, "action_batch", self._on_action, ros_io.STEP_QOS))
-        node.create_timer(resend_period / 2, self._on_timer)
+        self.resend_timer = node.create_timer(resend_period / 2, self._on_timer)
         self.last_sent = time.monotonic()
         self.publish()
 

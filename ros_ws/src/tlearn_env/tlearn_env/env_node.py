@@ -64,10 +64,13 @@ class EnvNode(Node):
             "seconds between env_stats reports", (0.01, 3600.0), read_only=True),
             "0.01 .. 3600")
         self.stats_pub = self.create_publisher(EnvStats, "env_stats", ros_io.STEP_QOS)
-        self.create_timer(stats_period, self._publish_stats)
+        # the timers that rest while the env is paused: nothing to report or re-send then
+        self.pause_timers = [self.create_timer(stats_period, self._publish_stats)]
         if batch > 1:
             self.batch = BatchEnvIO(self, mdp, batch, self.resend_period)
             self.env = self.batch.env
+            self.pause_timers.append(self.batch.resend_timer)
+            self._rest_timers()
             self.get_logger().info(f"{model} n={n}: {batch} copies on "
                                    f"{self.resolve_topic_name('observation_batch')}")
             return
@@ -79,7 +82,8 @@ class EnvNode(Node):
             Action, "action", self._on_action, ros_io.STEP_QOS,
             event_callbacks=ros_io.qos_events(self, "action", self.kinds, False)))
         self.create_service(Reset, "reset", self._on_reset)
-        self.create_timer(self.resend_period / 2, self._on_timer)
+        self.pause_timers.append(self.create_timer(self.resend_period / 2, self._on_timer))
+        self._rest_timers()
         self.silent_resends = 0
         self.current_msg = Observation()
         self.last_sent = time.monotonic()
@@ -120,12 +124,24 @@ class EnvNode(Node):
             self.batch_copies, episode, step, counts, (*IGNORED_KINDS, "incompatible_qos"),
             self))
 
+    def _rest_timers(self) -> None:
+        """While paused, the stats and re-send timers rest (a paused env wakes for nothing)."""
+        if self.paused:
+            for timer in self.pause_timers:
+                timer.cancel()
+
     def _after_set(self, params) -> None:
         for p in params:
             if p.name == "paused" and p.value != self.paused:
                 self.paused = p.value
                 self.get_logger().info("paused" if p.value else "carrying on")
-                if not p.value:  # what the pause held back goes out now
+                if p.value:  # the figures as the loop stops; none while it is held
+                    self._publish_stats()
+                    self._rest_timers()
+                else:
+                    for timer in self.pause_timers:
+                        timer.reset()
+                    # what the pause held back goes out now
                     if self.batch_copies > 1:
                         self.batch.publish()
                     else:
