@@ -117,11 +117,13 @@ def ping(executor_name: str, like_nodes: bool) -> int:
             for p in params:
                 if p.name == "paused" and p.value != paused[0]:
                     paused[0] = p.value
-                    if p.value:
+                    if p.value:  # one report as it pauses, then its timers rest
                         report()
-                    for timer in timers:
-                        timer.cancel() if p.value else timer.reset()
-                    if not p.value:
+                        for timer in timers:
+                            timer.cancel()
+                    else:
+                        for timer in timers:
+                            timer.reset()
                         pub.publish(template)
 
         node.declare_parameter("paused", False)
