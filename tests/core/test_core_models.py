@@ -397,6 +397,33 @@ def test_a_draw_in_compiled_code_is_the_generators_own_next_draw(bit_generator):
                      for i in range(600)]
 
 
+@pytest.mark.parametrize("bit_generator", [np.random.PCG64, np.random.MT19937,
+                                           np.random.Philox, np.random.SFC64])
+def test_an_integer_drawn_in_compiled_code_is_the_generators_own(bit_generator):
+    """``integer_below(n, ...)`` draws what ``rng.integers(0, n)`` would (n = 1 draws
+    nothing; a bound of 3 * 2**29 rejects a quarter of the draws) and moves the same state, interleaved with
+    the generator's own draws of both kinds."""
+    import numba
+    from tlearn_env.models.mdp import draw_addresses, integer_address, integer_below
+
+    draw = numba.njit(lambda n, fn32, state: integer_below(n, fn32, state))
+    bounds = [1, 2, 3, 9, 101, 1000, 3 * 2**29, 2**31 - 1, 2**31]
+    ours, reference = (np.random.Generator(bit_generator(12)) for _ in range(2))
+    addresses = integer_address(ours), draw_addresses(ours)[1]
+    drawn, expected = [], []
+    for i in range(3000):
+        n = bounds[i % len(bounds)]
+        if i % 7 == 3:  # the generator's own draws in between
+            drawn.append(float(ours.random()) + int(ours.integers(0, n)))
+            expected.append(float(reference.random()) + int(reference.integers(0, n)))
+        else:
+            drawn.append(draw(n, *addresses))
+            expected.append(int(reference.integers(0, n)))
+    assert drawn == expected
+    # the same state after (a half-used 32-bit draw included): the same draws to come
+    assert [ours.integers(0, 7), ours.random()] == [reference.integers(0, 7), reference.random()]
+
+
 def test_the_env_draws_from_its_generator_of_the_moment():
     """``advance`` draws through the addresses of the model's generator, and of the new one
     after ``reset(seed)`` or an assignment: the outcomes of ``sample_outcome`` with it."""

@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from tlearn_env.models.mdp import compiled_for, draw_addresses
+from tlearn_env.models.mdp import compiled_for, draw_addresses, integer_address
 
 from . import kernels as k
 from .config import DynaQConfig, QConfig, SkillConfig, TConfig, TD0Config
@@ -219,7 +219,7 @@ class _CompiledStep:
         if self.algorithm != "dyna":  # the types step() calls it with, always
             self._observe_choose = compiled_for(
                 observe_draw_choose, *self._head, 1, 0, 1, 0.0, False, *self._learn_args,
-                self._kappa, self._values, 1, self._epsilon, 1, 1)
+                self._kappa, self._values, 1, self._epsilon, 1, 1, 1)
         self._args_for = c
 
     def step(self, s, a, s2, r, terminal, choose=True):
@@ -248,21 +248,14 @@ class _CompiledStep:
         return action
 
     def _choose(self, s, a, s2, r, terminal, choose_at):
-        """The compiled step (``trial.observe_draw_choose``) and the draws it leaves to
-        Python: the action chosen in ``choose_at``, or -1 if it is -1."""
-        if self._draws_from is not self.rng:  # trial.choice's draw is made in there
-            self._draw_addresses = draw_addresses(self.rng)
+        """The compiled step (``trial.observe_draw_choose``, all its draws made in there):
+        the action chosen in ``choose_at``, or -1 if it is -1."""
+        if self._draws_from is not self.rng:
+            self._draw_addresses = (*draw_addresses(self.rng), integer_address(self.rng))
             self._draws_from = self.rng
-        first, ties = self._observe_choose(*self._head, s, a, s2, r, terminal,
-                                           *self._learn_args, self._kappa, self._values,
-                                           choose_at, self._epsilon, *self._draw_addresses)
-        if ties == 1:  # the common case, first
-            return first
-        if ties == 0:
-            return -1
-        if ties == -1:
-            return int(self.rng.integers(0, self.n_actions))
-        return self._pick(first, ties)
+        return self._observe_choose(*self._head, s, a, s2, r, terminal, *self._learn_args,
+                                    self._kappa, self._values, choose_at, self._epsilon,
+                                    *self._draw_addresses)
 
 
 class TLearner(_CompiledStep, Learner):

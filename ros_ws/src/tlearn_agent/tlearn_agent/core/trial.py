@@ -22,7 +22,7 @@ from dataclasses import asdict, dataclass
 import numba
 import numpy as np
 from tlearn_env.models import Solution, TabularMDP, sample_outcome
-from tlearn_env.models.mdp import next_double
+from tlearn_env.models.mdp import integer_below, next_double
 
 from . import kernels as k
 from .config import DynaQConfig, QConfig, TConfig, TD0Config
@@ -170,15 +170,23 @@ def observe_choose(algo, t_values, seen, c_sas, c_sa, pending, pending_reward, q
 def observe_draw_choose(algo, t_values, seen, c_sas, c_sa, pending, pending_reward, q_values,
                         v_values, r_sas, terminal_seen, pairs, n_pairs, s, a, s2, r, terminal,
                         alpha, gamma, on_policy, kappa, values, choose_at, epsilon, fn_address,
-                        state_address):
-    """``observe_choose`` with its draw ``u`` made here (if it chooses and ``epsilon`` > 0,
-    else 1.0), from the generator whose ``draw_addresses`` are given: the same draw from the
-    same generator state as ``rng.random()``, without its Python."""
+                        state_address, fn32_address):
+    """``observe_choose`` with all of ``act``'s draws made here: the action chosen in
+    ``choose_at``, or -1 if it is -1. The draws come from the generator whose
+    ``draw_addresses`` and ``integer_address`` are given, the same draws from the same
+    state as ``rng.random()`` and ``rng.integers``, without their Python."""
     u = next_double(fn_address, state_address) if choose_at >= 0 and epsilon > 0.0 else 1.0
-    return observe_choose(algo, t_values, seen, c_sas, c_sa, pending, pending_reward,
-                          q_values, v_values, r_sas, terminal_seen, pairs, n_pairs, s, a, s2,
-                          r, terminal, alpha, gamma, on_policy, kappa, values, choose_at,
-                          epsilon, u)
+    first, ties = observe_choose(algo, t_values, seen, c_sas, c_sa, pending, pending_reward,
+                                 q_values, v_values, r_sas, terminal_seen, pairs, n_pairs, s, a,
+                                 s2, r, terminal, alpha, gamma, on_policy, kappa, values,
+                                 choose_at, epsilon, u)
+    if ties == 1:  # the common case, first
+        return first
+    if ties == 0:
+        return -1
+    if ties == -1:
+        return integer_below(values.shape[0], fn32_address, state_address)
+    return k.nth_best(values, first, integer_below(ties, fn32_address, state_address))
 
 
 @numba.njit(cache=True, nogil=True, inline="always")

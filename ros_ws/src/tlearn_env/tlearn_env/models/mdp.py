@@ -48,27 +48,69 @@ def draw_addresses(rng: np.random.Generator) -> tuple[int, int]:
     return ctypes.cast(ct.next_double, ctypes.c_void_p).value, ct.state_address
 
 
+def integer_address(rng: np.random.Generator) -> int:
+    """Address of the C function ``next_uint32`` of ``rng``'s bit generator, for
+    ``integer_below`` in compiled code (with the state address of ``draw_addresses``)."""
+    return ctypes.cast(rng.bit_generator.ctypes.next_uint32, ctypes.c_void_p).value
+
+
 if numba.config.DISABLE_JIT:
     def next_double(fn_address, state_address):
         """``rng.random()`` of the generator whose ``draw_addresses`` these are."""
         function = ctypes.CFUNCTYPE(ctypes.c_double, ctypes.c_void_p)(fn_address)
         return function(ctypes.c_void_p(state_address))
+
+    def next_uint32(fn_address, state_address):
+        """The bit generator's next 32 random bits (``integer_address``)."""
+        function = ctypes.CFUNCTYPE(ctypes.c_uint32, ctypes.c_void_p)(fn_address)
+        return function(ctypes.c_void_p(state_address))
 else:
-    @intrinsic
-    def next_double(typingctx, fn_address, state_address):
-        """``rng.random()`` of the generator whose ``draw_addresses`` these are: a call of
-        its bit generator's ``next_double(state)``, as ``Generator.random`` makes it."""
-        if not (isinstance(fn_address, numba.types.Integer)
-                and isinstance(state_address, numba.types.Integer)):
-            return None
+    def _bits_call(name, return_type, numba_type, doc):
+        """An intrinsic ``name(fn_address, state_address)`` that calls a bit generator's C
+        function ``fn(state)``, which returns ``return_type`` (llvmlite; ``numba_type``)."""
+        def call(typingctx, fn_address, state_address):
+            if not (isinstance(fn_address, numba.types.Integer)
+                    and isinstance(state_address, numba.types.Integer)):
+                return None
 
-        def codegen(context, builder, signature, args):
-            voidptr = ir.IntType(8).as_pointer()
-            function = builder.inttoptr(
-                args[0], ir.FunctionType(ir.DoubleType(), [voidptr]).as_pointer())
-            return builder.call(function, [builder.inttoptr(args[1], voidptr)])
+            def codegen(context, builder, signature, args):
+                voidptr = ir.IntType(8).as_pointer()
+                function = builder.inttoptr(
+                    args[0], ir.FunctionType(return_type, [voidptr]).as_pointer())
+                return builder.call(function, [builder.inttoptr(args[1], voidptr)])
 
-        return numba.types.float64(fn_address, state_address), codegen
+            return numba_type(fn_address, state_address), codegen
+        call.__name__ = call.__qualname__ = name
+        call.__doc__ = doc
+        return intrinsic(call)
+
+    next_double = _bits_call(
+        "next_double", ir.DoubleType(), numba.types.float64,
+        "``rng.random()`` of the generator whose ``draw_addresses`` these are: a call of its "
+        "bit generator's ``next_double(state)``, as ``Generator.random`` makes it.")
+    next_uint32 = _bits_call(
+        "next_uint32", ir.IntType(32), numba.types.uint32,
+        "The bit generator's next 32 random bits (``integer_address``): a call of its "
+        "``next_uint32(state)``.")
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def integer_below(n, fn32_address, state_address):
+    """``rng.integers(0, n)`` for 1 <= n <= 2**31, drawn here from the generator of
+    ``integer_address`` and ``draw_addresses``: NumPy's way for an int64 scalar, Lemire's
+    multiply-and-reject on ``next_uint32`` (no draw at all for n = 1), so the same draws
+    and the same generator state as the generator's own call. (The bound keeps the product
+    of a 32-bit draw and n within an int64.)"""
+    if n <= 1:
+        return 0
+    m = next_uint32(fn32_address, state_address) * n  # uint32 * int64: an int64
+    leftover = m & 0xFFFFFFFF
+    if leftover < n:
+        threshold = (0x100000000 - n) % n  # NumPy's (2**32 - 1 - (n - 1)) % n
+        while leftover < threshold:
+            m = next_uint32(fn32_address, state_address) * n  # uint32 * int64: an int64
+            leftover = m & 0xFFFFFFFF
+    return m >> 32
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
