@@ -148,3 +148,28 @@ def test_messages_print_as_yaml(ros, procs):
         text = convert.message_to_yaml(msgs[0])
         for field in msgs[0].get_fields_and_field_types():
             assert f"{field}:" in text, (topic, text)
+
+
+def test_the_step_conversions_agree_with_the_messages_own_fields(ros):
+    """The lock-step conversions read and write the messages' slots (``ros_io.slots``):
+    what they write is what the fields then hold, through serialization too, of the types
+    the fields check for (``check_fields``); what they read is what the fields say."""
+    from rclpy.serialization import deserialize_message, serialize_message
+    from tlearn_env.lockstep import Obs
+
+    node = ros.node("convert")
+    for obs in (Obs(3, 0, 1), Obs(2**31, 7, 16, -1.5, True, 13, 8),
+                Obs(1, 1, 3, np.float64(2.0), np.True_, 1, 4)):
+        msg = deserialize_message(serialize_message(ros_io.obs_to_msg(obs, node)), Observation)
+        fields = (msg.episode, msg.step, msg.state, msg.reward, msg.terminal,
+                  msg.previous_state, msg.action)
+        assert fields == tuple(obs)[:7]
+        assert [type(value) for value in fields] == [int, int, int, float, bool, int, int]
+        stamp = msg.header.stamp
+        assert ros_io.msg_to_obs(msg) == (*fields, stamp.sec * 1_000_000_000 + stamp.nanosec)
+        assert stamp.sec > 0
+        checked = Observation(check_fields=True)  # asserts each value's type and range
+        for name, value in zip(Observation.get_fields_and_field_types(), (msg.header, *fields)):
+            setattr(checked, name, value)
+    action = Action(episode=5, step=6, action=-1, agent="t_learner")
+    assert ros_io.action_fields(action) == (5, 6, -1, "t_learner")

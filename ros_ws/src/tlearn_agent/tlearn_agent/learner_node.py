@@ -252,8 +252,8 @@ class LearnerNode(Node):
 
     def send(self, reply) -> None:
         """Publish ``reply`` on ``action`` (the loop calls this the moment it knows it)."""
-        msg = self._action_msg
-        msg.episode, msg.step, msg.action = reply.episode, reply.step, reply.action
+        msg = self._action_msg  # its slots (see ros_io.slots): a Reply holds ints
+        msg._episode, msg._step, msg._action = reply
         self.action_pub.publish(msg)
 
     def _watch_env(self) -> None:

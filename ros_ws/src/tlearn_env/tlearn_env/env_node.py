@@ -104,7 +104,7 @@ class EnvNode(Node):
         self.last_sent = time.monotonic()
 
     def _on_action(self, msg: Action) -> None:
-        verdict, _ = self.env.answer(msg.episode, msg.step, msg.action, msg.agent)
+        verdict, _ = self.env.answer(*ros_io.action_fields(msg))
         if verdict in IGNORED_KINDS:
             cur = self.env.current
             self.kinds.warn(verdict, f"ignored an action: episode {msg.episode} step "

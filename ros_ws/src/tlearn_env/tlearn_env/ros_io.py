@@ -11,6 +11,7 @@ import array
 import contextlib
 import dataclasses
 import json
+import operator
 import os
 import signal
 import sys
@@ -32,7 +33,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from tlearn_msgs.msg import EnvSpec, EnvStats, EpisodeStats, GoalState, Observation
+from tlearn_msgs.msg import Action, EnvSpec, EnvStats, EpisodeStats, GoalState, Observation
 
 from .lockstep import Obs
 from .validation import check_value
@@ -101,8 +102,8 @@ class Stamper:
 
     def stamp(self, msg) -> None:
         ns = self.clock.now().nanoseconds if self.simulated else time.time_ns()
-        stamp = msg.header.stamp
-        stamp.sec, stamp.nanosec = divmod(ns, 1_000_000_000)
+        stamp = msg._header._stamp
+        stamp._sec, stamp._nanosec = divmod(ns, 1_000_000_000)
 
 
 def stamp_now(msg, node: Node) -> None:
@@ -113,20 +114,47 @@ def stamp_now(msg, node: Node) -> None:
     stamper.stamp(msg)
 
 
+def slots(msg_class, fields: str) -> tuple[str, ...]:
+    """The slots that hold ``fields`` (space-separated) of a generated message class.
+
+    rosidl_generator_py keeps field ``f`` in the slot ``_f``, behind a property that
+    returns it or, set, stores it (checking it first if ``ROS_PYTHON_CHECK_FIELDS=1``).
+    The conversions made at every lock-step step read and write the slots: an access in C
+    instead of a call of Python per field. They write only values of the field's type.
+    Raises ImportError naming the field if a class keeps it otherwise."""
+    names = tuple(f"_{f}" for f in fields.split())
+    for name in names:
+        if name not in msg_class.__slots__:
+            raise ImportError(f"{msg_class.__name__} has no slot {name} for its field "
+                              f"{name[1:]}: not a message class of rosidl_generator_py's")
+    return names
+
+
+#: An Observation's fields but the header, in ``Obs``'s order; an Action's, in the order
+#: ``LockStepEnv.answer`` takes them; the header's stamp.
+_OBS_SLOTS = slots(Observation, "episode step state reward terminal previous_state action")
+_ACTION_SLOTS = slots(Action, "episode step action agent")
+slots(Observation, "header")
+slots(type(Observation().header), "stamp")
+slots(type(Observation().header.stamp), "sec nanosec")
+#: ``(episode, step, action, agent)`` of an Action.
+action_fields = operator.attrgetter(*_ACTION_SLOTS)
+
+
 def obs_to_msg(obs: Obs, node: Node, msg: Observation | None = None) -> Observation:
     """``obs`` as an Observation stamped now (into ``msg`` if given: the env refills one)."""
     msg = Observation() if msg is None else msg
     stamp_now(msg, node)
-    msg.episode, msg.step, msg.state = obs.episode, obs.step, obs.state
-    msg.reward, msg.terminal = float(obs.reward), bool(obs.terminal)
-    msg.previous_state, msg.action = obs.previous_state, obs.action
+    (msg._episode, msg._step, msg._state, msg._reward, msg._terminal, msg._previous_state,
+     msg._action) = (obs.episode, obs.step, obs.state, float(obs.reward), bool(obs.terminal),
+                     obs.previous_state, obs.action)
     return msg
 
 
-def msg_to_obs(msg: Observation, _new=tuple.__new__) -> Obs:
-    stamp = msg.header.stamp  # (the Obs made from a tuple: a learner does this every step)
-    return _new(Obs, (msg.episode, msg.step, msg.state, msg.reward, msg.terminal,
-                      msg.previous_state, msg.action, stamp.sec * 1_000_000_000 + stamp.nanosec))
+def msg_to_obs(msg: Observation, _new=tuple.__new__,
+               _fields=operator.attrgetter(*_OBS_SLOTS)) -> Obs:
+    stamp = msg._header._stamp  # (the Obs made from a tuple: a learner does this every step)
+    return _new(Obs, (*_fields(msg), stamp._sec * 1_000_000_000 + stamp._nanosec))
 
 
 def spec_key(model: str, n: int) -> str:
