@@ -166,6 +166,12 @@ def listen(executor_name: str) -> int:
 
 #: Seconds between the ``env_stats`` reports of the measured pairs.
 STATS_PERIOD = 0.1
+#: Steps (round trips, rounds) every pair makes before anything is measured, and the
+#: seconds it may take: a node's first steps compile numba's code or load it from the
+#: cache, and with the cache cold (a fresh clone, a changed kernel) and ten processes
+#: compiling at once on two CPUs, a learner's first compiled step took seconds here; the
+#: first step alone was no sign that a pair was ready.
+READY_STEPS, READY_SECONDS = 1_000, 180.0
 
 
 class Pair:
@@ -302,8 +308,8 @@ def interleaved(executor_name: str, seconds: float, n: int, logs: Path, repeat: 
     # other order every other round (so that no pair always comes after the same one)
     schedule = [(pair, number) for number in range(repeat)
                 for pair in (pairs if number % 2 == 0 else pairs[::-1])]
-    state = {"phase": "ready", "until": time.monotonic() + 60.0, "at": 0, "tries": 0,
-             "calls": []}
+    state = {"phase": "ready", "until": time.monotonic() + READY_SECONDS, "at": 0,
+             "tries": 0, "calls": []}
     results: list[dict] = [{} for _ in range(repeat)]
     stalls = {pair.key: 0 for pair in pairs}
 
@@ -322,12 +328,13 @@ def interleaved(executor_name: str, seconds: float, n: int, logs: Path, repeat: 
         if now > state["until"] + 30.0:
             raise RuntimeError(f"the bench stalled ({state['phase']}); see {logs}")
         if state["phase"] == "ready":
-            if all(pair.reports and pair.reports[-1][1] > 0 for pair in pairs):
+            slow = [pair.key for pair in pairs
+                    if not pair.reports or pair.reports[-1][1] < READY_STEPS]
+            if not slow:
                 state.update(phase="pausing", calls=[pair.pause(node, True) for pair in pairs])
             elif now > state["until"]:
-                silent = [pair.key for pair in pairs if not pair.reports
-                          or pair.reports[-1][1] == 0]
-                raise RuntimeError(f"no steps from {silent} within 60 s; see {logs}")
+                raise RuntimeError(f"fewer than {READY_STEPS} steps from {slow} within "
+                                   f"{READY_SECONDS:g} s; see {logs}")
             return False
         if state["phase"] == "pausing":
             if not calls_done():
@@ -391,12 +398,12 @@ def _pair(learner: str, executor_name: str, seconds: float, logs: Path, env_para
     context, node = _context_node("bench_monitor")
     pair = Pair(learner, procs)
     node.create_subscription(EnvStats, "env_stats", pair.on_stats, ros_io.STEP_QOS)
-    # until the first steps (at most 30 s), a 1 s warm-up, then the window
-    phase = {"name": "ready", "until": time.monotonic() + 30.0}
+    # until READY_STEPS steps (at most READY_SECONDS), a 1 s warm-up, then the window
+    phase = {"name": "ready", "until": time.monotonic() + READY_SECONDS}
 
     def stopping() -> bool:
         now = time.monotonic()
-        if phase["name"] == "ready" and pair.reports and pair.reports[-1][1] > 0:
+        if phase["name"] == "ready" and pair.reports and pair.reports[-1][1] >= READY_STEPS:
             phase.update(name="warm", until=now + 1.0)
         elif phase["name"] == "warm" and now >= phase["until"]:
             phase.update(name="measure", until=now + seconds, since=len(pair.reports))
@@ -405,7 +412,8 @@ def _pair(learner: str, executor_name: str, seconds: float, logs: Path, env_para
     try:
         ros_io.spin(node, "single", stopping)
         if phase["name"] != "measure":
-            raise RuntimeError("no steps in env_stats within 30 s; see the node logs")
+            raise RuntimeError(f"fewer than {READY_STEPS} steps in env_stats within "
+                               f"{READY_SECONDS:g} s; see the node logs")
         dead = [p.returncode for p in procs if p.poll() is not None]
         if dead:
             raise RuntimeError(f"a node exited during the measurement: {dead}")
