@@ -401,8 +401,8 @@ def test_a_draw_in_compiled_code_is_the_generators_own_next_draw(bit_generator):
                                            np.random.Philox, np.random.SFC64])
 def test_an_integer_drawn_in_compiled_code_is_the_generators_own(bit_generator):
     """``integer_below(n, ...)`` draws what ``rng.integers(0, n)`` would (n = 1 draws
-    nothing; a bound of 3 * 2**29 rejects a quarter of the draws) and moves the same state, interleaved with
-    the generator's own draws of both kinds."""
+    nothing; a bound of 3 * 2**29 rejects a quarter of the draws) and moves the same state,
+    interleaved with the generator's own draws of both kinds."""
     import numba
     from tlearn_env.models.mdp import draw_addresses, integer_address, integer_below
 
