@@ -1,4 +1,4 @@
-"""Tests of the ROS-free core: tlearn_env.models and tlearn_agent.core.
+"""Tests of the ROS-free core: tlearn_core.models and tlearn_core.
 
 Run with
     PYTHONPATH=ros_ws/src/tlearn_env:ros_ws/src/tlearn_agent \

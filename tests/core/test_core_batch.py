@@ -16,12 +16,19 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from tlearn_agent.core import (LEARNERS, DynaQConfig, QConfig, TConfig, TD0Config,
-                               policy_converged, run_trial)
-from tlearn_agent.core.batch import END_OF_EPISODE, BatchLearner
-from tlearn_agent.core.trial import Tables
-from tlearn_env.lockstep import NO_ACTION, NO_STATE, BatchLockStepEnv
-from tlearn_env.models import TabularMDP, balance_beam, solve
+from tlearn_core import (
+    LEARNERS,
+    DynaQConfig,
+    QConfig,
+    TConfig,
+    TD0Config,
+    policy_converged,
+    run_trial,
+)
+from tlearn_core.batch import END_OF_EPISODE, BatchLearner
+from tlearn_core.lockstep import NO_ACTION, NO_STATE, BatchLockStepEnv
+from tlearn_core.models import TabularMDP, balance_beam, solve
+from tlearn_core.trial import Tables
 
 FIELDS = ("episode", "step", "state", "reward", "terminal", "previous_state", "action")
 

@@ -8,7 +8,7 @@ import math
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from tlearn_agent.core import DynaQConfig, QConfig, TConfig, TD0Config
+from tlearn_core import DynaQConfig, QConfig, TConfig, TD0Config
 
 ALL = [TConfig, QConfig, DynaQConfig, TD0Config]
 

@@ -7,9 +7,16 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from core_helpers import drive
-from tlearn_agent.core import (DynaQLearner, QConfig, QLearner, TConfig, TD0Learner,
-                               TLearner, run_trial)
-from tlearn_env.models import balance_beam, solve, two_path
+from tlearn_core import (
+    DynaQLearner,
+    QConfig,
+    QLearner,
+    TConfig,
+    TD0Learner,
+    TLearner,
+    run_trial,
+)
+from tlearn_core.models import balance_beam, solve, two_path
 
 # Why T-values converge *exactly* with a constant alpha = 0.5 in a stochastic environment:
 # rewards depend on the transition only, so the off-policy target of T(s, s'),

@@ -13,9 +13,19 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from core_helpers import drive
-from tlearn_agent.core import (DynaQConfig, DynaQLearner, Learner, QConfig, QLearner, TConfig,
-                               TD0Config, TD0Learner, TLearner, run_trial)
-from tlearn_env.models import balance_beam, solve
+from tlearn_core import (
+    DynaQConfig,
+    DynaQLearner,
+    Learner,
+    QConfig,
+    QLearner,
+    TConfig,
+    TD0Config,
+    TD0Learner,
+    TLearner,
+    run_trial,
+)
+from tlearn_core.models import balance_beam, solve
 
 CASES = {
     "t": ("t", TLearner, TConfig()),
@@ -140,8 +150,8 @@ def test_compiled_step_equals_observe_then_select_action(case, at_the_end):
 def test_compiled_convergence_check_equals_the_python_one(case):
     """``policy_converged`` (one compiled call for these learners) agrees with the check
     written out over ``action_values``, at every episode end of a run that converges."""
-    from tlearn_agent.core import kernels as k
-    from tlearn_agent.core.learners import policy_converged
+    from tlearn_core import kernels as k
+    from tlearn_core.learners import policy_converged
 
     algo, cls, config = CASES[case]
     mdp = balance_beam(3, rng=np.random.default_rng(4))

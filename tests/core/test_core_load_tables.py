@@ -6,9 +6,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from core_helpers import drive
-from tlearn_agent.core import (DynaQConfig, DynaQLearner, QLearner, TConfig, TD0Learner,
-                               TLearner)
-from tlearn_env.models import two_path
+from tlearn_core import (
+    DynaQConfig,
+    DynaQLearner,
+    QLearner,
+    TConfig,
+    TD0Learner,
+    TLearner,
+)
+from tlearn_core.models import two_path
 
 CLASSES = [TLearner, QLearner, DynaQLearner, TD0Learner]
 SHORTCUTS = {TLearner: ["t_values", "seen", "c_sas", "c_sa"], QLearner: ["q_values"],

@@ -12,9 +12,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from tlearn_agent.core import AgentLoop, QLearner, TLearner
-from tlearn_env.lockstep import END_OF_EPISODE, LockStepEnv
-from tlearn_env.models import balance_beam
+from tlearn_core import AgentLoop, QLearner, TLearner
+from tlearn_core.lockstep import END_OF_EPISODE, LockStepEnv
+from tlearn_core.models import balance_beam
 
 
 def run_to_terminal(env: LockStepEnv, action: int = 0):

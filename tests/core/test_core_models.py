@@ -6,7 +6,7 @@ import copy
 
 import numpy as np
 import pytest
-from tlearn_env.models import MODELS, TabularMDP, balance_beam, make, two_path
+from tlearn_core.models import MODELS, TabularMDP, balance_beam, make, two_path
 
 # -- helpers ------------------------------------------------------------------------------
 
@@ -351,7 +351,8 @@ def test_beam_non_skilled_action_falls_to_16_about_half_the_time():
 
 
 def test_compiled_for_is_the_dispatchers_code_for_those_types():
-    from tlearn_env.models.mdp import compiled_for, outcome_at
+    from tlearn_core.draws import compiled_for
+    from tlearn_core.models.mdp import outcome_at
 
     t = balance_beam(3).table
     direct = compiled_for(outcome_at, t.out_prob, t.n_out, 1, 0, 0.5)
@@ -369,7 +370,7 @@ def test_compiled_for_is_the_dispatchers_code_for_those_types():
 
 
 def test_the_learners_compiled_step_is_looked_up_again_after_a_load():
-    from tlearn_agent.core import TLearner
+    from tlearn_core import TLearner
 
     learner = TLearner(5, 3, rng=np.random.default_rng(0))
     learner.step(1, 0, 2, 0.0, False)
@@ -387,7 +388,7 @@ def test_a_draw_in_compiled_code_is_the_generators_own_next_draw(bit_generator):
     """``next_double`` from ``draw_addresses(rng)`` draws what ``rng.random()`` would and
     moves the same state: interleaved with the generator's own draws, the same stream."""
     import numba
-    from tlearn_env.models.mdp import draw_addresses, next_double
+    from tlearn_core.draws import draw_addresses, next_double
 
     draw = numba.njit(lambda fn, state: next_double(fn, state))
     ours, reference = (np.random.Generator(bit_generator(11)) for _ in range(2))
@@ -404,7 +405,7 @@ def test_an_integer_drawn_in_compiled_code_is_the_generators_own(bit_generator):
     nothing; a bound of 3 * 2**29 rejects a quarter of the draws) and moves the same state,
     interleaved with the generator's own draws of both kinds."""
     import numba
-    from tlearn_env.models.mdp import draw_addresses, integer_address, integer_below
+    from tlearn_core.draws import draw_addresses, integer_address, integer_below
 
     draw = numba.njit(lambda n, fn32, state: integer_below(n, fn32, state))
     bounds = [1, 2, 3, 9, 101, 1000, 3 * 2**29, 2**31 - 1, 2**31]
@@ -427,7 +428,7 @@ def test_an_integer_drawn_in_compiled_code_is_the_generators_own(bit_generator):
 def test_the_env_draws_from_its_generator_of_the_moment():
     """``advance`` draws through the addresses of the model's generator, and of the new one
     after ``reset(seed)`` or an assignment: the outcomes of ``sample_outcome`` with it."""
-    from tlearn_env.models import sample_outcome
+    from tlearn_core.models import sample_outcome
 
     mdp = balance_beam(3)
     table = mdp.table
@@ -454,8 +455,8 @@ def test_the_draws_work_with_numbas_compilation_turned_off(tmp_path):
     script = tmp_path / "draws.py"
     script.write_text(
         "import numpy as np\n"
-        "from tlearn_env.models import balance_beam\n"
-        "from tlearn_agent.core import TLearner\n"
+        "from tlearn_core.models import balance_beam\n"
+        "from tlearn_core import TLearner\n"
         "mdp = balance_beam(2, rng=np.random.default_rng(3))\n"
         "learner = TLearner(mdp.n_states, mdp.n_actions, rng=np.random.default_rng(4))\n"
         "s, a, out = mdp.reset()[0], 0, []\n"

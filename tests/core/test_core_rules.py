@@ -9,12 +9,19 @@ import pytest
 from core_helpers import CHI2_999, chi_square
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from tlearn_agent.core import (DynaQConfig, DynaQLearner, QConfig, QLearner, TConfig, TD0Learner,
-                               TLearner)
-from tlearn_agent.core import kernels as k
-from tlearn_agent.core import trial
-from tlearn_agent.core.trial import ALGORITHMS
-from tlearn_env.models import balance_beam, two_path
+from tlearn_core import (
+    DynaQConfig,
+    DynaQLearner,
+    QConfig,
+    QLearner,
+    TConfig,
+    TD0Learner,
+    TLearner,
+    trial,
+)
+from tlearn_core import kernels as k
+from tlearn_core.models import balance_beam, two_path
+from tlearn_core.trial import ALGORITHMS
 
 A, G, KAPPA = 0.5, 0.85, 0.75
 

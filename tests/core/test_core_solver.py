@@ -7,8 +7,15 @@ import copy
 
 import numpy as np
 import pytest
-from tlearn_env.models import (TabularMDP, balance_beam, solve, t_sharp, transition_rewards,
-                               two_path, value_iteration)
+from tlearn_core.models import (
+    TabularMDP,
+    balance_beam,
+    solve,
+    t_sharp,
+    transition_rewards,
+    two_path,
+    value_iteration,
+)
 
 G = 0.85
 

@@ -38,13 +38,13 @@ _SKIP = ("rclpy or the tlearn workspace cannot be imported: run scripts/setup, t
          "`source scripts/env.sh` in the shell that runs pytest")
 pytest.importorskip("rclpy", reason=_SKIP, exc_type=ImportError)
 pytest.importorskip("tlearn_msgs.msg", reason=_SKIP, exc_type=ImportError)
-pytest.importorskip("tlearn_env.processes", reason=_SKIP, exc_type=ImportError)
+pytest.importorskip("tlearn_ros.processes", reason=_SKIP, exc_type=ImportError)
 
 import rclpy  # noqa: E402
 from rclpy.context import Context  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.signals import SignalHandlerOptions  # noqa: E402
-from tlearn_env import processes  # noqa: E402
+from tlearn_ros import processes  # noqa: E402
 
 #: Domain ids the tests use (Fast DDS' default port mapping is safe up to about 101 for
 #: several participants per domain on one host); 0, the default, is left to people.

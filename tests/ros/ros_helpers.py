@@ -7,8 +7,8 @@ import time
 
 from rcl_interfaces.srv import GetParameters, SetParameters, SetParametersAtomically
 from rclpy.parameter import Parameter, parameter_value_to_python
-from tlearn_env import ros_io
-from tlearn_env.models import make
+from tlearn_core.models import make
+from tlearn_ros import qos
 
 SIGNALS = {"SIGINT": signal.SIGINT, "SIGTERM": signal.SIGTERM}
 
@@ -18,7 +18,7 @@ def parameter_overrides(**values) -> list[Parameter]:
     return [Parameter(name, value=value) for name, value in values.items()]
 
 
-def collect(node, msg_type, topic: str, qos=ros_io.STEP_QOS) -> list:
+def collect(node, msg_type, topic: str, qos=qos.STEP_QOS) -> list:
     """Subscribe ``node`` to ``topic`` and return the list the messages are appended to
     (``list.subscription`` is the subscription)."""
     received = _Received()

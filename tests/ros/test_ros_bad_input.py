@@ -21,11 +21,11 @@ from numpy.lib import format as npy_format
 from ros_helpers import ParamClient, collect, parameter_overrides, took_current
 from tlearn_agent.q_learner_node import QLearnerNode
 from tlearn_agent.t_learner_node import TLearnerNode
-from tlearn_env import ros_io
+from tlearn_core.models import make
 from tlearn_env.env_node import EnvNode
-from tlearn_env.models import make
 from tlearn_msgs.msg import Action, EnvSpec, EnvStats, EpisodeStats, Observation
 from tlearn_msgs.srv import LoadTable, SaveTable
+from tlearn_ros import messages, qos
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -33,8 +33,8 @@ pytestmark = pytest.mark.timeout(60)
 
 def announce(probe, model="balance_beam", n=4, namespace=""):
     """Publish an env_spec (latched) as an env would; returns the publisher (keep it)."""
-    pub = probe.create_publisher(EnvSpec, f"{namespace}env_spec", ros_io.LATCHED_QOS)
-    pub.publish(ros_io.spec_to_msg(make(model, n), model))
+    pub = probe.create_publisher(EnvSpec, f"{namespace}env_spec", qos.LATCHED_QOS)
+    pub.publish(messages.spec_to_msg(make(model, n), model))
     return pub
 
 
@@ -220,10 +220,10 @@ def test_bad_actions_and_observations_are_ignored_counted_logged_once(ros, capfd
     learner = ros.add(TLearnerNode(context=ros.context,
                                    parameter_overrides=parameter_overrides(seed=3)))
     probe = ros.node("probe")
-    act_pub = probe.create_publisher(Action, "action", ros_io.RECORD_QOS)
-    obs_pub = probe.create_publisher(Observation, "observation", ros_io.RECORD_QOS)
-    env_stats = collect(probe, EnvStats, "env_stats", ros_io.RECORD_QOS)
-    episode_stats = collect(probe, EpisodeStats, "episode_stats", ros_io.RECORD_QOS)
+    act_pub = probe.create_publisher(Action, "action", qos.RECORD_QOS)
+    obs_pub = probe.create_publisher(Observation, "observation", qos.RECORD_QOS)
+    env_stats = collect(probe, EnvStats, "env_stats", qos.RECORD_QOS)
+    episode_stats = collect(probe, EpisodeStats, "episode_stats", qos.RECORD_QOS)
     ros.wait_matched(act_pub)
     ros.wait_matched(obs_pub)
 
@@ -335,7 +335,7 @@ def test_a_stray_observation_for_another_episode_does_not_stop_the_pair(ros):
     learner = ros.add(TLearnerNode(context=ros.context,
                                    parameter_overrides=parameter_overrides(seed=1)))
     probe = ros.node("stray")
-    pub = probe.create_publisher(Observation, "observation", ros_io.STEP_QOS)
+    pub = probe.create_publisher(Observation, "observation", qos.STEP_QOS)
     ros.wait_matched(pub)
     ros.spin_until(lambda: env.env.episode >= 5 and env.env.current.step >= 1
                    and not env.env.current.terminal, 20.0, "episode 5 under way")

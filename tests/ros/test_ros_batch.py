@@ -23,15 +23,21 @@ import numpy as np
 import pytest
 from rclpy.parameter import Parameter
 from ros_helpers import assert_clean_exit, collect, parameter_overrides
-from tlearn_agent.core.batch import BatchLearner
-from tlearn_agent.experiment.runner import trial_seed
 from tlearn_agent.t_learner_node import TLearnerNode
-from tlearn_env import ros_io
-from tlearn_env.lockstep import BatchLockStepEnv
-from tlearn_env.models import balance_beam, make, solve
-from tlearn_msgs.msg import (BatchAction, BatchEpisodeStats, BatchObservation, EnvSpec, EnvStats,
-                             Observation)
+from tlearn_core.batch import BatchLearner
+from tlearn_core.experiment.runner import trial_seed
+from tlearn_core.lockstep import BatchLockStepEnv
+from tlearn_core.models import balance_beam, make, solve
+from tlearn_msgs.msg import (
+    BatchAction,
+    BatchEpisodeStats,
+    BatchObservation,
+    EnvSpec,
+    EnvStats,
+    Observation,
+)
 from tlearn_msgs.srv import LoadTable, SaveTable
+from tlearn_ros import messages, qos
 
 N = 2
 N_ACTIONS = 2 * N + 1
@@ -90,9 +96,9 @@ def test_batch_t_learner_converges_in_every_copy_and_no_step_is_lost_or_doubled(
     learner = procs.start("tlearn_agent", "t_learner", params={"batch": copies, "seed": 2})
     probe = ros.node("watcher")
     # deep queues: a probe short of CPU for a moment still sees every round it was sent
-    observations = collect(probe, BatchObservation, "observation_batch", ros_io.RECORD_QOS)
-    actions = collect(probe, BatchAction, "action_batch", ros_io.RECORD_QOS)
-    stats = collect(probe, BatchEpisodeStats, "episode_stats_batch", ros_io.RECORD_QOS)
+    observations = collect(probe, BatchObservation, "observation_batch", qos.RECORD_QOS)
+    actions = collect(probe, BatchAction, "action_batch", qos.RECORD_QOS)
+    stats = collect(probe, BatchEpisodeStats, "episode_stats_batch", qos.RECORD_QOS)
     env_stats = collect(probe, EnvStats, "env_stats")
     # the two subscriptions match at their own moments, rounds apart
     ros.spin_until(lambda: len({m.round for m in observations}
@@ -174,7 +180,7 @@ def test_batch_q_learner_answers_rounds_and_reports_episode_ends(ros, procs):
     procs.start("tlearn_agent", "q_learner", params={"batch": copies, "seed": 4})
     probe = ros.node("watcher")
     observations = collect(probe, BatchObservation, "observation_batch")
-    stats = collect(probe, BatchEpisodeStats, "episode_stats_batch", ros_io.RECORD_QOS)
+    stats = collect(probe, BatchEpisodeStats, "episode_stats_batch", qos.RECORD_QOS)
     env_stats = collect(probe, EnvStats, "env_stats")
     ros.spin_until(lambda: observations and observations[-1].round >= 500
                    and len(stats) >= 3, 30.0, "round 500 and 3 episode_stats_batch")
@@ -243,11 +249,11 @@ class FakeBatchEnv:
                                          parameter_overrides=parameter_overrides(seed=1,
                                                                                  batch=2)))
         self.probe = ros.node("fake_env")
-        self.spec = self.probe.create_publisher(EnvSpec, "env_spec", ros_io.LATCHED_QOS)
-        self.spec.publish(ros_io.spec_to_msg(make("balance_beam", N), "balance_beam"))
+        self.spec = self.probe.create_publisher(EnvSpec, "env_spec", qos.LATCHED_QOS)
+        self.spec.publish(messages.spec_to_msg(make("balance_beam", N), "balance_beam"))
         ros.spin_until(lambda: self.node.loop is not None, 10.0, "the learner to read env_spec")
         self.pub = self.probe.create_publisher(BatchObservation, "observation_batch",
-                                               ros_io.STEP_QOS)
+                                               qos.STEP_QOS)
         self.answers = collect(self.probe, BatchAction, "action_batch")
         ros.wait_matched(self.pub)
         ros.wait_matched(self.answers.subscription)
@@ -303,7 +309,7 @@ def test_batch_learner_ignores_an_observation_on_the_single_topic(ros):
     """A single env (batch:=1) in the same namespace publishes ``observation``: a learner
     with batch:=K must not act on it, nor fail; it goes on answering its batch rounds."""
     fake = FakeBatchEnv(ros)
-    single = fake.probe.create_publisher(Observation, "observation", ros_io.STEP_QOS)
+    single = fake.probe.create_publisher(Observation, "observation", qos.STEP_QOS)
     echo = collect(fake.probe, Observation, "observation")
     listening = any(sub.topic_name == "/observation" for sub in fake.node.subscriptions)
     ros.wait_matched(single, count=2 if listening else 1)  # the learner's and the echo's
@@ -354,7 +360,7 @@ REPRODUCE_SEED = 19
 @pytest.mark.timeout(150)
 def test_reproduce_over_ros_runs_t_and_q_through_the_nodes(domain_id, tmp_path):
     out = tmp_path / "out"
-    command = [sys.executable, "-m", "tlearn_agent.experiment.reproduce", "--over-ros",
+    command = [sys.executable, "-m", "tlearn_core.experiment.reproduce", "--over-ros",
                "--actions", "5", "--trials", "6", "--seed", str(REPRODUCE_SEED),
                "--executor", "events", "--out", str(out)]
     log_path = tmp_path / "reproduce.log"
@@ -402,8 +408,8 @@ def test_over_ros_keeps_the_episode_ends_reported_before_its_subscription_matche
     the learner, waits until its publisher is matched, and only then starts the env; with
     slow discovery played here by holding the env back, the numbers must still equal the
     in-process reference trial by trial."""
-    from tlearn_agent.experiment.over_ros import run_group
-    from tlearn_env import processes
+    from tlearn_agent.over_ros import run_group
+    from tlearn_ros import processes
 
     start = processes.start
     started = []

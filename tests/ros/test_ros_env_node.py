@@ -9,11 +9,11 @@ import pytest
 from rclpy.parameter import Parameter
 from ros_helpers import collect, key, parameter_overrides, took_current
 from tlearn_agent.t_learner_node import TLearnerNode
-from tlearn_env import ros_io
+from tlearn_core.models import make
 from tlearn_env.env_node import EnvNode
-from tlearn_env.models import make
 from tlearn_msgs.msg import Action, EnvSpec, EnvStats, Observation
 from tlearn_msgs.srv import Reset
+from tlearn_ros import messages, qos
 
 A_STAR = 8  # balance beam, n = 4
 
@@ -106,7 +106,7 @@ def test_env_resends_the_current_observation_when_nobody_answers(ros):
         observations.append(msg)
         arrived.append(time.monotonic())
 
-    probe.create_subscription(Observation, "observation", on_observation, ros_io.STEP_QOS)
+    probe.create_subscription(Observation, "observation", on_observation, qos.STEP_QOS)
     ros.spin_until(lambda: len(observations) >= 4, 10.0, "4 (re)sent observations")
     assert {(key(m), m.state, m.previous_state, m.action) for m in observations} == \
         {((1, 0), 1, -1, -1)}, "a resend repeats the current observation"
@@ -148,9 +148,9 @@ def test_learner_takes_a_repeated_observation_once(ros):
     learner = ros.add(TLearnerNode(context=ros.context,
                                    parameter_overrides=parameter_overrides(seed=1)))
     probe = ros.node("fake_env")
-    spec_pub = probe.create_publisher(EnvSpec, "env_spec", ros_io.LATCHED_QOS)
-    spec_pub.publish(ros_io.spec_to_msg(make("balance_beam", 4), "balance_beam"))
-    obs_pub = probe.create_publisher(Observation, "observation", ros_io.STEP_QOS)
+    spec_pub = probe.create_publisher(EnvSpec, "env_spec", qos.LATCHED_QOS)
+    spec_pub.publish(messages.spec_to_msg(make("balance_beam", 4), "balance_beam"))
+    obs_pub = probe.create_publisher(Observation, "observation", qos.STEP_QOS)
     actions = collect(probe, Action, "action")
     ros.spin_until(lambda: learner.loop is not None, 10.0, "the learner to read env_spec")
     ros.wait_matched(obs_pub)
@@ -233,7 +233,7 @@ def test_env_and_learner_in_one_executor_lose_no_step(ros):
 def test_a_paused_env_holds_its_next_observation_and_sends_it_when_it_carries_on(ros):
     env = make_env(ros, resend_period=0.1, stats_period=0.05)
     agent = Agent(ros, env)
-    reports = collect(ros.node("stats_probe"), EnvStats, "env_stats", ros_io.RECORD_QOS)
+    reports = collect(ros.node("stats_probe"), EnvStats, "env_stats", qos.RECORD_QOS)
     ros.spin_until(lambda: agent.observations and len(reports) > 2, 5.0,
                    "the first observation and env_stats reports")
     assert env.set_parameters([Parameter("paused", value=True)])[0].successful

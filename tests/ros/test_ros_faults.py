@@ -21,10 +21,10 @@ import pytest
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from ros_helpers import assert_clean_exit, collect, parameter_overrides
 from tlearn_agent.t_learner_node import TLearnerNode
-from tlearn_env import processes, ros_io
-from tlearn_env.models import make
+from tlearn_core.models import make
 from tlearn_msgs.msg import Action, EnvSpec, EnvStats, EpisodeStats, Observation
 from tlearn_msgs.srv import SaveTable
+from tlearn_ros import messages, processes, qos
 
 # -- helpers ------------------------------------------------------------------------------------
 
@@ -94,8 +94,8 @@ def check_lockstep(env_stats, episode_stats, base_total=0, min_checked=1):
 @pytest.mark.parametrize("order", ["env_first", "learner_first", "together"])
 def test_the_first_step_completes_whatever_the_start_order(ros, procs, order):
     probe = ros.node("watcher")
-    actions = collect(probe, Action, "action", ros_io.RECORD_QOS)
-    stats = collect(probe, EpisodeStats, "episode_stats", ros_io.RECORD_QOS)
+    actions = collect(probe, Action, "action", qos.RECORD_QOS)
+    stats = collect(probe, EpisodeStats, "episode_stats", qos.RECORD_QOS)
     env_params = {"n": 4, "seed": 1, "resend_period": 0.5}
 
     def node_up(name):
@@ -130,14 +130,14 @@ class LossyRelay:
         self.every = every
         self.seen: Counter[str] = Counter()
         self.dropped: Counter[str] = Counter()
-        self.obs_pub = node.create_publisher(Observation, "observation_lossy", ros_io.STEP_QOS)
-        self.act_pub = node.create_publisher(Action, "action", ros_io.STEP_QOS)
+        self.obs_pub = node.create_publisher(Observation, "observation_lossy", qos.STEP_QOS)
+        self.act_pub = node.create_publisher(Action, "action", qos.STEP_QOS)
         self.obs_sub = node.create_subscription(
             Observation, "observation", lambda m: self._forward("observation", self.obs_pub, m),
-            ros_io.RECORD_QOS)
+            qos.RECORD_QOS)
         self.act_sub = node.create_subscription(
             Action, "action_lossy", lambda m: self._forward("action", self.act_pub, m),
-            ros_io.RECORD_QOS)
+            qos.RECORD_QOS)
 
     def _forward(self, direction, pub, msg) -> None:
         self.seen[direction] += 1
@@ -151,8 +151,8 @@ class LossyRelay:
 def test_dropped_messages_either_way_lose_and_double_nothing(ros, procs):
     relay = LossyRelay(ros.node("relay"))
     probe = ros.node("watcher")
-    env_stats = collect(probe, EnvStats, "env_stats", ros_io.RECORD_QOS)
-    stats = collect(probe, EpisodeStats, "episode_stats", ros_io.RECORD_QOS)
+    env_stats = collect(probe, EnvStats, "env_stats", qos.RECORD_QOS)
+    stats = collect(probe, EpisodeStats, "episode_stats", qos.RECORD_QOS)
     learner = start_with_args(procs, "tlearn_agent", "t_learner", {"seed": 3},
                               ["-r", "observation:=observation_lossy",
                                "-r", "action:=action_lossy"], "t_learner_lossy")
@@ -182,8 +182,8 @@ def test_dropped_messages_either_way_lose_and_double_nothing(ros, procs):
 @pytest.mark.timeout(90)
 def test_env_killed_then_restarted_learner_carries_on(ros, procs):
     probe = ros.node("watcher")
-    env_stats = collect(probe, EnvStats, "env_stats", ros_io.RECORD_QOS)
-    stats = collect(probe, EpisodeStats, "episode_stats", ros_io.RECORD_QOS)
+    env_stats = collect(probe, EnvStats, "env_stats", qos.RECORD_QOS)
+    stats = collect(probe, EpisodeStats, "episode_stats", qos.RECORD_QOS)
     env = procs.start("tlearn_env", "env_node", params={"n": 4, "seed": 1,
                                                         "resend_period": 0.2})
     learner = procs.start("tlearn_agent", "t_learner", params={"seed": 1, "env_timeout": 0.5})
@@ -229,10 +229,10 @@ def test_a_late_env_spec_of_a_restarted_env_makes_nothing_learned_twice(ros):
     learner = ros.add(TLearnerNode(context=ros.context,
                                    parameter_overrides=parameter_overrides(seed=1)))
     old_env = ros.node("old_env")
-    spec = ros_io.spec_to_msg(make("balance_beam", 4), "balance_beam")
-    old_spec = old_env.create_publisher(EnvSpec, "env_spec", ros_io.LATCHED_QOS)
+    spec = messages.spec_to_msg(make("balance_beam", 4), "balance_beam")
+    old_spec = old_env.create_publisher(EnvSpec, "env_spec", qos.LATCHED_QOS)
     old_spec.publish(spec)
-    obs_pub = old_env.create_publisher(Observation, "observation", ros_io.STEP_QOS)
+    obs_pub = old_env.create_publisher(Observation, "observation", qos.STEP_QOS)
     actions = collect(old_env, Action, "action")
     ros.spin_until(lambda: learner.loop is not None, 10.0, "the learner to read env_spec")
     ros.wait_matched(obs_pub)
@@ -249,7 +249,7 @@ def test_a_late_env_spec_of_a_restarted_env_makes_nothing_learned_twice(ros):
     send(3, 1, 2, 1, 8)                 # the old env, then it dies
     send(1, 0, 1)
     send(1, 1, 3, 1, 8)                 # the new env's first step, taken
-    new_spec = ros.node("new_env").create_publisher(EnvSpec, "env_spec", ros_io.LATCHED_QOS)
+    new_spec = ros.node("new_env").create_publisher(EnvSpec, "env_spec", qos.LATCHED_QOS)
     new_spec.publish(spec)              # its env_spec comes late
     ros.spin_until(lambda: learner.loop.last_key == (0, -1), 5.0, "the re-announce to be read")
     send(1, 1, 3, 1, 8)                 # the new env re-sends (1, 1): a repeat
@@ -263,8 +263,8 @@ def test_a_late_env_spec_of_a_restarted_env_makes_nothing_learned_twice(ros):
 def test_learner_killed_env_resends_and_a_new_learner_loads_the_checkpoint(ros, procs,
                                                                             tmp_path):
     probe = ros.node("watcher")
-    env_stats = collect(probe, EnvStats, "env_stats", ros_io.RECORD_QOS)
-    stats = collect(probe, EpisodeStats, "episode_stats", ros_io.RECORD_QOS)
+    env_stats = collect(probe, EnvStats, "env_stats", qos.RECORD_QOS)
+    stats = collect(probe, EpisodeStats, "episode_stats", qos.RECORD_QOS)
     checkpoint = tmp_path / "t_learner.npz"
     learner_params = {"seed": 1, "checkpoint_path": str(checkpoint), "checkpoint_every": 1}
     learner = procs.start("tlearn_agent", "t_learner", params=learner_params)
@@ -316,8 +316,8 @@ def test_learner_killed_env_resends_and_a_new_learner_loads_the_checkpoint(ros, 
     # the loaded tables are exactly the file's: a learner with no env to learn from
     check = procs.start("tlearn_agent", "t_learner", namespace="/check", label="check",
                         params={"seed": 3, "load_path": str(snapshot)})
-    spec_pub = probe.create_publisher(EnvSpec, "/check/env_spec", ros_io.LATCHED_QOS)
-    spec_pub.publish(ros_io.spec_to_msg(make("balance_beam", 4), "balance_beam"))
+    spec_pub = probe.create_publisher(EnvSpec, "/check/env_spec", qos.LATCHED_QOS)
+    spec_pub.publish(messages.spec_to_msg(make("balance_beam", 4), "balance_beam"))
     wait_log(ros, check, "carrying on from", 20.0)
     out = tmp_path / "check_out.npz"
     response = ros.call(probe.create_client(SaveTable, "/check/save_table"),
@@ -334,8 +334,8 @@ def test_learner_killed_env_resends_and_a_new_learner_loads_the_checkpoint(ros, 
 @pytest.mark.timeout(60)
 def test_checkpoints_are_rewritten_and_a_clean_stop_writes_a_final_one(ros, procs, tmp_path):
     probe = ros.node("watcher")
-    env_stats = collect(probe, EnvStats, "env_stats", ros_io.RECORD_QOS)
-    stats = collect(probe, EpisodeStats, "episode_stats", ros_io.RECORD_QOS)
+    env_stats = collect(probe, EnvStats, "env_stats", qos.RECORD_QOS)
+    stats = collect(probe, EpisodeStats, "episode_stats", qos.RECORD_QOS)
     folder = tmp_path / "tables"
     folder.mkdir()
     checkpoint = folder / "t.npz"
@@ -381,7 +381,7 @@ def test_checkpoints_are_rewritten_and_a_clean_stop_writes_a_final_one(ros, proc
 @pytest.mark.timeout(60)
 def test_a_best_effort_publisher_on_action_is_reported(ros, procs):
     probe = ros.node("probe")
-    env_stats = collect(probe, EnvStats, "env_stats", ros_io.RECORD_QOS)
+    env_stats = collect(probe, EnvStats, "env_stats", qos.RECORD_QOS)
     env = procs.start("tlearn_env", "env_node", params={"n": 4, "seed": 1,
                                                         "resend_period": 1.0})
     wait_log(ros, env, "waiting for answers", 15.0)

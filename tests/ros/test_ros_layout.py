@@ -1,6 +1,6 @@
 """The installed layout serves ``ros2 run PKG EXE``: the ament index lists each package in a
 prefix of AMENT_PREFIX_PATH, and ``<prefix>/lib/<pkg>/<exe>`` is an executable file there.
-``tlearn_env.processes.executable`` resolves executables the same way."""
+``tlearn_ros.processes.executable`` resolves executables the same way."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 from ament_index_python.packages import get_package_prefix, get_packages_with_prefixes
-from tlearn_env import processes
+from tlearn_ros import processes
 
 EXECUTABLES = {
     "tlearn_env": ["env_node"],

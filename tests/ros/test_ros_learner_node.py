@@ -8,24 +8,24 @@ import time
 
 import numpy as np
 import pytest
+from rclpy.time import Time
 from ros_helpers import ParamClient, parameter_overrides
 from tlearn_agent.q_learner_node import QLearnerNode
 from tlearn_agent.skill_controller_node import SkillControllerNode
 from tlearn_agent.t_learner_node import TLearnerNode
-from tlearn_env import ros_io
+from tlearn_core.models import make
 from tlearn_env.env_node import EnvNode
-from tlearn_env.models import make
-from rclpy.time import Time
 from tlearn_msgs.msg import EnvSpec, EpisodeStats, GoalState
 from tlearn_msgs.srv import LoadTable, SaveTable
+from tlearn_ros import messages, qos
 
 pytestmark = pytest.mark.timeout(30)
 
 
 def announce_env(ros, probe, n=4, namespace=""):
     """Publish a balance beam's env_spec (latched) as an env would."""
-    pub = probe.create_publisher(EnvSpec, f"{namespace}env_spec", ros_io.LATCHED_QOS)
-    pub.publish(ros_io.spec_to_msg(make("balance_beam", n), "balance_beam"))
+    pub = probe.create_publisher(EnvSpec, f"{namespace}env_spec", qos.LATCHED_QOS)
+    pub.publish(messages.spec_to_msg(make("balance_beam", n), "balance_beam"))
     return pub
 
 
@@ -119,7 +119,7 @@ def test_t_learner_knows_when_goal_state_has_listeners(ros):
     # goal_state is built only for listeners; the count comes from matched events
     node, probe = learner_with_env(ros)
     assert node.goal_listeners == 0
-    sub = probe.create_subscription(GoalState, "goal_state", lambda m: None, ros_io.STEP_QOS)
+    sub = probe.create_subscription(GoalState, "goal_state", lambda m: None, qos.STEP_QOS)
     ros.spin_until(lambda: node.goal_listeners == 1, 10.0, "the matched event of a listener")
     probe.destroy_subscription(sub)
     ros.spin_until(lambda: node.goal_listeners == 0, 10.0, "the matched event of its leaving")
@@ -128,12 +128,12 @@ def test_t_learner_knows_when_goal_state_has_listeners(ros):
 def test_stamps_follow_simulated_time(ros):
     node, _ = learner_with_env(ros)
     msg = EpisodeStats()
-    ros_io.stamp_now(msg, node)
+    messages.stamp_now(msg, node)
     assert abs(msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9 - time.time()) < 5.0
     clock = node.get_clock()
     clock._set_ros_time_is_active(True)  # what use_sim_time:=true does, without a /clock
     clock.set_ros_time_override(Time(seconds=42, nanoseconds=7))
-    ros_io.stamp_now(msg, node)
+    messages.stamp_now(msg, node)
     assert (msg.header.stamp.sec, msg.header.stamp.nanosec) == (42, 7)
 
 
@@ -154,7 +154,7 @@ def trained_learner(ros):
                                    parameter_overrides=parameter_overrides(seed=5)))
     stats = []
     probe = ros.node("probe")
-    probe.create_subscription(EpisodeStats, "episode_stats", stats.append, ros_io.STEP_QOS)
+    probe.create_subscription(EpisodeStats, "episode_stats", stats.append, qos.STEP_QOS)
     ros.spin_until(lambda: len(stats) >= 20, 20.0, "20 episodes")
     ros.remove(env)  # no more steps: the tables stay as they are
     return learner, probe
@@ -226,7 +226,7 @@ def test_the_latest_observation_before_env_spec_is_answered_once_it_comes(ros):
     """The env's topics may match in any order. An observation that comes before env_spec
     waits for it (the latest one only; an earlier one is ignored and counted), so the loop
     starts at once rather than at the env's next re-send."""
-    from tlearn_env.lockstep import Obs
+    from tlearn_core.lockstep import Obs
     from tlearn_msgs.msg import Action
 
     node = ros.add(TLearnerNode(context=ros.context,
@@ -234,10 +234,10 @@ def test_the_latest_observation_before_env_spec_is_answered_once_it_comes(ros):
     probe = ros.node("probe")
     actions = []
     ros.wait_matched(probe.create_subscription(Action, "action", actions.append,
-                                               ros_io.RECORD_QOS))
+                                               qos.RECORD_QOS))
     for step, state in ((0, 1), (1, 2)):  # the second one replaces the first
         previous = (1, 0) if step else (-1, -1)
-        node._on_observation(ros_io.obs_to_msg(Obs(1, step, state, 0.0, False, *previous),
+        node._on_observation(messages.obs_to_msg(Obs(1, step, state, 0.0, False, *previous),
                                                probe))
     assert node.learner is None and not actions
     announce_env(ros, probe)

@@ -12,8 +12,10 @@ from pathlib import Path
 
 import pytest
 from ros_helpers import SIGNALS, assert_clean_exit, collect
-from tlearn_env import processes, ros_io
 from tlearn_msgs.msg import Action, Observation
+from tlearn_ros import processes
+
+from bench import profiling
 
 BAD_PARAMETERS = [
     ("tlearn_agent", "t_learner", "alpha", 2.0),
@@ -82,7 +84,7 @@ def _threads_cpus(pid: int) -> dict[int, str]:
 @pytest.mark.timeout(30)
 def test_tlearn_cpus_pins_every_thread_of_a_node(procs, monkeypatch):
     cpu = max(os.sched_getaffinity(0))  # the last CPU this test may use
-    monkeypatch.setenv(ros_io.CPUS_ENV, str(cpu))
+    monkeypatch.setenv(profiling.CPUS_ENV, str(cpu))
     proc = procs.start("tlearn_env", "env_node")
     deadline = time.monotonic() + 15.0
     while "waiting for answers" not in proc.log() and time.monotonic() < deadline:
@@ -95,19 +97,19 @@ def test_tlearn_cpus_pins_every_thread_of_a_node(procs, monkeypatch):
 @pytest.mark.timeout(30)
 @pytest.mark.parametrize("value", ["x", "0,", "99999", "-1"])
 def test_a_bad_tlearn_cpus_stops_start_up_with_a_message(procs, monkeypatch, value):
-    monkeypatch.setenv(ros_io.CPUS_ENV, value)
+    monkeypatch.setenv(profiling.CPUS_ENV, value)
     proc = procs.start("tlearn_agent", "t_learner")
     rc = proc.wait(10.0)
     log = proc.log()
     assert rc == 2, log
-    assert "cannot start" in log and ros_io.CPUS_ENV in log and "Traceback" not in log, log
+    assert "cannot start" in log and profiling.CPUS_ENV in log and "Traceback" not in log, log
     allowed = ",".join(map(str, sorted(os.sched_getaffinity(0))))
     assert allowed in log, f"the message does not say which CPUs are allowed:\n{log}"
 
 
 def test_pin_to_cpus_without_text_leaves_the_process_alone():
     before = os.sched_getaffinity(0)
-    assert ros_io.pin_to_cpus(None) is None and ros_io.pin_to_cpus("  ") is None
+    assert profiling.pin_to_cpus(None) is None and profiling.pin_to_cpus("  ") is None
     assert os.sched_getaffinity(0) == before
 
 

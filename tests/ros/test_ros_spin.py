@@ -1,4 +1,4 @@
-"""``ros_io.spin``, which every executable runs: with the single-threaded executor a node's
+"""``spinning.spin``, which every executable runs: with the single-threaded executor a node's
 lock-step subscriptions are served from a wait set of their own (the StepWaiter, polling up
 to ``busy_wait`` for each next message), and the executor runs the node's other work in
 between. Messages must come in order, none lost or doubled, and timers and services must
@@ -13,14 +13,14 @@ import rclpy
 from rcl_interfaces.srv import GetParameters
 from rclpy.context import Context
 from rclpy.signals import SignalHandlerOptions
-from tlearn_env import ros_io
 from tlearn_msgs.msg import Action, Observation
+from tlearn_ros import parameters, qos, spinning
 
 ROUND_TRIPS = 3000
 
 
 class Served:
-    """A node in its own context, spun by ``ros_io.spin`` in a thread: answers each ``ping``
+    """A node in its own context, spun by ``spinning.spin`` in a thread: answers each ``ping``
     Observation with a ``pong`` Action of the same step, and counts its timer's ticks."""
 
     def __init__(self, domain_id: int, busy_wait: float):
@@ -29,19 +29,19 @@ class Served:
                    signal_handler_options=SignalHandlerOptions.NO)
         self.node = rclpy.create_node("served", context=self.context)
         self.node.declare_parameter("marker", 7)
-        pub = self.node.create_publisher(Action, "pong", ros_io.STEP_QOS)
+        pub = self.node.create_publisher(Action, "pong", qos.STEP_QOS)
         self.steps: list[int] = []
 
         def on_ping(msg: Observation) -> None:
             self.steps.append(msg.step)
             pub.publish(Action(episode=msg.episode, step=msg.step, action=0, agent="served"))
 
-        ros_io.step_subscription(self.node, self.node.create_subscription(
-            Observation, "ping", on_ping, ros_io.STEP_QOS))
+        spinning.step_subscription(self.node, self.node.create_subscription(
+            Observation, "ping", on_ping, qos.STEP_QOS))
         self.ticks = 0
         self.node.create_timer(0.02, self._tick)
         self.stop = threading.Event()
-        self.thread = threading.Thread(target=ros_io.spin, args=(
+        self.thread = threading.Thread(target=spinning.spin, args=(
             self.node, "single", self.stop.is_set, busy_wait), daemon=True)
         self.thread.start()
 
@@ -61,22 +61,22 @@ class Served:
 def polls(monkeypatch) -> list:
     """Each time a StepWaiter polls for the next step message (``busy_wait``), an entry."""
     polled = []
-    poll = ros_io.StepWaiter._poll
+    poll = spinning.StepWaiter._poll
 
     def counted(self):
         polled.append(1)
         return poll(self)
 
-    monkeypatch.setattr(ros_io.StepWaiter, "_poll", counted)
+    monkeypatch.setattr(spinning.StepWaiter, "_poll", counted)
     return polled
 
 
-@pytest.mark.parametrize("busy_wait", [0.0, ros_io.BUSY_WAIT_DEFAULT])
+@pytest.mark.parametrize("busy_wait", [0.0, parameters.BUSY_WAIT_DEFAULT])
 def test_step_messages_in_order_while_timers_and_services_are_served(ros, busy_wait, polls):
     served = Served(ros.domain_id, busy_wait)
     try:
         driver = ros.node("driver")
-        ping = driver.create_publisher(Observation, "ping", ros_io.STEP_QOS)
+        ping = driver.create_publisher(Observation, "ping", qos.STEP_QOS)
         answers: list[int] = []
 
         def on_pong(msg: Action) -> None:
@@ -92,7 +92,7 @@ def test_step_messages_in_order_while_timers_and_services_are_served(ros, busy_w
             if not answers:
                 ping.publish(Observation(episode=1, step=1, state=1))
 
-        pong = driver.create_subscription(Action, "pong", on_pong, ros_io.STEP_QOS)
+        pong = driver.create_subscription(Action, "pong", on_pong, qos.STEP_QOS)
         ros.wait_matched(ping)
         ros.wait_matched(pong)
         client = driver.create_client(GetParameters, "served/get_parameters")
@@ -116,7 +116,7 @@ def test_step_messages_in_order_while_timers_and_services_are_served(ros, busy_w
 
 
 def test_spin_of_an_idle_node_returns_when_stopping(ros, polls):
-    served = Served(ros.domain_id, ros_io.BUSY_WAIT_DEFAULT)
+    served = Served(ros.domain_id, parameters.BUSY_WAIT_DEFAULT)
     ros.spin_until(lambda: served.ticks >= 10, 5.0, "timer ticks of an idle node")
     served.close()  # asserts the spin thread ended
     assert not polls, "an idle node polled for step messages when its timer woke it"

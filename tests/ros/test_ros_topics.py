@@ -7,8 +7,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from ros_helpers import collect, key, successors
-from tlearn_env import ros_io
 from tlearn_msgs.msg import Action, EnvSpec, EpisodeStats, GoalState, Observation
+from tlearn_ros import messages, qos
 
 N = 4
 N_ACTIONS = 2 * N + 1
@@ -33,7 +33,7 @@ def test_topic_echo_reads_every_topic(ros, procs):
 
     # env_spec is latched: a subscriber that comes after the env started still gets it.
     ros.spin_until(lambda: observations, 20.0, "a first observation (the env is running)")
-    specs = collect(probe, EnvSpec, "env_spec", ros_io.LATCHED_QOS)
+    specs = collect(probe, EnvSpec, "env_spec", qos.LATCHED_QOS)
     ros.spin_until(lambda: specs, 10.0, "the latched env_spec")
     ros.spin_until(lambda: len(stats) >= 5 and len(observations) >= 200
                    and len(actions) >= 200 and len(goals) >= 200, 30.0,
@@ -142,7 +142,7 @@ def test_messages_print_as_yaml(ros, procs):
     topics = {"observation": Observation, "action": Action, "goal_state": GoalState,
               "episode_stats": EpisodeStats}
     received = {topic: collect(probe, t, topic) for topic, t in topics.items()}
-    received["env_spec"] = collect(probe, EnvSpec, "env_spec", ros_io.LATCHED_QOS)
+    received["env_spec"] = collect(probe, EnvSpec, "env_spec", qos.LATCHED_QOS)
     ros.spin_until(lambda: all(received.values()), 30.0, "a message on every topic")
     for topic, msgs in received.items():
         text = convert.message_to_yaml(msgs[0])
@@ -151,25 +151,25 @@ def test_messages_print_as_yaml(ros, procs):
 
 
 def test_the_step_conversions_agree_with_the_messages_own_fields(ros):
-    """The lock-step conversions read and write the messages' slots (``ros_io.slots``):
+    """The lock-step conversions read and write the messages' slots (``messages.slots``):
     what they write is what the fields then hold, through serialization too, of the types
     the fields check for (``check_fields``); what they read is what the fields say."""
     from rclpy.serialization import deserialize_message, serialize_message
-    from tlearn_env.lockstep import Obs
+    from tlearn_core.lockstep import Obs
 
     node = ros.node("convert")
     for obs in (Obs(3, 0, 1), Obs(2**31, 7, 16, -1.5, True, 13, 8),
                 Obs(1, 1, 3, np.float64(2.0), np.True_, 1, 4)):
-        msg = deserialize_message(serialize_message(ros_io.obs_to_msg(obs, node)), Observation)
+        msg = deserialize_message(serialize_message(messages.obs_to_msg(obs, node)), Observation)
         fields = (msg.episode, msg.step, msg.state, msg.reward, msg.terminal,
                   msg.previous_state, msg.action)
         assert fields == tuple(obs)[:7]
         assert [type(value) for value in fields] == [int, int, int, float, bool, int, int]
         stamp = msg.header.stamp
-        assert ros_io.msg_to_obs(msg) == (*fields, stamp.sec * 1_000_000_000 + stamp.nanosec)
+        assert messages.msg_to_obs(msg) == (*fields, stamp.sec * 1_000_000_000 + stamp.nanosec)
         assert stamp.sec > 0
         checked = Observation(check_fields=True)  # asserts each value's type and range
         for name, value in zip(Observation.get_fields_and_field_types(), (msg.header, *fields)):
             setattr(checked, name, value)
     action = Action(episode=5, step=6, action=-1, agent="t_learner")
-    assert ros_io.action_fields(action) == (5, 6, -1, "t_learner")
+    assert messages.action_fields(action) == (5, 6, -1, "t_learner")

@@ -3,18 +3,21 @@
 <package format="3">
   <name>tlearn_agent</name>
   <version>0.1.0</version>
-  <description>T-learning and Q-learning agents (pure Python core) and their ROS 2 nodes:
-    t_learner, q_learner and skill_controller.</description>
+  <description>The ROS 2 learner nodes: t_learner, q_learner and skill_controller (and the
+    side-by-side run of scripts/run).</description>
   <maintainer email="tlearn-maintainers@example.com">tlearn maintainers</maintainer>
   <license>Apache-2.0</license>
 
   <exec_depend>rclpy</exec_depend>
-  <exec_depend>std_msgs</exec_depend>
   <exec_depend>tlearn_msgs</exec_depend>
-  <exec_depend>tlearn_env</exec_depend>
+  <exec_depend>tlearn_core</exec_depend>
+  <exec_depend>tlearn_ros</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>python3-tqdm</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
+  <test_depend>python3-hypothesis</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

@@ -10,11 +10,11 @@ setup(
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
     ],
-    install_requires=["setuptools", "numpy", "numba", "matplotlib", "tqdm", "tlearn_env"],
+    install_requires=["setuptools", "numpy", "matplotlib", "tqdm", "tlearn_core", "tlearn_ros"],
     zip_safe=True,
     maintainer="tlearn maintainers",
     maintainer_email="tlearn-maintainers@example.com",
-    description="T-learning and Q-learning agents and their ROS 2 nodes.",
+    description="The ROS 2 learner nodes: t_learner, q_learner, skill_controller.",
     license="Apache-2.0",
     entry_points={
         "console_scripts": [

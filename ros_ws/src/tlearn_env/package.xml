@@ -3,17 +3,19 @@
 <package format="3">
   <name>tlearn_env</name>
   <version>0.1.0</version>
-  <description>MDP models of the T-Learning paper (pure Python) and the ROS 2 environment
-    node that simulates them.</description>
+  <description>The ROS 2 environment node (env_node): an MDP of tlearn_core behind the
+    lock-step protocol, one env or a batch of copies.</description>
   <maintainer email="tlearn-maintainers@example.com">tlearn maintainers</maintainer>
   <license>Apache-2.0</license>
 
   <exec_depend>rclpy</exec_depend>
-  <exec_depend>std_msgs</exec_depend>
   <exec_depend>tlearn_msgs</exec_depend>
+  <exec_depend>tlearn_core</exec_depend>
+  <exec_depend>tlearn_ros</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
+  <test_depend>python3-hypothesis</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

@@ -10,11 +10,11 @@ setup(
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
     ],
-    install_requires=["setuptools", "numpy", "numba", "llvmlite"],  # llvmlite: the draw intrinsic
+    install_requires=["setuptools", "numpy", "tlearn_core", "tlearn_ros"],
     zip_safe=True,
     maintainer="tlearn maintainers",
     maintainer_email="tlearn-maintainers@example.com",
-    description="MDP models of the T-Learning paper and the ROS 2 environment node.",
+    description="The ROS 2 environment node: an MDP behind the lock-step protocol.",
     license="Apache-2.0",
     entry_points={
         "console_scripts": [

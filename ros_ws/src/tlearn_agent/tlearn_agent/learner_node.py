@@ -15,15 +15,14 @@ import time
 import numpy as np
 import rclpy
 from rclpy.node import Node
-from tlearn_env import ros_io
-from tlearn_env.batch_io import BatchLearnerIO
-from tlearn_env.models import MODELS, make, solve
+from tlearn_core import ALGORITHMS, AgentLoop, storage
+from tlearn_core.batch import BatchLearner
+from tlearn_core.models import MODELS, make, solve
 from tlearn_msgs.msg import Action, EnvSpec, EpisodeStats, Observation
 from tlearn_msgs.srv import LoadTable, SaveTable
+from tlearn_ros import fault_log, messages, parameters, qos, spinning
 
-from .core import ALGORITHMS, AgentLoop, storage
-from .core.batch import BatchLearner
-
+from .batch_learner import BatchLearnerIO
 
 ENV_TIMEOUT = (0.1, 3600.0)  # seconds
 
@@ -38,37 +37,37 @@ class LearnerNode(Node):
     def __init__(self, name: str, **kwargs):
         super().__init__(name, **kwargs)
         config_class = self.learner_class.config_class
-        self.config = ros_io.declare_config(self, config_class)
-        self.seed = ros_io.declare(self, "seed", -1, ros_io.descriptor(
+        self.config = parameters.declare_config(self, config_class)
+        self.seed = parameters.declare(self, "seed", -1, parameters.descriptor(
             "seed of the learner's random generator; -1: fresh entropy", (-1, 2**62),
             kind=int, read_only=True), "-1 .. 2^62")
-        self.env_timeout = ros_io.declare(self, "env_timeout", 5.0, ros_io.descriptor(
+        self.env_timeout = parameters.declare(self, "env_timeout", 5.0, parameters.descriptor(
             "seconds without an observation before the env is reported silent",
             ENV_TIMEOUT, dynamic=True), "0.1 .. 3600")
-        self.batch = ros_io.declare(self, "batch", 1, ros_io.descriptor(
+        self.batch = parameters.declare(self, "batch", 1, parameters.descriptor(
             "independent learners in this node, one per copy of a batch env (batch:=K on "
             "the env too); above 1 they talk on observation_batch / action_batch",
             (1, 10_000), read_only=True, kind=int), "1 .. 10000")
         if self.batch > 1 and self.learner_class.algorithm not in ALGORITHMS:
-            raise ros_io.StartupError(name, f"parameter batch: {name} runs one learner only")
-        self.load_path = ros_io.declare(self, "load_path", "", ros_io.descriptor(
+            raise parameters.StartupError(name, f"parameter batch: {name} runs one learner only")
+        self.load_path = parameters.declare(self, "load_path", "", parameters.descriptor(
             "table file (.npz) to start from when the env announces itself; a missing file "
             "means a fresh start (so it can be the checkpoint_path)", read_only=True),
             "a path or empty")
-        self.checkpoint_path = ros_io.declare(self, "checkpoint_path", "", ros_io.descriptor(
+        self.checkpoint_path = parameters.declare(self, "checkpoint_path", "", parameters.descriptor(
             "table file written every checkpoint_every episodes and at shutdown (atomic)",
             read_only=True), "a path or empty")
-        self.checkpoint_every = ros_io.declare(self, "checkpoint_every", 0, ros_io.descriptor(
+        self.checkpoint_every = parameters.declare(self, "checkpoint_every", 0, parameters.descriptor(
             "episodes between checkpoints; 0: only at shutdown", (0, 10**9), read_only=True,
             kind=int), "0 .. 1e9")
         if self.batch > 1 and (self.load_path or self.checkpoint_path):
-            raise ros_io.StartupError(name, "load_path and checkpoint_path are for batch:=1")
-        self.executor_name = ros_io.declare_executor(self)
-        self.busy_wait = ros_io.declare_busy_wait(self)
+            raise parameters.StartupError(name, "load_path and checkpoint_path are for batch:=1")
+        self.executor_name = parameters.declare_executor(self)
+        self.busy_wait = parameters.declare_busy_wait(self)
         self.answers = self.declare_answers()
         floats = [f.name for f in dataclasses.fields(config_class) if type(f.default) is float]
-        self.add_pre_set_parameters_callback(ros_io.integers_as_floats([*floats, "env_timeout"]))
-        self.add_on_set_parameters_callback(ros_io.config_validator(
+        self.add_pre_set_parameters_callback(parameters.integers_as_floats([*floats, "env_timeout"]))
+        self.add_on_set_parameters_callback(parameters.config_validator(
             config_class, lambda: self.config, {"env_timeout": ENV_TIMEOUT}))
         self.add_post_set_parameters_callback(self._after_set)
 
@@ -81,8 +80,8 @@ class LearnerNode(Node):
         self.last_obs_time = time.monotonic()
         self.env_silent = False
 
-        self.kinds = ros_io.KindLog(self)
-        self.create_subscription(EnvSpec, "env_spec", self._on_spec, ros_io.LATCHED_QOS)
+        self.kinds = fault_log.FaultLog(self)
+        self.create_subscription(EnvSpec, "env_spec", self._on_spec, qos.LATCHED_QOS)
         if self.batch > 1:  # the batch topics only, from the start (a driver can wait on them)
             self.batch_io = BatchLearnerIO(self, self.batch)
         else:
@@ -90,15 +89,15 @@ class LearnerNode(Node):
             self._action_msg = Action(agent=self.get_name())
             self._stats_msg = EpisodeStats()
             self.action_pub = self.create_publisher(
-                Action, "action", ros_io.STEP_QOS,
-                event_callbacks=ros_io.qos_events(self, "action", self.kinds, True))
+                Action, "action", qos.STEP_QOS,
+                event_callbacks=qos.qos_events(self, "action", self.kinds, True))
             # one report per episode, up to hundreds a second: RECORD_QOS's history of 1000
             # would not cover the seconds to the next heartbeat anyway
             self.stats_pub = self.create_publisher(EpisodeStats, "episode_stats",
-                                                   ros_io.STEP_QOS)
-            ros_io.step_subscription(self, self.create_subscription(
-                Observation, "observation", self._on_observation, ros_io.STEP_QOS,
-                event_callbacks=ros_io.qos_events(self, "observation", self.kinds, False)))
+                                                   qos.STEP_QOS)
+            spinning.step_subscription(self, self.create_subscription(
+                Observation, "observation", self._on_observation, qos.STEP_QOS,
+                event_callbacks=qos.qos_events(self, "observation", self.kinds, False)))
         self.create_service(SaveTable, "save_table", self._on_save)
         self.create_service(LoadTable, "load_table", self._on_load)
         self.create_timer(1.0, self._watch_env)
@@ -128,7 +127,7 @@ class LearnerNode(Node):
     # -- topics ---------------------------------------------------------------------------------
 
     def _on_spec(self, msg: EnvSpec) -> None:
-        spec_text = ros_io.spec_key(msg.model, msg.n)
+        spec_text = messages.spec_key(msg.model, msg.n)
         # the env takes the next episode's first action as the answer to a terminal
         start_state = msg.start_state if msg.accepts_first_action else None
         if self.learner is not None and spec_text == self.spec_text \
@@ -192,7 +191,7 @@ class LearnerNode(Node):
             self.kinds.warn("no_spec", "observation before env_spec: the latest is kept until "
                                        "the env announces itself")
             return
-        obs = ros_io.msg_to_obs(msg)
+        obs = messages.msg_to_obs(msg)
         verdict, _, summary = self.loop.on_observation(obs)  # the reply is sent from in there
         self.saw_observation()
         if verdict == "invalid":
@@ -207,7 +206,7 @@ class LearnerNode(Node):
                 self.after_observation(self.loop.started)
         if summary is not None:
             counts = dict(self.loop.counts, no_spec=self.ignored_no_spec)
-            self.stats_pub.publish(ros_io.summary_to_msg(summary, self.get_name(), counts, self,
+            self.stats_pub.publish(messages.summary_to_msg(summary, self.get_name(), counts, self,
                                                          self._stats_msg))
             if self.checkpoint_every and summary.episode % self.checkpoint_every == 0:
                 self.checkpoint()
@@ -247,12 +246,12 @@ class LearnerNode(Node):
         if rclpy.ok(context=self.context):
             if self.batch > 1:
                 self.batch_io.flush_stats()  # the episodes ended since the last report
-            ros_io.linger(self.batch_io.stats_pub if self.batch > 1 else self.stats_pub)
+            qos.linger(self.batch_io.stats_pub if self.batch > 1 else self.stats_pub)
         super().destroy_node()
 
     def send(self, reply) -> None:
         """Publish ``reply`` on ``action`` (the loop calls this the moment it knows it)."""
-        msg = self._action_msg  # its slots (see ros_io.slots): a Reply holds ints
+        msg = self._action_msg  # its slots (see messages.slots): a Reply holds ints
         msg._episode, msg._step, msg._action = reply
         self.action_pub.publish(msg)
 

@@ -6,9 +6,9 @@ plus ``q_init`` (an optimistic start when above 0).
 
 from __future__ import annotations
 
-from tlearn_env import ros_io
+from tlearn_core import QLearner
+from tlearn_ros import node_main
 
-from .core import QLearner
 from .learner_node import LearnerNode
 
 
@@ -20,7 +20,7 @@ class QLearnerNode(LearnerNode):
 
 
 def main(args=None) -> int:
-    return ros_io.run(QLearnerNode, args)
+    return node_main.run(QLearnerNode, args)
 
 
 if __name__ == "__main__":

@@ -12,10 +12,10 @@ from __future__ import annotations
 
 import time
 
-from tlearn_env import ros_io
+from tlearn_core import SkillController
 from tlearn_msgs.msg import GoalState
+from tlearn_ros import node_main, parameters, qos, spinning
 
-from .core import SkillController
 from .learner_node import LearnerNode
 
 
@@ -25,11 +25,11 @@ class SkillControllerNode(LearnerNode):
 
     def __init__(self, **kwargs):
         super().__init__("skill_controller", **kwargs)
-        self.goal_timeout = ros_io.declare(self, "goal_timeout", 0.2, ros_io.descriptor(
+        self.goal_timeout = parameters.declare(self, "goal_timeout", 0.2, parameters.descriptor(
             "seconds to wait for the goal state of an observation before acting on the last "
             "known goal", (0.001, 60.0), read_only=True), "0.001 .. 60")
-        ros_io.step_subscription(self, self.create_subscription(
-            GoalState, "goal_state", self._on_goal, ros_io.STEP_QOS))
+        spinning.step_subscription(self, self.create_subscription(
+            GoalState, "goal_state", self._on_goal, qos.STEP_QOS))
         self.create_timer(self.goal_timeout, self._on_goal_timeout)
         self.waiting_since = None
         self.goal_key = (0, -1)  # (episode, step) of the last goal_state received
@@ -71,7 +71,7 @@ class SkillControllerNode(LearnerNode):
 
 
 def main(args=None) -> int:
-    return ros_io.run(SkillControllerNode, args)
+    return node_main.run(SkillControllerNode, args)
 
 
 if __name__ == "__main__":

@@ -9,10 +9,10 @@ it only learns and names goals; the skill controller then answers the env.
 from __future__ import annotations
 
 from rclpy.event_handler import PublisherEventCallbacks
-from tlearn_env import ros_io
+from tlearn_core import TLearner
 from tlearn_msgs.msg import GoalState
+from tlearn_ros import messages, node_main, parameters, qos
 
-from .core import TLearner
 from .learner_node import LearnerNode
 
 
@@ -21,13 +21,13 @@ class TLearnerNode(LearnerNode):
 
     def __init__(self, **kwargs):
         super().__init__("t_learner", **kwargs)
-        self.publish_goals = ros_io.declare(self, "publish_goals", True, ros_io.descriptor(
+        self.publish_goals = parameters.declare(self, "publish_goals", True, parameters.descriptor(
             "publish goal_state for every observation while anyone subscribes; false: never",
             read_only=True), "true or false")
         # who listens, kept from the publisher's matched events (asking for the count at
         # every step cost the loop more than the rest of this callback)
         self.goal_pub = self.create_publisher(
-            GoalState, "goal_state", ros_io.STEP_QOS,
+            GoalState, "goal_state", qos.STEP_QOS,
             event_callbacks=PublisherEventCallbacks(matched=self._on_goal_matched))
         self.goal_listeners = self.goal_pub.get_subscription_count()
         self._goal_msg = GoalState()  # one message object, refilled: publish copies it out
@@ -36,7 +36,7 @@ class TLearnerNode(LearnerNode):
         self.goal_listeners = info.current_count
 
     def declare_answers(self) -> bool:
-        return ros_io.declare(self, "act", True, ros_io.descriptor(
+        return parameters.declare(self, "act", True, parameters.descriptor(
             "answer observations with actions; false: only learn and publish goal_state",
             read_only=True), "true or false")
 
@@ -45,12 +45,12 @@ class TLearnerNode(LearnerNode):
         # it cost the loop about a fifth of its speed
         if not self.publish_goals or not self.goal_listeners:
             return
-        self.goal_pub.publish(ros_io.goal_to_msg(obs, *self.learner.goal_row(obs.state), self,
+        self.goal_pub.publish(messages.goal_to_msg(obs, *self.learner.goal_row(obs.state), self,
                                                  self._goal_msg))
 
 
 def main(args=None) -> int:
-    return ros_io.run(TLearnerNode, args)
+    return node_main.run(TLearnerNode, args)
 
 
 if __name__ == "__main__":

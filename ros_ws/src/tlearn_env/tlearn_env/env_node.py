@@ -13,13 +13,13 @@ import time
 
 import numpy as np
 from rclpy.node import Node
+from tlearn_core.lockstep import IGNORED_KINDS, LockStepEnv
+from tlearn_core.models import MODELS, make
 from tlearn_msgs.msg import Action, EnvSpec, EnvStats, Observation
 from tlearn_msgs.srv import Reset
+from tlearn_ros import fault_log, messages, node_main, parameters, qos, spinning
 
-from . import ros_io
-from .batch_io import BatchEnvIO
-from .lockstep import IGNORED_KINDS, LockStepEnv
-from .models import MODELS, make
+from .batch_env import BatchEnvIO
 
 
 class EnvNode(Node):
@@ -27,43 +27,43 @@ class EnvNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__("env", **kwargs)
-        model = ros_io.declare(self, "model", "balance_beam", ros_io.descriptor(
+        model = parameters.declare(self, "model", "balance_beam", parameters.descriptor(
             f"MDP model: {', '.join(sorted(MODELS))}", read_only=True), ", ".join(MODELS))
-        n = ros_io.declare(self, "n", 4, ros_io.descriptor(
+        n = parameters.declare(self, "n", 4, parameters.descriptor(
             "size parameter: the model has 2n + 1 actions", (1, 100_000), read_only=True,
             kind=int), "1 .. 100000")
-        seed = ros_io.declare(self, "seed", -1, ros_io.descriptor(
+        seed = parameters.declare(self, "seed", -1, parameters.descriptor(
             "seed of the env's random generator; -1: fresh entropy", (-1, 2**62), kind=int,
             read_only=True), "-1 .. 2^62")
-        self.resend_period = ros_io.declare(self, "resend_period", 0.5, ros_io.descriptor(
+        self.resend_period = parameters.declare(self, "resend_period", 0.5, parameters.descriptor(
             "seconds without an answer before the current observation is sent again",
             (0.01, 60.0), read_only=True), "0.01 .. 60")
-        batch = ros_io.declare(self, "batch", 1, ros_io.descriptor(
+        batch = parameters.declare(self, "batch", 1, parameters.descriptor(
             "independent copies of the env in this node; above 1 they talk on "
             "observation_batch / action_batch instead of observation / action", (1, 10_000),
             read_only=True, kind=int), "1 .. 10000")
-        self.executor_name = ros_io.declare_executor(self)
-        self.busy_wait = ros_io.declare_busy_wait(self)
-        self.paused = ros_io.declare(self, "paused", False, ros_io.descriptor(
+        self.executor_name = parameters.declare_executor(self)
+        self.busy_wait = parameters.declare_busy_wait(self)
+        self.paused = parameters.declare(self, "paused", False, parameters.descriptor(
             "hold the loop: while true no observation is published or re-sent (an answer "
             "to the one out is still applied); set false, the current one goes out at once"),
             "true or false")
         self.add_post_set_parameters_callback(self._after_set)
         self.batch_copies = batch
         if model not in MODELS:
-            raise ros_io.StartupError(self.get_name(), f"parameter model: unknown model "
+            raise parameters.StartupError(self.get_name(), f"parameter model: unknown model "
                                       f"{model!r}; allowed: {', '.join(sorted(MODELS))}")
         mdp = make(model, n, rng=np.random.default_rng(None if seed < 0 else seed))
         self.model = model
-        self.kinds = ros_io.KindLog(self)
-        self.spec = ros_io.spec_to_msg(mdp, model)
+        self.kinds = fault_log.FaultLog(self)
+        self.spec = messages.spec_to_msg(mdp, model)
         self.spec.accepts_first_action = batch == 1  # LockStepEnv takes it; the batch env not
-        self.spec_pub = self.create_publisher(EnvSpec, "env_spec", ros_io.LATCHED_QOS)
+        self.spec_pub = self.create_publisher(EnvSpec, "env_spec", qos.LATCHED_QOS)
         self.spec_pub.publish(self.spec)
-        stats_period = ros_io.declare(self, "stats_period", 1.0, ros_io.descriptor(
+        stats_period = parameters.declare(self, "stats_period", 1.0, parameters.descriptor(
             "seconds between env_stats reports", (0.01, 3600.0), read_only=True),
             "0.01 .. 3600")
-        self.stats_pub = self.create_publisher(EnvStats, "env_stats", ros_io.STEP_QOS)
+        self.stats_pub = self.create_publisher(EnvStats, "env_stats", qos.STEP_QOS)
         # the timers that rest while the env is paused: nothing to report or re-send then
         self.pause_timers = [self.create_timer(stats_period, self._publish_stats)]
         if batch > 1:
@@ -76,11 +76,11 @@ class EnvNode(Node):
             return
         self.env = LockStepEnv(mdp)
         self.obs_pub = self.create_publisher(
-            Observation, "observation", ros_io.STEP_QOS,
-            event_callbacks=ros_io.qos_events(self, "observation", self.kinds, True))
-        ros_io.step_subscription(self, self.create_subscription(
-            Action, "action", self._on_action, ros_io.STEP_QOS,
-            event_callbacks=ros_io.qos_events(self, "action", self.kinds, False)))
+            Observation, "observation", qos.STEP_QOS,
+            event_callbacks=qos.qos_events(self, "observation", self.kinds, True))
+        spinning.step_subscription(self, self.create_subscription(
+            Action, "action", self._on_action, qos.STEP_QOS,
+            event_callbacks=qos.qos_events(self, "action", self.kinds, False)))
         self.create_service(Reset, "reset", self._on_reset)
         self.pause_timers.append(self.create_timer(self.resend_period / 2, self._on_timer))
         self._rest_timers()
@@ -97,14 +97,14 @@ class EnvNode(Node):
         (the stamp is when it was made), so a learner knows it for a repeat even across a
         restart of this env, whose observations may otherwise look alike."""
         if not resend:  # one message object, refilled (publish copies it out)
-            ros_io.obs_to_msg(self.env.current, self, self.current_msg)
+            messages.obs_to_msg(self.env.current, self, self.current_msg)
         if self.paused:
             return  # sent as it is when the pause ends
         self.obs_pub.publish(self.current_msg)
         self.last_sent = time.monotonic()
 
     def _on_action(self, msg: Action) -> None:
-        verdict, _ = self.env.answer(*ros_io.action_fields(msg))
+        verdict, _ = self.env.answer(*messages.action_fields(msg))
         if verdict in IGNORED_KINDS:
             cur = self.env.current
             self.kinds.warn(verdict, f"ignored an action: episode {msg.episode} step "
@@ -120,7 +120,7 @@ class EnvNode(Node):
         else:
             episode, step = self.env.current.episode, self.env.current.step
         counts = dict(self.env.counts, incompatible_qos=self.kinds.counts["incompatible_qos"])
-        self.stats_pub.publish(ros_io.env_stats_to_msg(
+        self.stats_pub.publish(messages.env_stats_to_msg(
             self.batch_copies, episode, step, counts, (*IGNORED_KINDS, "incompatible_qos"),
             self))
 
@@ -173,7 +173,7 @@ class EnvNode(Node):
 
 
 def main(args=None) -> int:
-    return ros_io.run(EnvNode, args)
+    return node_main.run(EnvNode, args)
 
 
 if __name__ == "__main__":

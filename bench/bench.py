@@ -52,28 +52,28 @@ def _context_node(name: str):
 
 
 def _bench_node(name: str, executor_name: str, like_nodes: bool, work) -> int:
-    """Main of a ping-pong child, run like the nodes (``ros_io.run``): ``work(node)`` makes
+    """Main of a ping-pong child, run like the nodes (``node_main.run``): ``work(node)`` makes
     its topics."""
     from rclpy.node import Node
-    from tlearn_env import ros_io
+    from tlearn_ros import node_main, parameters
 
     def make() -> Node:
         node = Node(name)
         node.executor_name = executor_name
-        node.busy_wait = ros_io.BUSY_WAIT_DEFAULT if like_nodes else 0.0  # spun as nodes are
+        node.busy_wait = parameters.BUSY_WAIT_DEFAULT if like_nodes else 0.0  # spun as nodes are
         work(node)
         return node
 
-    return ros_io.run(make)
+    return node_main.run(make)
 
 
 def pong(executor_name: str, like_nodes: bool) -> int:
     """One side of the ping-pong: answers each ``ping`` Observation with a ``pong`` Action."""
-    from tlearn_env import ros_io
     from tlearn_msgs.msg import Action, Observation
+    from tlearn_ros import qos, spinning
 
     def work(node) -> None:
-        pub = node.create_publisher(Action, "pong", ros_io.STEP_QOS)
+        pub = node.create_publisher(Action, "pong", qos.STEP_QOS)
 
         def on_ping(msg: Observation) -> None:
             answer = Action()
@@ -81,9 +81,9 @@ def pong(executor_name: str, like_nodes: bool) -> int:
             answer.agent = "bench_pong"
             pub.publish(answer)
 
-        sub = node.create_subscription(Observation, "ping", on_ping, ros_io.STEP_QOS)
+        sub = node.create_subscription(Observation, "ping", on_ping, qos.STEP_QOS)
         if like_nodes:
-            ros_io.step_subscription(node, sub)
+            spinning.step_subscription(node, sub)
 
     return _bench_node("bench_pong", executor_name, like_nodes, work)
 
@@ -92,15 +92,15 @@ def ping(executor_name: str, like_nodes: bool) -> int:
     """The other side: sends the next ``ping`` on each ``pong`` and reports its round trips
     on ``env_stats`` (as ``applied_steps``) every ``STATS_PERIOD`` s, as an env reports its
     steps, so both kinds of pair are measured alike."""
-    from tlearn_env import ros_io
-    from tlearn_env.lockstep import Obs
+    from tlearn_core.lockstep import Obs
     from tlearn_msgs.msg import Action, EnvStats, Observation
+    from tlearn_ros import messages, qos, spinning
 
     def work(node) -> None:
-        pub = node.create_publisher(Observation, "ping", ros_io.STEP_QOS)
-        stats_pub = node.create_publisher(EnvStats, "env_stats", ros_io.STEP_QOS)
+        pub = node.create_publisher(Observation, "ping", qos.STEP_QOS)
+        stats_pub = node.create_publisher(EnvStats, "env_stats", qos.STEP_QOS)
         count = [0]
-        template = ros_io.obs_to_msg(Obs(1, 0, 1), node)
+        template = messages.obs_to_msg(Obs(1, 0, 1), node)
 
         paused = [False]  # the env's "paused": the next ping is held while true
         timers = []  # rest while paused, as the env's do
@@ -137,14 +137,14 @@ def ping(executor_name: str, like_nodes: bool) -> int:
             seen[0] = count[0]
 
         def report() -> None:
-            stats_pub.publish(ros_io.env_stats_to_msg(1, 1, count[0], {"applied": count[0]},
+            stats_pub.publish(messages.env_stats_to_msg(1, 1, count[0], {"applied": count[0]},
                                                       (), node))
 
         timers[:] = (node.create_timer(0.5, resend_if_stalled),
                      node.create_timer(STATS_PERIOD, report))
-        sub = node.create_subscription(Action, "pong", on_pong, ros_io.STEP_QOS)
+        sub = node.create_subscription(Action, "pong", on_pong, qos.STEP_QOS)
         if like_nodes:
-            ros_io.step_subscription(node, sub)
+            spinning.step_subscription(node, sub)
 
     return _bench_node("bench_ping", executor_name, like_nodes, work)
 
@@ -154,12 +154,12 @@ def listen(executor_name: str) -> int:
     ``ros2 topic echo`` would be: takes every message (through the same wait set as the
     nodes' step topics) and does nothing with it. It blocks while it waits rather than
     polling: a third process polling on two cores slows the loop more than it listens."""
-    from tlearn_env import ros_io
     from tlearn_msgs.msg import GoalState
+    from tlearn_ros import qos, spinning
 
     def work(node) -> None:
-        ros_io.step_subscription(node, node.create_subscription(
-            GoalState, "goal_state", lambda msg: None, ros_io.STEP_QOS))
+        spinning.step_subscription(node, node.create_subscription(
+            GoalState, "goal_state", lambda msg: None, qos.STEP_QOS))
 
     return _bench_node("bench_listener", executor_name, False, work)
 
@@ -215,12 +215,12 @@ class Pair:
 
 def pinned_envs(cpus: tuple[int, int] | None) -> tuple[dict | None, dict | None]:
     """The environments of a pair's two children, each pinned to one of ``cpus``
-    (``ros_io.CPUS_ENV``); (None, None), the caller's environment, without."""
-    from tlearn_env import ros_io
+    (``profiling.CPUS_ENV``); (None, None), the caller's environment, without."""
+    from bench import profiling
 
     if cpus is None:
         return None, None
-    return tuple({**os.environ, ros_io.CPUS_ENV: str(cpu)} for cpu in cpus)
+    return tuple({**os.environ, profiling.CPUS_ENV: str(cpu)} for cpu in cpus)
 
 
 def two_cpus() -> tuple[int, int] | None:
@@ -241,13 +241,13 @@ def _start_pairs(executor_name: str, n: int, logs: Path,
     """The pairs ``keys`` names, started (each in its own namespace); with ``cpus``, each
     pair's driver (ping, env) pinned to the first, the other (pong, learner) to the second.
     The goal_state listener, a third process, is left to the scheduler."""
-    from tlearn_env import processes
+    from tlearn_ros import processes
 
     driver_env, other_env = pinned_envs(cpus)
 
     def child(role: str, key: str, like_nodes: bool = False, env: dict | None = None):
         return subprocess.Popen(
-            [sys.executable, "-m", "tlearn_agent.bench", f"--{role}", "--executor",
+            [sys.executable, "-m", "bench.bench", f"--{role}", "--executor",
              executor_name, *(["--like-nodes"] if like_nodes else []),
              "--ros-args", "-r", f"__ns:=/bench_{key}"],
             start_new_session=True, stdout=open(logs / f"{role}_{key}.log", "ab"),
@@ -296,14 +296,14 @@ def interleaved(executor_name: str, seconds: float, n: int, logs: Path, repeat: 
     scheduler, a round's ratios vary more on a 2-CPU VM (see the README's Speed section).
     Returns the rates by round and pair, and those counts. (Pausing the processes with
     SIGSTOP instead left Fast DDS's shared-memory links stalled for seconds, some for good.)"""
-    from tlearn_env import processes, ros_io
     from tlearn_msgs.msg import EnvStats
+    from tlearn_ros import processes, qos, spinning
 
     pairs = _start_pairs(executor_name, n, logs, cpus, keys)
     context, node = _context_node("bench_monitor")
     for pair in pairs:
         node.create_subscription(EnvStats, f"{pair.namespace}/env_stats", pair.on_stats,
-                                 ros_io.STEP_QOS)
+                                 qos.STEP_QOS)
     # the schedule: all pairs running until each has reported steps, then in turn, in the
     # other order every other round (so that no pair always comes after the same one)
     schedule = [(pair, number) for number in range(repeat)
@@ -365,7 +365,7 @@ def interleaved(executor_name: str, seconds: float, n: int, logs: Path, repeat: 
         return False
 
     try:
-        ros_io.spin(node, "single", stopping)
+        spinning.spin(node, "single", stopping)
     finally:
         node.destroy_node()
         import rclpy
@@ -384,8 +384,8 @@ def _pair(learner: str, executor_name: str, seconds: float, logs: Path, env_para
     """Start env_node and ``learner`` as processes (with ``cpus``, pinned one to each),
     measure their steps and episodes a second from ``env_stats`` (after a 1 s warm-up), stop
     them."""
-    from tlearn_env import processes, ros_io
     from tlearn_msgs.msg import EnvStats
+    from tlearn_ros import processes, qos, spinning
 
     common = {"executor": executor_name, "seed": 1}
     tag = "_".join(f"{k}{v}" for k, v in learner_params.items())
@@ -397,7 +397,7 @@ def _pair(learner: str, executor_name: str, seconds: float, logs: Path, env_para
                              env=learner_env, log_path=logs / f"{learner}{tag}.log")]
     context, node = _context_node("bench_monitor")
     pair = Pair(learner, procs)
-    node.create_subscription(EnvStats, "env_stats", pair.on_stats, ros_io.STEP_QOS)
+    node.create_subscription(EnvStats, "env_stats", pair.on_stats, qos.STEP_QOS)
     # until READY_STEPS steps (at most READY_SECONDS), a 1 s warm-up, then the window
     phase = {"name": "ready", "until": time.monotonic() + READY_SECONDS}
 
@@ -410,7 +410,7 @@ def _pair(learner: str, executor_name: str, seconds: float, logs: Path, env_para
         return now >= phase["until"]
 
     try:
-        ros_io.spin(node, "single", stopping)
+        spinning.spin(node, "single", stopping)
         if phase["name"] != "measure":
             raise RuntimeError(f"fewer than {READY_STEPS} steps in env_stats within "
                                f"{READY_SECONDS:g} s; see the node logs")
@@ -486,9 +486,8 @@ def callback_costs(n: int, steps: int = 20_000) -> dict[str, float]:
 
 def core_speed(seconds: float) -> dict[str, float]:
     """Steps a second of the compiled trial loop, per learner, on 101 actions."""
-    from tlearn_env.models import balance_beam, solve
-
-    from .core import run_trial
+    from tlearn_core import run_trial
+    from tlearn_core.models import balance_beam, solve
 
     mdp = balance_beam(50)
     solution = solve(mdp)
@@ -607,9 +606,9 @@ def pool(paths: list[Path]) -> dict[str, tuple[float, float, float, int]]:
 
 
 def step_times(directory: Path) -> dict[str, dict]:
-    """The step timings the processes of a ``--profile`` run wrote (``ros_io.TimedStepWaiter``),
+    """The step timings the processes of a ``--profile`` run wrote (``profiling.TimedStepWaiter``),
     by node, printed as a table: medians in microseconds."""
-    from tlearn_env.ros_io import STEP_PARTS
+    from bench.profiling import STEP_PARTS
 
     found = (json.loads(path.read_text()) for path in sorted(directory.glob("*.json")))
     times = {one.pop("node"): one for one in found if one.get("steps")}
@@ -713,7 +712,9 @@ def main(argv=None) -> int:
         return (ping if args.ping else pong)(args.executor, args.like_nodes)
     # SIGTERM ends the bench as Ctrl-C does: through the finally blocks that stop its children
     signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
-    from tlearn_env import ros_io
+    from tlearn_ros import parameters
+
+    from bench import profiling
 
     logs = Path(tempfile.mkdtemp(prefix="tlearn-bench-"))
     ex, sec = args.executor, args.seconds
@@ -725,18 +726,18 @@ def main(argv=None) -> int:
     r: dict = {"executor": ex, "seconds_per_measurement": sec,
                "machine": {"platform": platform.platform(), "cpus": os.cpu_count(),
                            "processor": platform.processor() or platform.machine()}}
-    r["busy_wait"] = ros_io.BUSY_WAIT_DEFAULT if ex == "single" else 0.0
+    r["busy_wait"] = parameters.BUSY_WAIT_DEFAULT if ex == "single" else 0.0
     r["repeats"] = args.repeat
     r["pinned_cpus"] = list(cpus) if cpus else []
     r["pairs"] = [key for key in PAIRS if key in keys]
     r["profiled"] = args.profile
     if args.profile:  # the children time their steps and write the medians there
-        os.environ[ros_io.STEP_TIMES_ENV] = str(logs / "step_times")
+        os.environ[profiling.STEP_TIMES_ENV] = str(logs / "step_times")
         (logs / "step_times").mkdir()
     rounds, r["stalled_windows"] = loop_rounds(ex, sec, args.n, logs, args.repeat, cpus, keys)
     r["rounds"] = rounds
     if args.profile:
-        os.environ.pop(ros_io.STEP_TIMES_ENV)
+        os.environ.pop(profiling.STEP_TIMES_ENV)
         r["step_times_us"] = step_times(logs / "step_times")
     for key in rounds[0]:  # medians over the rounds; ratios within each round first
         r[key] = float(np.median([one[key] for one in rounds]))
@@ -760,7 +761,7 @@ def main(argv=None) -> int:
         r["reproduce_101_seconds"] = reproduce_seconds()
         print(f"  reproduce 101 x 50 (T+Q)  {r['reproduce_101_seconds']:9.1f} s", flush=True)
     if args.json:
-        from .core.storage import write_text
+        from tlearn_core.storage import write_text
 
         write_text(args.json, json.dumps(r, indent=2) + "\n")
         print(f"wrote {args.json}")

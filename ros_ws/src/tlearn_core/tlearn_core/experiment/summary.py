@@ -7,7 +7,7 @@ from collections import defaultdict
 
 import numpy as np
 
-from ..core.trial import TrialResult
+from ..trial import TrialResult
 
 #: The numbers the report gives (Graziano et al. 2011, section 5).
 REPORT = {

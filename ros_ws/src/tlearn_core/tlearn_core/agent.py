@@ -17,9 +17,9 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
-from tlearn_env.lockstep import END_OF_EPISODE, NO_ACTION, NO_STATE, Obs
 
 from .learners import Learner, policy_converged
+from .lockstep import END_OF_EPISODE, NO_ACTION, NO_STATE, Obs
 
 
 class Reply(NamedTuple):
@@ -65,7 +65,7 @@ class AgentLoop:
             episode starts in; then a terminal observation is answered that way (``started``
             is the next episode's start observation, taken as if received). None: answer
             with ``END_OF_EPISODE``.
-        optimal, check_states: from ``tlearn_env.models.solve`` for the env's model, to
+        optimal, check_states: from ``tlearn_core.models.solve`` for the env's model, to
             report whether the policy has converged; ``None`` if the model is unknown.
         send: called with each reply the moment it is known (a learner node publishes it
             there), before the rest of the step's work: on a lock-step link the env waits

@@ -21,12 +21,11 @@ from pathlib import Path
 
 import rclpy
 from rclpy.node import Node
-from tlearn_env import processes, ros_io
-from tlearn_env.models import MODELS, make
+from tlearn_core.models import MODELS, make
+from tlearn_core.storage import atomic_write, write_text
 from tlearn_msgs.msg import EpisodeStats
+from tlearn_ros import parameters, processes, qos, spinning
 from tqdm import tqdm
-
-from .core.storage import atomic_write, write_text
 
 AGENTS = (("t_learning", "t_learner", "T-learning"), ("q_learning", "q_learner", "Q-learning"))
 
@@ -62,7 +61,7 @@ def parse_args(argv=None) -> argparse.Namespace:
                         "the payoff (default 300)")
     p.add_argument("--timeout", type=float, default=600.0, help="seconds for the whole run")
     p.add_argument("--seed", type=int, default=1, help="seed of the envs and learners")
-    p.add_argument("--executor", default="single", choices=ros_io.EXECUTORS)
+    p.add_argument("--executor", default="single", choices=spinning.EXECUTORS)
     p.add_argument("--busy-wait", type=float, default=None, metavar="SECONDS",
                    help="the nodes' busy_wait; default: theirs if this machine has a core for "
                         "each of the 4 node processes, else 0 (polling would take the cores "
@@ -71,9 +70,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     args = p.parse_args(argv)
     if args.n < 1 or args.budget < 1 or args.timeout <= 0 or args.after < 0:
         p.error("--n and --budget must be >= 1, --after >= 0 and --timeout > 0")
-    low, high = ros_io.BUSY_WAIT
+    low, high = parameters.BUSY_WAIT
     if args.busy_wait is None:
-        args.busy_wait = ros_io.BUSY_WAIT_DEFAULT if (os.cpu_count() or 1) >= 4 else 0.0
+        args.busy_wait = parameters.BUSY_WAIT_DEFAULT if (os.cpu_count() or 1) >= 4 else 0.0
     elif not low <= args.busy_wait <= high:
         p.error(f"--busy-wait must be within {low:g} .. {high:g} seconds")
     return args
@@ -111,7 +110,7 @@ def monitor(args, progress: dict[str, Progress], procs: dict, goal: int, codes: 
             if msg.policy_converged and p.converged_at is None:
                 p.converged_at = (msg.episode, msg.total_steps)
         node.create_subscription(EpisodeStats, f"/{ns}/episode_stats", on_stats,
-                                 ros_io.STEP_QOS)
+                                 qos.STEP_QOS)
     bars = {ns: tqdm(total=args.budget, desc=f"{label:<10}", unit="step", position=i,
                      dynamic_ncols=True, leave=True)
             for i, (ns, _, label) in enumerate(AGENTS)}

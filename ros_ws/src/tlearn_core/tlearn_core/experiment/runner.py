@@ -13,9 +13,9 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 
 import numpy as np
-from tlearn_env.models import balance_beam, solve
 
-from ..core.trial import ALGORITHMS, CONFIGS, TrialResult, run_trial
+from ..models import balance_beam, solve
+from ..trial import ALGORITHMS, CONFIGS, TrialResult, run_trial
 
 
 @dataclass(frozen=True)

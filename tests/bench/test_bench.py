@@ -9,8 +9,9 @@ import subprocess
 
 import numpy as np
 import pytest
-from tlearn_agent import bench
-from tlearn_env import ros_io
+from bench import bench
+
+from bench import profiling
 
 
 def test_a_pairs_rate_is_the_median_of_its_report_intervals():
@@ -48,14 +49,14 @@ def test_interleaved_measures_every_pair_and_leaves_no_process(tmp_path, monkeyp
 
     def keep(*args, **kwargs):
         started.append(popen(*args, **kwargs))
-        pinned.append((kwargs.get("env") or {}).get(ros_io.CPUS_ENV))
+        pinned.append((kwargs.get("env") or {}).get(profiling.CPUS_ENV))
         return started[-1]
 
     monkeypatch.setattr(subprocess, "Popen", keep)
     # and with the step timers of --profile on: every node that answers writes its medians
-    monkeypatch.setenv(ros_io.STEP_TIMES_ENV, str(tmp_path / "step_times"))
+    monkeypatch.setenv(profiling.STEP_TIMES_ENV, str(tmp_path / "step_times"))
     (tmp_path / "step_times").mkdir()
-    monkeypatch.delenv(ros_io.CPUS_ENV, raising=False)
+    monkeypatch.delenv(profiling.CPUS_ENV, raising=False)
     cpus = bench.two_cpus()  # each pair's processes one to each CPU (None on one CPU)
     results, stalls = bench.interleaved("single", 0.6, 2, tmp_path, 2, settle=0.3, cpus=cpus)
     assert len(results) == 2
@@ -76,7 +77,7 @@ def test_interleaved_measures_every_pair_and_leaves_no_process(tmp_path, monkeyp
     assert set(times) == answering  # not plain rclpy's ping-pong, nor the listener
     for node, one in times.items():
         assert one["steps"] > 100, (node, one)
-        assert all(one[part] >= 0 for part in ros_io.STEP_PARTS), (node, one)
+        assert all(one[part] >= 0 for part in profiling.STEP_PARTS), (node, one)
         assert one["publish"] > 0 and one["take"] > 0, (node, one)
 
 
@@ -133,7 +134,7 @@ def test_pairs_must_name_known_pairs_once_with_the_ceiling(pairs, capsys):
 
 @pytest.mark.timeout(120)
 def test_interleaved_measures_only_the_pairs_asked_for(tmp_path, monkeypatch):
-    monkeypatch.delenv(ros_io.STEP_TIMES_ENV, raising=False)
+    monkeypatch.delenv(profiling.STEP_TIMES_ENV, raising=False)
     results, stalls = bench.interleaved("single", 0.6, 2, tmp_path, 1, settle=0.3,
                                         keys=("pingpong", "t"))
     assert set(results[0]) == set(stalls) == {"pingpong", "t"}

@@ -9,8 +9,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from ..core.storage import atomic_write  # noqa: E402
-from ..core.trial import TrialResult  # noqa: E402
+from ..storage import atomic_write  # noqa: E402
+from ..trial import TrialResult  # noqa: E402
 
 COLORS = {"t": "tab:blue", "q": "tab:red", "dyna": "tab:green", "td0": "tab:purple"}
 NAMES = {"t": "T-learning", "q": "Q-learning", "dyna": "Dyna-Q", "td0": "TD(0) + lookahead"}

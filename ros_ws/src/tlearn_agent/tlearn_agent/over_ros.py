@@ -17,9 +17,8 @@ import time
 from pathlib import Path
 
 import numpy as np
-
-from ..core.trial import TrialResult
-from .runner import n_from_actions, trial_seed
+from tlearn_core.experiment.runner import n_from_actions, trial_seed
+from tlearn_core.trial import TrialResult
 
 LEARNER_EXECUTABLES = {"t": "t_learner", "q": "q_learner"}
 
@@ -31,8 +30,8 @@ def run_group(algorithm: str, n_actions: int, trials: int, base_seed: int, max_s
     import rclpy
     from rclpy.node import Node
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-    from tlearn_env import processes
     from tlearn_msgs.msg import BatchEpisodeStats
+    from tlearn_ros import processes
 
     keep_all = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)
     if algorithm not in LEARNER_EXECUTABLES:

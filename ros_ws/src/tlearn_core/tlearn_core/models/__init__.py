@@ -1,7 +1,7 @@
 """MDP models of the T-learning report, and their exact solutions. No ROS in here."""
 
 from .mdp import CompiledTable, Outcome, TabularMDP, sample_outcome
-from .skill_envs import MODELS, balance_beam, make, two_path
+from .report_mdps import MODELS, balance_beam, make, two_path
 from .solver import Solution, solve, t_sharp, transition_rewards, value_iteration
 
 __all__ = [

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, fields
 
-from tlearn_env.validation import check_value
+from .validation import check_value
 
 
 def hyper(default, low, high, doc):

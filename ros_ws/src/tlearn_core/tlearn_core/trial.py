@@ -1,7 +1,7 @@
 """One learning trial on a tabular MDP, compiled end to end. No ROS in here.
 
 The loop calls the kernels of ``kernels.py`` (the same functions the learner classes call),
-the environment sampler of ``tlearn_env.models`` (the same one ``TabularMDP.step`` uses), and
+the environment sampler of ``tlearn_core.models`` (the same one ``TabularMDP.step`` uses), and
 draws random numbers in the same order as a ``Learner`` driven step by step, so a trial here
 and a trial through the learner objects (or the ROS nodes) are the same computation.
 
@@ -21,11 +21,11 @@ from dataclasses import asdict, dataclass
 
 import numba
 import numpy as np
-from tlearn_env.models import Solution, TabularMDP, sample_outcome
-from tlearn_env.models.mdp import integer_below, next_double
 
 from . import kernels as k
 from .config import DynaQConfig, QConfig, TConfig, TD0Config
+from .draws import integer_below, next_double
+from .models import Solution, TabularMDP, sample_outcome
 
 #: Algorithm codes of the compiled loop, by the names ``scripts/reproduce`` takes.
 ALGORITHMS = {"t": 0, "q": 1, "dyna": 2, "td0": 3}
@@ -313,7 +313,7 @@ def run_trial(algorithm: str, mdp: TabularMDP, solution: Solution, config=None, 
     """Run one trial of ``algorithm`` ("t", "q", "dyna", "td0") on ``mdp`` from a fresh
     ``np.random.default_rng(seed)`` until its policy converges or ``max_steps`` is spent.
 
-    ``solution`` (from ``tlearn_env.models.solve``) supplies the optimal actions that the
+    ``solution`` (from ``tlearn_core.models.solve``) supplies the optimal actions that the
     convergence check compares against.
     """
     if algorithm not in ALGORITHMS:

@@ -22,8 +22,8 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from ..core.storage import atomic_write, write_text
-from ..core.trial import ALGORITHMS, CONFIGS, TrialResult
+from ..storage import atomic_write, write_text
+from ..trial import ALGORITHMS, CONFIGS, TrialResult
 from . import figures
 from .report import render
 from .runner import plan, run_all
@@ -109,7 +109,7 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="run the trials through the real nodes: per group one env_node "
                         "batch:=TRIALS and one learner node batch:=TRIALS (t and q only)")
     p.add_argument("--executor", default="single", choices=("single", "events"),
-                   help="with --over-ros: the rclpy executor of the nodes")
+                   help="with --over-ros: the executor the nodes spin with")
     p.add_argument("--check", action="store_true",
                    help="exit with status 1 if a target of the report is missed")
     args = p.parse_args(argv)
@@ -144,9 +144,8 @@ def _machine() -> dict:
             "cpus": os.cpu_count()}
 
 
-def _over_ros(args, bar):
+def _over_ros(args, bar, run_group):
     """Each group through the nodes, one group at a time; yields its trials at its end."""
-    from .over_ros import run_group
 
     logs = args.out / "logs"
     logs.mkdir(exist_ok=True)
@@ -159,8 +158,15 @@ def _over_ros(args, bar):
                                  args.executor, logs=logs, on_progress=progress)
 
 
-def main(argv=None) -> int:
+def main(argv=None, run_group=None) -> int:
+    """``scripts/reproduce``. ``run_group``: runs one group of trials through the ROS nodes
+    (``tlearn_agent.over_ros.run_group``, which ``python -m tlearn_agent.reproduce`` passes
+    in); without it ``--over-ros`` is refused."""
     args = parse_args(argv)
+    if args.over_ros and run_group is None:
+        print("--over-ros needs the ROS nodes: run scripts/reproduce (python -m "
+              "tlearn_agent.reproduce), not the ROS-free tlearn_core", file=sys.stderr)
+        return 2
     configs = build_configs(args.set)
     args.out.mkdir(parents=True, exist_ok=True)
     specs = plan(args.algorithms, args.actions, args.trials, args.seed, configs,
@@ -176,7 +182,7 @@ def main(argv=None) -> int:
             tqdm(total=len(specs), unit="trial", dynamic_ncols=True) as bar:
         writer = csv.DictWriter(handle, fieldnames=COLUMNS, extrasaction="ignore")
         writer.writeheader()
-        for result in (_over_ros(args, bar) if args.over_ros else run_all(specs, args.workers)):
+        for result in (_over_ros(args, bar, run_group) if args.over_ros else run_all(specs, args.workers)):
             results.append(result)
             writer.writerow(result.row())
             handle.flush()

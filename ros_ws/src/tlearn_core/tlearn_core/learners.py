@@ -12,10 +12,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from tlearn_env.models.mdp import compiled_for, draw_addresses, integer_address
 
 from . import kernels as k
 from .config import DynaQConfig, QConfig, SkillConfig, TConfig, TD0Config
+from .draws import compiled_for, draw_addresses, integer_address
 from .trial import ALGORITHMS, converged, new_tables, observe_act, observe_draw_choose
 
 

@@ -3,8 +3,16 @@ Python/numpy (numba-compiled), with no ROS import. The ROS nodes hold these obje
 
 from .agent import AgentLoop, EpisodeSummary, Reply
 from .config import DynaQConfig, QConfig, SkillConfig, TConfig, TD0Config
-from .learners import (LEARNERS, DynaQLearner, Learner, QLearner, SkillController, TD0Learner,
-                       TLearner, policy_converged)
+from .learners import (
+                       LEARNERS,
+                       DynaQLearner,
+                       Learner,
+                       QLearner,
+                       SkillController,
+                       TD0Learner,
+                       TLearner,
+                       policy_converged,
+)
 from .trial import ALGORITHMS, CONFIGS, TrialResult, run_trial
 
 __all__ = [

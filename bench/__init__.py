@@ -1,0 +1,1 @@
+"""The benchmark of tlearn (``scripts/bench``): not installed with the packages."""
