@@ -1,9 +1,8 @@
-"""Profiling and CPU placement for the benchmark, around the product's seams: a
-``StepWaiter`` subclass that times each lock-step step, and CPU pinning of a process."""
+"""Profiling for the benchmark, around the product's seam: a ``StepWaiter`` subclass that
+times each lock-step step, for ``node_main.run(..., waiter_class=...)`` (``profiled_node``)."""
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
 import time
@@ -13,13 +12,6 @@ import numpy as np
 from rclpy.node import Node
 from tlearn_ros.spinning import StepWaiter
 
-
-#: A directory in this environment variable: every node ``spin`` serves through a
-#: ``StepWaiter`` times its lock-step steps and writes the medians there as it stops
-#: (``scripts/bench --profile``). Unset, nothing is timed.
-STEP_TIMES_ENV = "TLEARN_STEP_TIMES"
-
-
 #: The parts of a step ``TimedStepWaiter`` times, in the order they happen (microseconds).
 STEP_PARTS = ("wait", "take", "before_publish", "publish", "after_publish")
 
@@ -28,15 +20,27 @@ class TimedStepWaiter(StepWaiter):
     """A ``StepWaiter`` that times each lock-step message it takes: the wait since the last
     step's callback ended (polling or blocked), the take, the callback's work before its
     first publish (the answer), that publish, and the callback's work after it. ``write``
-    saves the medians over the steps (the first 500 left out: start-up; at most the first
-    ``MAX_STEPS`` kept, so a long run does not grow without end), with their count, as JSON
-    in ``directory``, one file per process."""
+    (called by ``close``, as the node stops spinning) saves the medians over the steps (the
+    first 500 left out: start-up; at most the first ``MAX_STEPS`` kept, so a long run does
+    not grow without end), with their count, as JSON in ``directory``, one file per process.
+
+    ``spin`` builds the waiter from the node and its subscriptions alone: ``writing_to``
+    gives the subclass that writes to one directory, the class ``node_main.run`` takes."""
 
     MAX_STEPS = 200_000
+    directory: Path | None = None
 
-    def __init__(self, node: Node, subscriptions, directory: str, **kwargs):
+    @classmethod
+    def writing_to(cls, directory: str | os.PathLike) -> type[TimedStepWaiter]:
+        """This class, writing its medians to ``directory``."""
+        return type(cls.__name__, (cls,), {"directory": Path(directory)})
+
+    def __init__(self, node: Node, subscriptions, **kwargs):
         super().__init__(node, subscriptions, **kwargs)
-        self.path = Path(directory) / f"{node.get_name()}-{os.getpid()}.json"
+        if self.directory is None:
+            raise TypeError("TimedStepWaiter has no directory to write to: use "
+                            "TimedStepWaiter.writing_to(directory)")
+        self.path = self.directory / f"{node.get_name()}-{os.getpid()}.json"
         self.node_name = node.get_fully_qualified_name()
         self.rows: list[tuple[int, ...]] = []
         self._ended = self._publish_ended = None
@@ -75,6 +79,9 @@ class TimedStepWaiter(StepWaiter):
                 self._ended = ended
         return taken
 
+    def close(self) -> None:
+        self.write()
+
     def write(self) -> None:
         rows = np.array(self.rows[500:], dtype=float) / 1e3
         summary = {"node": self.node_name, "steps": len(rows)}
@@ -87,31 +94,3 @@ class TimedStepWaiter(StepWaiter):
         tmp = self.path.with_name(f".{self.path.name}.tmp")
         tmp.write_text(json.dumps(summary) + "\n")
         os.replace(tmp, self.path)
-
-
-#: CPUs to run this process on, every thread of it: comma-separated CPU numbers ("1",
-#: "0,1"), applied to the threads there are before rclpy starts its own (which inherit it).
-#: ``scripts/bench`` sets it to give the two processes of a measured pair one CPU each, the
-#: same placement for the ceiling and the loops. Unset or empty: the scheduler places it.
-CPUS_ENV = "TLEARN_CPUS"
-
-
-def pin_to_cpus(text: str | None) -> set[int] | None:
-    """Pin this process to the CPUs ``text`` names (``CPUS_ENV``'s format); returns them,
-    or None for no text. Raises ValueError naming what was wrong and the CPUs allowed."""
-    if not text or not text.strip():
-        return None
-    allowed = os.sched_getaffinity(0)
-    try:
-        cpus = {int(part) for part in text.split(",")}
-    except ValueError:
-        cpus = set()
-    if not cpus or not cpus <= allowed:
-        raise ValueError(f"{CPUS_ENV}={text!r}: give comma-separated CPU numbers out of "
-                         f"{','.join(map(str, sorted(allowed)))} (the CPUs this process may use)")
-    # every thread there is, this one among them (numpy's BLAS starts its own at import);
-    # the ones started later inherit it
-    for task in os.listdir("/proc/self/task"):
-        with contextlib.suppress(ProcessLookupError):  # a thread that ended meanwhile
-            os.sched_setaffinity(int(task), cpus)
-    return cpus

@@ -5,17 +5,15 @@ windows: this checks that the measurement works, not how fast anything is."""
 from __future__ import annotations
 
 import json
-import subprocess
 
 import numpy as np
 import pytest
-from bench import bench
 
-from bench import profiling
+from bench import bench, children, pairs, profiling, stats
 
 
 def test_a_pairs_rate_is_the_median_of_its_report_intervals():
-    pair = bench.Pair("t", [])
+    pair = pairs.Pair("t", [])
     # 100 steps every 0.1 s, with one interval of a stall (a re-send after a pause)
     stamps = [0.0, 0.1, 0.2, 0.3, 1.3, 1.4, 1.5]
     steps = [0, 100, 200, 300, 300, 400, 500]
@@ -28,48 +26,40 @@ def test_the_median_ci_holds_the_median_and_narrows_with_more_rounds():
     rng = np.random.default_rng(3)
     few, many = rng.normal(0.8, 0.1, 7), rng.normal(0.8, 0.1, 60)
     for values in (few, many):
-        low, high = bench.median_ci(values)
+        low, high = stats.median_ci(values)
         assert low <= np.median(values) <= high
-        assert bench.median_ci(values) == (low, high)  # seeded: the same rounds, the same CI
-    assert np.diff(bench.median_ci(many)) < np.diff(bench.median_ci(few))
-    assert bench.median_ci([0.9]) == (0.9, 0.9)
-    assert bench.median_ci([0.5, 0.5, 0.5]) == (0.5, 0.5)
+        assert stats.median_ci(values) == (low, high)  # seeded: the same rounds, the same CI
+    assert np.diff(stats.median_ci(many)) < np.diff(stats.median_ci(few))
+    assert stats.median_ci([0.9]) == (0.9, 0.9)
+    assert stats.median_ci([0.5, 0.5, 0.5]) == (0.5, 0.5)
 
 
 @pytest.mark.parametrize("values", [[], [0.8, float("nan")], [[0.8, 0.9]]])
 def test_the_median_ci_refuses_what_is_not_a_list_of_numbers(values):
     with pytest.raises(ValueError, match="non-empty list of finite numbers"):
-        bench.median_ci(values)
+        stats.median_ci(values)
 
 
 @pytest.mark.timeout(240)
-def test_interleaved_measures_every_pair_and_leaves_no_process(tmp_path, monkeypatch):
-    started, pinned = [], []
-    popen = subprocess.Popen
-
-    def keep(*args, **kwargs):
-        started.append(popen(*args, **kwargs))
-        pinned.append((kwargs.get("env") or {}).get(profiling.CPUS_ENV))
-        return started[-1]
-
-    monkeypatch.setattr(subprocess, "Popen", keep)
-    # and with the step timers of --profile on: every node that answers writes its medians
-    monkeypatch.setenv(profiling.STEP_TIMES_ENV, str(tmp_path / "step_times"))
+def test_interleaved_measures_every_pair_and_leaves_no_process(tmp_path, domain_id):
+    before = len(children.started())
+    # and with the step timers of --profile on: every process that answers writes its medians
     (tmp_path / "step_times").mkdir()
-    monkeypatch.delenv(profiling.CPUS_ENV, raising=False)
-    cpus = bench.two_cpus()  # each pair's processes one to each CPU (None on one CPU)
-    results, stalls = bench.interleaved("single", 0.6, 2, tmp_path, 2, settle=0.3, cpus=cpus)
+    cpus = pairs.two_cpus()  # each pair's processes one to each CPU (None on one CPU)
+    results, stalls = pairs.interleaved("single", 0.6, 2, tmp_path, 2, settle=0.3, cpus=cpus,
+                                        step_times=tmp_path / "step_times")
     assert len(results) == 2
     for rates in results:
         assert set(rates) == {"pingpong", "pingpong_raw_rclpy", "t", "t_goal", "q"}
         assert all(np.all(np.isfinite(r)) and r[0] > 0 for r in rates.values()), rates
     assert set(stalls) == set(results[0]) and all(v >= 0 for v in stalls.values())
     # two processes a pair, and the goal_state listener of t_goal
-    assert len(started) == 11 and all(p.poll() is not None for p in started)
+    started = children.started()[before:]
+    assert len(started) == 11 and all(c.proc.poll() is not None for c in started)
     if cpus is not None:  # the drivers on the first CPU, the others on the second
-        driver, other = map(str, cpus)
-        assert pinned == [driver, other] * 2 + [driver, other, driver, other, None,
-                                                driver, other], pinned
+        driver, other = cpus
+        assert [c.cpu for c in started] == [driver, other] * 2 + [
+            driver, other, driver, other, None, driver, other], started
     times = bench.step_times(tmp_path / "step_times")
     answering = {f"/bench_{key}/{name}" for key in ("pingpong", "t", "t_goal", "q")
                  for name in (("bench_ping", "bench_pong") if key == "pingpong"
@@ -85,59 +75,58 @@ def test_pool_takes_the_rounds_of_several_runs_together(tmp_path, capsys):
     def run(executor, ratios):
         path = tmp_path / f"{executor}-{len(list(tmp_path.iterdir()))}.json"
         path.write_text(json.dumps({"executor": executor, "rounds": [
-            {key: value for key in bench.RATIO_KEYS} for value in ratios]}))
+            {key: value for key in stats.RATIO_KEYS} for value in ratios]}))
         return path
 
     a, b = run("single", [0.7, 0.8, 0.9]), run("single", [1.0, 1.1])
-    pooled = bench.pool([a, b])
-    for key in bench.RATIO_KEYS:
+    pooled = stats.pool([a, b])
+    for key in stats.RATIO_KEYS:
         median, low, high, count = pooled[key]
         assert (median, count) == (pytest.approx(0.9), 5) and low <= median <= high
     assert "5 rounds of 2 runs, single executor" in capsys.readouterr().out
     with pytest.raises(ValueError, match="different executors"):
-        bench.pool([a, run("events", [0.8])])
+        stats.pool([a, run("events", [0.8])])
     broken = tmp_path / "broken.json"
     broken.write_text('{"executor": "single"')
     with pytest.raises(ValueError, match="not a scripts/bench --json file"):
-        bench.pool([a, broken])
+        stats.pool([a, broken])
     # a run of some pairs only (--pairs) pools on the ratios all the runs have
     only_t = tmp_path / "only_t.json"
     only_t.write_text(json.dumps({"executor": "single", "rounds": [
         {"lockstep_to_pingpong_ratio": 0.6}]}))
-    assert set(bench.pool([a, only_t])) == {"lockstep_to_pingpong_ratio"}
-    assert bench.pool([a, only_t])["lockstep_to_pingpong_ratio"][3] == 4
+    assert set(stats.pool([a, only_t])) == {"lockstep_to_pingpong_ratio"}
+    assert stats.pool([a, only_t])["lockstep_to_pingpong_ratio"][3] == 4
 
 
 def test_a_rounds_figures_are_those_of_the_pairs_measured():
     rates = {"pingpong": np.array([1000.0]), "t": np.array([800.0, 100.0]),
              "q": np.array([700.0])}
-    one = bench.round_figures(rates)
+    one = stats.round_figures(rates)
     assert one == pytest.approx({"pingpong_rt_per_s": 1000.0, "lockstep_steps_per_s": 800.0,
                                  "lockstep_episodes_per_s": 100.0,
                                  "lockstep_q_steps_per_s": 700.0,
                                  "lockstep_to_pingpong_ratio": 0.8,
                                  "lockstep_q_to_pingpong_ratio": 0.7})
-    every = bench.round_figures({**rates, "pingpong_raw_rclpy": np.array([500.0]),
+    every = stats.round_figures({**rates, "pingpong_raw_rclpy": np.array([500.0]),
                                  "t_goal": np.array([400.0])})
     assert every["goal_state_speed_ratio"] == pytest.approx(0.5)
     assert every["lockstep_t_goal_to_raw_rclpy_pingpong_ratio"] == pytest.approx(0.8)
-    assert set(bench.RATIO_KEYS) <= set(every)
+    assert set(stats.RATIO_KEYS) <= set(every)
 
 
-@pytest.mark.parametrize("pairs", ["t", "pingpong,nope", "pingpong,t,t", ""])
-def test_pairs_must_name_known_pairs_once_with_the_ceiling(pairs, capsys):
+@pytest.mark.parametrize("value", ["t", "pingpong,nope", "pingpong,t,t", ""])
+def test_pairs_must_name_known_pairs_once_with_the_ceiling(value, capsys):
     with pytest.raises(SystemExit) as stop:
-        bench.main(["--pairs", pairs])
+        bench.main(["--pairs", value])
     assert stop.value.code == 2
     assert "--pairs" in capsys.readouterr().err
 
 
 @pytest.mark.timeout(120)
-def test_interleaved_measures_only_the_pairs_asked_for(tmp_path, monkeypatch):
-    monkeypatch.delenv(profiling.STEP_TIMES_ENV, raising=False)
-    results, stalls = bench.interleaved("single", 0.6, 2, tmp_path, 1, settle=0.3,
+def test_interleaved_measures_only_the_pairs_asked_for(tmp_path, domain_id):
+    results, stalls = pairs.interleaved("single", 0.6, 2, tmp_path, 1, settle=0.3,
                                         keys=("pingpong", "t"))
     assert set(results[0]) == set(stalls) == {"pingpong", "t"}
     assert all(r[0] > 0 for r in results[0].values()), results
     with pytest.raises(ValueError, match="the pairs are pingpong"):
-        bench.interleaved("single", 0.6, 2, tmp_path, 1, keys=("pingpong", "nope"))
+        pairs.interleaved("single", 0.6, 2, tmp_path, 1, keys=("pingpong", "nope"))

@@ -8,14 +8,11 @@ import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import pytest
 from ros_helpers import SIGNALS, assert_clean_exit, collect
 from tlearn_msgs.msg import Action, Observation
 from tlearn_ros import processes
-
-from bench import profiling
 
 BAD_PARAMETERS = [
     ("tlearn_agent", "t_learner", "alpha", 2.0),
@@ -71,48 +68,6 @@ def test_signal_ends_running_nodes_cleanly(ros, procs, signal_name, executor):
     assert time.monotonic() - signalled <= 5.0
 
 
-def _threads_cpus(pid: int) -> dict[int, str]:
-    """Each thread of ``pid``: the CPUs it may run on (as /proc writes them)."""
-    out = {}
-    for task in Path(f"/proc/{pid}/task").iterdir():
-        for line in (task / "status").read_text().splitlines():
-            if line.startswith("Cpus_allowed_list:"):
-                out[int(task.name)] = line.split(":", 1)[1].strip()
-    return out
-
-
-@pytest.mark.timeout(30)
-def test_tlearn_cpus_pins_every_thread_of_a_node(procs, monkeypatch):
-    cpu = max(os.sched_getaffinity(0))  # the last CPU this test may use
-    monkeypatch.setenv(profiling.CPUS_ENV, str(cpu))
-    proc = procs.start("tlearn_env", "env_node")
-    deadline = time.monotonic() + 15.0
-    while "waiting for answers" not in proc.log() and time.monotonic() < deadline:
-        time.sleep(0.2)  # until the node is up: numpy's and the middleware's threads started
-    threads = _threads_cpus(proc.pid)
-    assert len(threads) >= 5, f"expected numpy's and the middleware's threads, got {threads}"
-    assert set(threads.values()) == {str(cpu)}, threads
-
-
-@pytest.mark.timeout(30)
-@pytest.mark.parametrize("value", ["x", "0,", "99999", "-1"])
-def test_a_bad_tlearn_cpus_stops_start_up_with_a_message(procs, monkeypatch, value):
-    monkeypatch.setenv(profiling.CPUS_ENV, value)
-    proc = procs.start("tlearn_agent", "t_learner")
-    rc = proc.wait(10.0)
-    log = proc.log()
-    assert rc == 2, log
-    assert "cannot start" in log and profiling.CPUS_ENV in log and "Traceback" not in log, log
-    allowed = ",".join(map(str, sorted(os.sched_getaffinity(0))))
-    assert allowed in log, f"the message does not say which CPUs are allowed:\n{log}"
-
-
-def test_pin_to_cpus_without_text_leaves_the_process_alone():
-    before = os.sched_getaffinity(0)
-    assert profiling.pin_to_cpus(None) is None and profiling.pin_to_cpus("  ") is None
-    assert os.sched_getaffinity(0) == before
-
-
 @pytest.mark.timeout(30)
 def test_stop_of_a_hung_process_leaves_its_python_traceback_in_the_log(tmp_path):
     """A process that ignores SIGINT gets SIGABRT after the timeout: with the fault handler
@@ -136,3 +91,16 @@ def test_stop_of_a_hung_process_leaves_its_python_traceback_in_the_log(tmp_path)
     assert time.monotonic() - started < 5.0
     text = log.read_text()
     assert "Fatal Python error: Aborted" in text and "in hung_here" in text, text
+
+
+@pytest.mark.timeout(30)
+def test_spawn_hands_popen_what_it_is_given(tmp_path):
+    """``start``/``spawn`` pass any other keyword to ``subprocess.Popen`` (the benchmark
+    pins its children through ``preexec_fn``), with the log and environment as usual."""
+    log = tmp_path / "child.log"
+    proc = processes.spawn([sys.executable, "-c", "import os; print(os.getcwd(), "
+                            "os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'], os.getsid(0))"],
+                           log_path=log, cwd=tmp_path)
+    assert proc.wait(10.0) == 0
+    cwd, discovery, session = log.read_text().split()
+    assert (cwd, discovery, int(session)) == (str(tmp_path), "LOCALHOST", proc.pid)

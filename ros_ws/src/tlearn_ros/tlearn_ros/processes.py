@@ -1,5 +1,6 @@
 """Start the installed executables as separate processes, the way ``ros2 run`` does, without
-``launch`` (which the PyPI wheels lack). Used by ``scripts/run`` and the test harness.
+``launch`` (which the PyPI wheels lack). Used by ``scripts/run``, the test harness and the
+benchmark.
 
 ``ros2 run PKG EXE`` finds the prefix in ``AMENT_PREFIX_PATH`` whose ament index lists PKG
 and runs ``<prefix>/lib/PKG/EXE``; ``executable()`` resolves it the same way, so what works
@@ -45,25 +46,32 @@ def ros_args(namespace: str = "", params: dict | None = None, name: str = "") ->
     return args
 
 
-def start(package: str, name: str, namespace: str = "", params: dict | None = None,
-          env: dict | None = None, log_path: str | os.PathLike | None = None,
-          node_name: str = "") -> subprocess.Popen:
-    """Start ``ros2 run package name --ros-args ...`` as a child process (own process group,
-    output to ``log_path`` or inherited). Discovery stays on this host unless the caller's
-    environment says otherwise."""
+def spawn(argv: list[str], env: dict | None = None,
+          log_path: str | os.PathLike | None = None, **popen_kwargs) -> subprocess.Popen:
+    """Start ``argv`` as a child process in a session of its own (a Ctrl-C to the caller's
+    terminal does not reach it: the caller stops it), output to ``log_path`` or inherited.
+    Discovery stays on this host unless the caller's environment says otherwise.
+    ``popen_kwargs`` go to ``subprocess.Popen`` as they are (``preexec_fn``, ``cwd``...)."""
     child_env = dict(os.environ if env is None else env)
     child_env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     child_env.setdefault("PYTHONUNBUFFERED", "1")
     child_env.setdefault("PYTHONFAULTHANDLER", "1")  # a crash leaves a Python traceback
     out = open(log_path, "ab") if log_path else None  # noqa: SIM115 (closed by the child)
     try:
-        return subprocess.Popen(
-            [str(executable(package, name)), *ros_args(namespace, params, node_name)],
-            env=child_env, stdout=out, stderr=subprocess.STDOUT if out else None,
-            start_new_session=True)
+        return subprocess.Popen(argv, env=child_env, stdout=out,
+                                stderr=subprocess.STDOUT if out else None,
+                                start_new_session=True, **popen_kwargs)
     finally:
         if out:
             out.close()
+
+
+def start(package: str, name: str, namespace: str = "", params: dict | None = None,
+          env: dict | None = None, log_path: str | os.PathLike | None = None,
+          node_name: str = "", **popen_kwargs) -> subprocess.Popen:
+    """Start ``ros2 run package name --ros-args ...`` as a child process (see ``spawn``)."""
+    return spawn([str(executable(package, name)), *ros_args(namespace, params, node_name)],
+                 env, log_path, **popen_kwargs)
 
 
 def stop(proc: subprocess.Popen, timeout: float = 5.0) -> int:

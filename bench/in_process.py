@@ -1,0 +1,81 @@
+"""The bench's measurements in one process: our own code per step (the nodes' callbacks,
+no transport), the compiled trial loop, and the 101-action reproduction."""
+
+from __future__ import annotations
+
+import tempfile
+import time
+
+import numpy as np
+import rclpy
+from rclpy.signals import SignalHandlerOptions
+from tlearn_agent.q_learner_node import QLearnerNode
+from tlearn_agent.t_learner_node import TLearnerNode
+from tlearn_core import run_trial
+from tlearn_core.experiment import reproduce
+from tlearn_core.models import balance_beam, solve
+from tlearn_env.env_node import EnvNode
+
+
+def callback_costs(n: int, steps: int = 20_000) -> dict[str, float]:
+    """Microseconds a step of our own code: the env node's answer callback and each
+    learner node's observation callback, in one process with no transport between them
+    (each message handed to the other's callback; publishing to topics nobody subscribes
+    to). Medians of 5 blocks of ``steps // 5`` steps."""
+    out = {}
+    for name, learner_class in (("t_learner", TLearnerNode), ("q_learner", QLearnerNode)):
+        context = rclpy.Context()
+        rclpy.init(context=context, args=["--ros-args", "-p", f"n:={n}", "-p", "seed:=1",
+                                          "--log-level", "warn"],
+                   signal_handler_options=SignalHandlerOptions.NO)
+        env, learner = EnvNode(context=context), learner_class(context=context)
+        try:
+            learner._on_spec(env.spec)
+            last = {}
+            for key, pub in (("obs", env.obs_pub), ("action", learner.action_pub)):
+                def keep(msg, key=key, publish=pub.publish):
+                    last[key] = msg
+                    publish(msg)
+                pub.publish = keep
+            env._publish(resend=True)
+            blocks = {"env": [], name: []}
+            for _ in range(5):
+                spent = {"env": 0.0, name: 0.0}
+                for _ in range(steps // 5):
+                    t0 = time.perf_counter()
+                    learner._on_observation(last["obs"])
+                    t1 = time.perf_counter()
+                    env._on_action(last["action"])
+                    spent[name] += t1 - t0
+                    spent["env"] += time.perf_counter() - t1
+                for key, total in spent.items():
+                    blocks[key].append(total / (steps // 5) * 1e6)
+            out[name] = float(np.median(blocks[name]))
+            out.setdefault("env", float(np.median(blocks["env"])))
+        finally:
+            learner.destroy_node()
+            env.destroy_node()
+            rclpy.try_shutdown(context=context)
+    return out
+
+
+def core_speed(seconds: float) -> dict[str, float]:
+    """Steps a second of the compiled trial loop, per learner, on 101 actions."""
+    mdp = balance_beam(50)
+    solution = solve(mdp)
+    out = {}
+    for algorithm in ("t", "q", "dyna", "td0"):
+        run_trial(algorithm, mdp, solution, seed=0, max_steps=10)  # compile
+        steps, spent, seed = 0, 0.0, 0
+        while spent < seconds / 4:
+            r = run_trial(algorithm, mdp, solution, seed=seed, max_steps=200_000)
+            steps, spent, seed = steps + r.steps, spent + r.seconds, seed + 1
+        out[algorithm] = steps / spent
+    return out
+
+
+def reproduce_seconds() -> float:
+    with tempfile.TemporaryDirectory() as out:
+        start = time.monotonic()
+        reproduce.main(["--actions", "101", "--trials", "50", "--out", out, "--no-figures"])
+        return time.monotonic() - start

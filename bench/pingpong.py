@@ -1,0 +1,150 @@
+"""The ceiling's two sides and the goal_state listener: child processes of the bench, run
+like the nodes (``node_main.run``).
+
+    python -m bench.pingpong {ping,pong,listen} --executor single [--like-nodes]
+        [--step-times DIR] --ros-args -r __ns:=/bench_pingpong
+
+``--like-nodes``: spun as the nodes are (the step topic through the ``StepWaiter``, with the
+nodes' default busy_wait); without it, by the executor alone (plain rclpy). ``--step-times
+DIR``: the steps timed (``profiling.TimedStepWaiter``), the medians written to DIR.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from rclpy.node import Node
+from tlearn_core.lockstep import Obs
+from tlearn_msgs.msg import Action, EnvStats, GoalState, Observation
+from tlearn_ros import messages, node_main, parameters, qos, spinning
+
+from bench.profiling import TimedStepWaiter
+
+#: Seconds between the ``env_stats`` reports of the ping (and of the measured envs).
+STATS_PERIOD = 0.1
+
+
+def _run(name: str, executor_name: str, like_nodes: bool, work,
+         step_times: Path | None = None) -> int:
+    """Run a node ``name`` whose topics ``work(node)`` makes, as the nodes run."""
+    def make() -> Node:
+        node = Node(name)
+        node.executor_name = executor_name
+        node.busy_wait = parameters.BUSY_WAIT_DEFAULT if like_nodes else 0.0
+        work(node)
+        return node
+
+    if step_times is None:
+        return node_main.run(make)
+    return node_main.run(make, waiter_class=TimedStepWaiter.writing_to(step_times))
+
+
+def pong(executor_name: str, like_nodes: bool, step_times: Path | None = None) -> int:
+    """One side of the ping-pong: answers each ``ping`` Observation with a ``pong`` Action."""
+    def work(node) -> None:
+        pub = node.create_publisher(Action, "pong", qos.STEP_QOS)
+
+        def on_ping(msg: Observation) -> None:
+            answer = Action()
+            answer.episode, answer.step, answer.action = msg.episode, msg.step, 0
+            answer.agent = "bench_pong"
+            pub.publish(answer)
+
+        sub = node.create_subscription(Observation, "ping", on_ping, qos.STEP_QOS)
+        if like_nodes:
+            spinning.step_subscription(node, sub)
+
+    return _run("bench_pong", executor_name, like_nodes, work, step_times)
+
+
+def ping(executor_name: str, like_nodes: bool, step_times: Path | None = None) -> int:
+    """The other side: sends the next ``ping`` on each ``pong`` and reports its round trips
+    on ``env_stats`` (as ``applied_steps``) every ``STATS_PERIOD`` s, as an env reports its
+    steps, so both kinds of pair are measured alike. Holds the next ping while its
+    ``paused`` parameter is true, as the env does."""
+    def work(node) -> None:
+        pub = node.create_publisher(Observation, "ping", qos.STEP_QOS)
+        stats_pub = node.create_publisher(EnvStats, "env_stats", qos.STEP_QOS)
+        count = [0]
+        template = messages.obs_to_msg(Obs(1, 0, 1), node)
+
+        paused = [False]  # the env's "paused": the next ping is held while true
+        timers = []  # rest while paused, as the env's do
+
+        def on_pong(msg: Action) -> None:
+            if msg.step != template.step:
+                return  # the answer to a re-sent ping
+            count[0] += 1
+            template.step = count[0]
+            if not paused[0]:
+                pub.publish(template)
+
+        def after_set(params) -> None:
+            for p in params:
+                if p.name == "paused" and p.value != paused[0]:
+                    paused[0] = p.value
+                    if p.value:  # one report as it pauses, then its timers rest
+                        report()
+                        for timer in timers:
+                            timer.cancel()
+                    else:
+                        for timer in timers:
+                            timer.reset()
+                        pub.publish(template)
+
+        node.declare_parameter("paused", False)
+        node.add_post_set_parameters_callback(after_set)
+        seen = [-1]
+
+        def resend_if_stalled() -> None:
+            # the first ping can be lost while discovery completes on the other side
+            if seen[0] == count[0] and not paused[0]:
+                pub.publish(template)
+            seen[0] = count[0]
+
+        def report() -> None:
+            stats_pub.publish(messages.env_stats_to_msg(1, 1, count[0], {"applied": count[0]},
+                                                      (), node))
+
+        timers[:] = (node.create_timer(0.5, resend_if_stalled),
+                     node.create_timer(STATS_PERIOD, report))
+        sub = node.create_subscription(Action, "pong", on_pong, qos.STEP_QOS)
+        if like_nodes:
+            spinning.step_subscription(node, sub)
+
+    return _run("bench_ping", executor_name, like_nodes, work, step_times)
+
+
+def listen(executor_name: str, like_nodes: bool = False, step_times: Path | None = None) -> int:
+    """A downstream user of ``goal_state``, in a process of its own as a skill controller or
+    ``ros2 topic echo`` would be: takes every message (through the same wait set as the
+    nodes' step topics) and does nothing with it. It blocks while it waits rather than
+    polling: a third process polling on two cores slows the loop more than it listens."""
+    def work(node) -> None:
+        spinning.step_subscription(node, node.create_subscription(
+            GoalState, "goal_state", lambda msg: None, qos.STEP_QOS))
+
+    return _run("bench_listener", executor_name, False, work, step_times)
+
+
+ROLES = {"ping": ping, "pong": pong, "listen": listen}
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m bench.pingpong", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("role", choices=sorted(ROLES))
+    p.add_argument("--executor", default="single", choices=spinning.EXECUTORS)
+    p.add_argument("--like-nodes", action="store_true")
+    p.add_argument("--step-times", type=Path, metavar="DIR")
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if "--ros-args" in argv:  # the namespace: rclpy reads it from sys.argv
+        argv = argv[:argv.index("--ros-args")]
+    args = p.parse_args(argv)
+    return ROLES[args.role](args.executor, args.like_nodes, args.step_times)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
