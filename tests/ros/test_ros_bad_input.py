@@ -181,6 +181,16 @@ START_UP = [
     ("tlearn_env", "env_node", "resend_period", "inf", "0.01 .. 60"),
     ("tlearn_env", "env_node", "busy_wait", "0.5", "0 .. 0.01"),
     ("tlearn_agent", "q_learner", "busy_wait", "-0.001", "0 .. 0.01"),
+    ("tlearn_env", "batch_env", "batch", "0", "1 .. 10000"),
+    ("tlearn_agent", "batch_learner", "batch", "20000", "1 .. 10000"),
+    # an unknown algorithm: the line names the ones there are
+    ("tlearn_agent", "batch_learner", "algorithm", "sarsa", "allowed: t, q, dyna, td0"),
+    # batch:=K on a single node: the line names the executable that runs K
+    ("tlearn_env", "env_node", "batch", "4", "run `ros2 run tlearn_env batch_env"),
+    ("tlearn_agent", "t_learner", "batch", "50", "run `ros2 run tlearn_agent batch_learner"),
+    ("tlearn_agent", "q_learner", "batch", "2", "run `ros2 run tlearn_agent batch_learner"),
+    ("tlearn_agent", "skill_controller", "batch", "2",
+     "run `ros2 run tlearn_agent batch_learner"),
 ]
 
 

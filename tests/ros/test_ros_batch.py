@@ -1,8 +1,9 @@
-"""Batched trials over ROS (``batch:=K``): env_node with K copies and a learner node with K
+"""Batched trials over ROS (``batch:=K``): batch_env with K copies and batch_learner with K
 learners talk on observation_batch / action_batch / episode_stats_batch. The installed
 executables as processes; a batch learner node in this process fed by hand (a re-sent round,
 a parameter change, a stray single-env observation); ``scripts/reproduce --over-ros`` end to
-end and ``over_ros.run_group`` against the in-process reference.
+end and ``over_ros.run_group`` against the in-process reference. (The single nodes refusing
+batch:=K and batch_learner refusing an unknown algorithm: test_ros_bad_input.)
 
 The balance beam with n = 2 (16 states, 5 actions, a* = 4). An episode takes 2 to 7 steps:
 1 -> 2 or 3, then the even chain 2 -> 4 -> ... -> 14 (6 steps) or the beam 3 -> 5 -> ...,
@@ -23,7 +24,7 @@ import numpy as np
 import pytest
 from rclpy.parameter import Parameter
 from ros_helpers import assert_clean_exit, collect, parameter_overrides
-from tlearn_agent.t_learner_node import TLearnerNode
+from tlearn_agent.batch_learner import BatchLearnerNode
 from tlearn_core.batch import BatchLearner
 from tlearn_core.experiment.runner import trial_seed
 from tlearn_core.lockstep import BatchLockStepEnv
@@ -36,7 +37,6 @@ from tlearn_msgs.msg import (
     EnvStats,
     Observation,
 )
-from tlearn_msgs.srv import LoadTable, SaveTable
 from tlearn_ros import messages, qos
 
 N = 2
@@ -86,14 +86,15 @@ def frozen_round(received):
         else None
 
 
-# -- env_node + t_learner, batch:=8 --------------------------------------------------------
+# -- batch_env + batch_learner algorithm:=t, batch:=8 --------------------------------------
 
 
 @pytest.mark.timeout(120)
 def test_batch_t_learner_converges_in_every_copy_and_no_step_is_lost_or_doubled(ros, procs):
     copies = 8
-    env = procs.start("tlearn_env", "env_node", params={"batch": copies, "n": N, "seed": 1})
-    learner = procs.start("tlearn_agent", "t_learner", params={"batch": copies, "seed": 2})
+    procs.start("tlearn_env", "batch_env", params={"batch": copies, "n": N, "seed": 1})
+    learner = procs.start("tlearn_agent", "batch_learner",
+                          params={"algorithm": "t", "batch": copies, "seed": 2})
     probe = ros.node("watcher")
     # deep queues: a probe short of CPU for a moment still sees every round it was sent
     observations = collect(probe, BatchObservation, "observation_batch", qos.RECORD_QOS)
@@ -116,7 +117,7 @@ def test_batch_t_learner_converges_in_every_copy_and_no_step_is_lost_or_doubled(
     answered = [a for a in actions if a.round in by_round]  # 50 or more: waited for above
     for a in answered:
         obs = by_round[a.round]
-        assert a.agent == "t_learner" and len(a.action) == copies
+        assert a.agent == "batch_learner" and len(a.action) == copies
         for k in range(copies):
             if obs.terminal[k]:
                 assert a.action[k] == BatchAction.END_OF_EPISODE, (a.round, k, a.action)
@@ -126,7 +127,7 @@ def test_batch_t_learner_converges_in_every_copy_and_no_step_is_lost_or_doubled(
     ros.spin_until(lambda: converged_copies(stats) == set(range(copies)), 90.0,
                    "every copy to report policy_converged")
     for msg in stats:
-        assert msg.agent == "t_learner"
+        assert msg.agent == "batch_learner"
         for c, state, ret in zip(msg.copy, msg.final_state, msg.episode_return):
             assert 0 <= c < copies
             assert state in FINAL_RETURN and ret == FINAL_RETURN[state], (c, state, ret)
@@ -170,14 +171,15 @@ def test_batch_t_learner_converges_in_every_copy_and_no_step_is_lost_or_doubled(
                                 f"the current steps add up to {learned}")
 
 
-# -- q_learner, batch:=4 -------------------------------------------------------------------
+# -- batch_learner algorithm:=q, batch:=4 -----------------------------------------------------
 
 
 @pytest.mark.timeout(60)
 def test_batch_q_learner_answers_rounds_and_reports_episode_ends(ros, procs):
     copies = 4
-    procs.start("tlearn_env", "env_node", params={"batch": copies, "n": N, "seed": 3})
-    procs.start("tlearn_agent", "q_learner", params={"batch": copies, "seed": 4})
+    procs.start("tlearn_env", "batch_env", params={"batch": copies, "n": N, "seed": 3})
+    procs.start("tlearn_agent", "batch_learner",
+                params={"algorithm": "q", "batch": copies, "seed": 4})
     probe = ros.node("watcher")
     observations = collect(probe, BatchObservation, "observation_batch")
     stats = collect(probe, BatchEpisodeStats, "episode_stats_batch", qos.RECORD_QOS)
@@ -188,38 +190,29 @@ def test_batch_q_learner_answers_rounds_and_reports_episode_ends(ros, procs):
         assert proc.running(), proc.log()
     check_round(observations[-1], copies)
     for msg in stats:
-        assert msg.agent == "q_learner"
+        assert msg.agent == "batch_learner"
         assert all(0 <= c < copies for c in msg.copy)
         assert all(s in FINAL_RETURN for s in msg.final_state)
     ros.spin_until(lambda: env_stats and env_stats[-1].applied_steps > 0, 5.0, "env_stats")
     assert env_stats[-1].copies == copies
 
 
-# -- what batch:=K does not do ---------------------------------------------------------------
+# -- what batch_learner does not do -------------------------------------------------------------
 
 
 @pytest.mark.timeout(30)
-def test_skill_controller_with_batch_refuses_to_start(procs):
-    proc = procs.start("tlearn_agent", "skill_controller", params={"batch": 2})
-    rc = proc.wait(15.0)
-    log = proc.log()
-    assert rc != 0, f"skill_controller -p batch:=2 exited with 0:\n{log}"
-    assert "batch" in log and "cannot start" in log, log
-    assert "Traceback" not in log, log
-
-
-@pytest.mark.timeout(30)
-def test_save_and_load_table_on_a_batch_learner_are_refused(ros, procs, tmp_path):
-    learner = procs.start("tlearn_agent", "t_learner", params={"batch": 4})
+def test_batch_learner_serves_no_table_services(ros, procs):
+    """batch_learner's K tables are not saved or loaded: no save_table / load_table."""
+    learner = procs.start("tlearn_agent", "batch_learner", params={"batch": 4})
     probe = ros.node("caller")
-    path = tmp_path / "t.npz"
-    save = ros.call(probe.create_client(SaveTable, "save_table"),
-                    SaveTable.Request(path=str(path)), timeout=20.0)
-    assert not save.success and "batch" in save.message, save.message
-    assert not path.exists()
-    load = ros.call(probe.create_client(LoadTable, "load_table"),
-                    LoadTable.Request(path=str(path)))
-    assert not load.success and "batch" in load.message, load.message
+
+    def services():
+        return {name for name, _ in probe.get_service_names_and_types()
+                if name.startswith("/batch_learner/")}
+
+    ros.spin_until(lambda: "/batch_learner/set_parameters" in services(), 20.0,
+                   "batch_learner's parameter services")
+    assert not [s for s in services() if s.endswith(("save_table", "load_table"))], services()
     assert learner.running(), learner.log()
 
 
@@ -240,18 +233,19 @@ def first_round(copies=2) -> BatchObservation:
 
 
 class FakeBatchEnv:
-    """A TLearnerNode with batch:=2 in this process, and a probe that announces a balance
-    beam and publishes observation_batch rounds by hand."""
+    """A BatchLearnerNode (t, batch:=2) in this process, and a probe that announces a
+    balance beam and publishes observation_batch rounds by hand."""
 
     def __init__(self, ros):
         self.ros = ros
-        self.node = ros.add(TLearnerNode(context=ros.context,
-                                         parameter_overrides=parameter_overrides(seed=1,
-                                                                                 batch=2)))
+        self.node = ros.add(BatchLearnerNode(context=ros.context,
+                                             parameter_overrides=parameter_overrides(
+                                                 seed=1, algorithm="t", batch=2)))
         self.probe = ros.node("fake_env")
         self.spec = self.probe.create_publisher(EnvSpec, "env_spec", qos.LATCHED_QOS)
         self.spec.publish(messages.spec_to_msg(make("balance_beam", N), "balance_beam"))
-        ros.spin_until(lambda: self.node.loop is not None, 10.0, "the learner to read env_spec")
+        ros.spin_until(lambda: self.node.learner is not None, 10.0,
+                       "the learner to read env_spec")
         self.pub = self.probe.create_publisher(BatchObservation, "observation_batch",
                                                qos.STEP_QOS)
         self.answers = collect(self.probe, BatchAction, "action_batch")
@@ -269,7 +263,7 @@ class FakeBatchEnv:
 @pytest.mark.timeout(30)
 def test_re_sent_round_is_answered_again_with_the_same_actions_and_learned_once(ros):
     fake = FakeBatchEnv(ros)
-    node, io, send = fake.node, fake.node.loop, fake.send
+    node, send = fake.node, fake.send
     first = send(first_round())
     assert first.round == 1 and len(first.action) == 2
     a = list(first.action)
@@ -284,17 +278,17 @@ def test_re_sent_round_is_answered_again_with_the_same_actions_and_learned_once(
 
     again = send(second_round)  # the env re-sends round 2: nothing answered it
     assert again.round == 2 and list(again.action) == list(second.action)
-    assert io.counts["duplicate"] == 1
+    assert node.counts["duplicate"] == 1
     for old, new in zip(tables, node.learner.tables):
         assert np.array_equal(old, new), "a re-sent round was learned again"
     assert node.learner.rng.bit_generator.state == rng_state
-    assert io.total_steps.tolist() == [1, 1]
+    assert node.total_steps.tolist() == [1, 1]
 
 
 @pytest.mark.timeout(30)
 def test_parameter_change_on_a_batch_learner_takes_effect_on_the_next_round(ros):
-    """``ros2 param set /t_learner epsilon 0.2`` on a learner with batch:=K: the K learners
-    use the new value from the next round (as a single learner does)."""
+    """``ros2 param set /batch_learner epsilon 0.2``: the K learners use the new value from
+    the next round (as a single learner does)."""
     fake = FakeBatchEnv(ros)
     fake.send(first_round())
     (result,) = fake.node.set_parameters([Parameter("epsilon", value=0.2)])
@@ -306,8 +300,8 @@ def test_parameter_change_on_a_batch_learner_takes_effect_on_the_next_round(ros)
 
 @pytest.mark.timeout(30)
 def test_batch_learner_ignores_an_observation_on_the_single_topic(ros):
-    """A single env (batch:=1) in the same namespace publishes ``observation``: a learner
-    with batch:=K must not act on it, nor fail; it goes on answering its batch rounds."""
+    """A single env (env_node) in the same namespace publishes ``observation``: batch_learner
+    must not act on it, nor fail; it goes on answering its batch rounds."""
     fake = FakeBatchEnv(ros)
     single = fake.probe.create_publisher(Observation, "observation", qos.STEP_QOS)
     echo = collect(fake.probe, Observation, "observation")
@@ -360,7 +354,7 @@ REPRODUCE_SEED = 19
 @pytest.mark.timeout(150)
 def test_reproduce_over_ros_runs_t_and_q_through_the_nodes(domain_id, tmp_path):
     out = tmp_path / "out"
-    command = [sys.executable, "-m", "tlearn_core.experiment.reproduce", "--over-ros",
+    command = [sys.executable, "-m", "tlearn_agent.reproduce", "--over-ros",
                "--actions", "5", "--trials", "6", "--seed", str(REPRODUCE_SEED),
                "--executor", "events", "--out", str(out)]
     log_path = tmp_path / "reproduce.log"
@@ -415,7 +409,7 @@ def test_over_ros_keeps_the_episode_ends_reported_before_its_subscription_matche
     started = []
 
     def start_and_record(package, name, **kwargs):
-        if name == "env_node":
+        if name == "batch_env":
             time.sleep(0.5)  # discovery is slow: the env comes up late
         started.append((name, start(package, name, **kwargs)))
         return started[-1][1]
@@ -427,7 +421,7 @@ def test_over_ros_keeps_the_episode_ends_reported_before_its_subscription_matche
     finally:
         for _, proc in started:  # run_group stops them, unless this test failed first
             processes.stop(proc)
-    assert [name for name, _ in started] == ["t_learner", "env_node"], \
+    assert [name for name, _ in started] == ["batch_learner", "batch_env"], \
         "the env must start only after the learner's reports are subscribed to"
     got = [(r.steps, r.episodes, r.shift_episode) for r in results]
     assert got == in_process_group("t", 5, 6, REPRODUCE_SEED), \

@@ -12,8 +12,8 @@ from ament_index_python.packages import get_package_prefix, get_packages_with_pr
 from tlearn_ros import processes
 
 EXECUTABLES = {
-    "tlearn_env": ["env_node"],
-    "tlearn_agent": ["t_learner", "q_learner", "skill_controller"],
+    "tlearn_env": ["env_node", "batch_env"],
+    "tlearn_agent": ["t_learner", "q_learner", "skill_controller", "batch_learner"],
 }
 
 pytestmark = pytest.mark.timeout(30)

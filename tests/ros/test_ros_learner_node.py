@@ -1,6 +1,6 @@
 """The learner nodes in this process (one rclpy context per test): parameter changes through
 the parameter services (what ``ros2 param set`` calls), and the save_table / load_table
-services."""
+services. batch_learner's parameters follow its ``algorithm``."""
 
 from __future__ import annotations
 
@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from rclpy.time import Time
 from ros_helpers import ParamClient, parameter_overrides
+from tlearn_agent.batch_learner import BatchLearnerNode
 from tlearn_agent.q_learner_node import QLearnerNode
 from tlearn_agent.skill_controller_node import SkillControllerNode
 from tlearn_agent.t_learner_node import TLearnerNode
@@ -90,6 +91,27 @@ def test_q_learner_parameter_change(ros):
     (result,) = params.set(epsilon=-0.5)
     assert not result.successful and "epsilon" in result.reason
     assert node.learner.config.epsilon == 0.0
+
+
+@pytest.mark.parametrize("algorithm,present,absent", [("dyna", "planning_steps", "kappa"),
+                                                       ("td0", "gamma", "q_init")])
+def test_batch_learner_declares_the_parameters_of_its_algorithm(ros, algorithm, present,
+                                                                 absent):
+    """``algorithm`` (read only) picks the config the K learners share: its fields are the
+    node's parameters, changed as on a single learner; the single learners' table
+    parameters are not there."""
+    node, probe = learner_with_env(ros, BatchLearnerNode, algorithm=algorithm, batch=3)
+    params = ParamClient(ros, probe, "batch_learner")
+    assert node.learner.algorithm == algorithm and node.learner.copies == 3
+    assert node.learner.config == node.config
+    assert not node.has_parameter("load_path") and not node.has_parameter("act")
+    assert node.has_parameter(present) and not node.has_parameter(absent)
+    (result,) = params.set(alpha=0.25)
+    assert result.successful, result.reason
+    assert node.learner.config.alpha == 0.25
+    (result,) = params.set(algorithm="t")
+    assert not result.successful and "read" in result.reason.lower(), result.reason
+    assert node.algorithm == algorithm
 
 
 def test_env_timeout_change_takes_effect(ros):

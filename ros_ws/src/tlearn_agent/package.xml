@@ -3,8 +3,8 @@
 <package format="3">
   <name>tlearn_agent</name>
   <version>0.1.0</version>
-  <description>The ROS 2 learner nodes: t_learner, q_learner and skill_controller (and the
-    side-by-side run of scripts/run).</description>
+  <description>The ROS 2 learner nodes: t_learner, q_learner, skill_controller and
+    batch_learner (and the side-by-side run of scripts/run).</description>
   <maintainer email="tlearn-maintainers@example.com">tlearn maintainers</maintainer>
   <license>Apache-2.0</license>
 

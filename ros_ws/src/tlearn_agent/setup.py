@@ -14,13 +14,15 @@ setup(
     zip_safe=True,
     maintainer="tlearn maintainers",
     maintainer_email="tlearn-maintainers@example.com",
-    description="The ROS 2 learner nodes: t_learner, q_learner, skill_controller.",
+    description="The ROS 2 learner nodes: t_learner, q_learner, skill_controller, "
+                "batch_learner.",
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
             "t_learner = tlearn_agent.t_learner_node:main",
             "q_learner = tlearn_agent.q_learner_node:main",
             "skill_controller = tlearn_agent.skill_controller_node:main",
+            "batch_learner = tlearn_agent.batch_learner:main",
         ],
     },
 )

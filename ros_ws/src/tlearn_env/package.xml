@@ -3,8 +3,8 @@
 <package format="3">
   <name>tlearn_env</name>
   <version>0.1.0</version>
-  <description>The ROS 2 environment node (env_node): an MDP of tlearn_core behind the
-    lock-step protocol, one env or a batch of copies.</description>
+  <description>The ROS 2 environment nodes: an MDP of tlearn_core behind the lock-step
+    protocol, one env (env_node) or K copies of it (batch_env).</description>
   <maintainer email="tlearn-maintainers@example.com">tlearn maintainers</maintainer>
   <license>Apache-2.0</license>
 

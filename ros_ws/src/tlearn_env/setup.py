@@ -14,11 +14,13 @@ setup(
     zip_safe=True,
     maintainer="tlearn maintainers",
     maintainer_email="tlearn-maintainers@example.com",
-    description="The ROS 2 environment node: an MDP behind the lock-step protocol.",
+    description="The ROS 2 environment nodes: an MDP (or K copies) behind the lock-step "
+                "protocol.",
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
             "env_node = tlearn_env.env_node:main",
+            "batch_env = tlearn_env.batch_env:main",
         ],
     },
 )

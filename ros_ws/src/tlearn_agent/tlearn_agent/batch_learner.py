@@ -1,57 +1,86 @@
-"""The learner side of batched trials (``batch:=K``): K independent learners in one node,
-each round of ``observation_batch`` answered by one ``action_batch``, the episodes that
-ended reported on ``episode_stats_batch``."""
+"""``ros2 run tlearn_agent batch_learner``: K independent learners in one node, for batched
+trials with ``batch_env`` (``batch:=K`` on both; learner k with copy k of the env is trial k).
+
+Node ``batch_learner``. Reads ``env_spec`` (latched) to size the K learners' tables, answers
+each round of ``observation_batch`` with one ``action_batch`` (a re-sent round gets the same
+answer), and reports the episodes that ended on ``episode_stats_batch``. ``algorithm`` picks
+the learning rule of all K (one of ``tlearn_core.ALGORITHMS``); its hyperparameters are ROS
+parameters, as on the single learner nodes (see ``learner_base``). The tables are not saved
+or loaded: no ``save_table`` / ``load_table`` here.
+"""
 
 from __future__ import annotations
 
 import time
 
 import numpy as np
-from rclpy.node import Node
-from tlearn_msgs.msg import BatchAction, BatchEpisodeStats, BatchObservation
-from tlearn_ros import messages, qos, spinning
+import rclpy
+from tlearn_core import ALGORITHMS, CONFIGS
+from tlearn_core.batch import BatchLearner
+from tlearn_msgs.msg import BatchAction, BatchEpisodeStats, BatchObservation, EnvSpec
+from tlearn_ros import messages, node_main, parameters, qos, spinning
+
+from .learner_base import LearnerBase
+
+BATCH = (1, 10_000)  # learners
 
 
-class BatchLearnerIO:
-    """Answers ``observation_batch`` rounds with ``action_batch`` from a ``BatchLearner``,
-    once per round (a re-sent round gets the same answer), and publishes
-    ``episode_stats_batch`` for the copies whose episode ended."""
+class BatchLearnerNode(LearnerBase):
+    """The batch learner node (see the module docstring)."""
 
-    def __init__(self, node: Node, copies: int):
-        self.node = node
-        self.copies = copies
-        self.learner = None
+    #: Seconds between ``episode_stats_batch`` reports at most: one message per round would
+    #: cost the loop a third of its speed.
+    stats_period = 0.05
+
+    def __init__(self, **kwargs):
+        super().__init__("batch_learner", **kwargs)
         self.counts = {"duplicate": 0, "stale": 0, "invalid": 0, "no_spec": 0}
-        self.pub = node.create_publisher(BatchAction, "action_batch", qos.STEP_QOS)
-        self.stats_pub = node.create_publisher(BatchEpisodeStats, "episode_stats_batch",
+        self.pub = self.create_publisher(BatchAction, "action_batch", qos.STEP_QOS)
+        self.stats_pub = self.create_publisher(BatchEpisodeStats, "episode_stats_batch",
                                                qos.RECORD_QOS)
-        self.sub = spinning.step_subscription(node, node.create_subscription(
+        self.sub = spinning.step_subscription(self, self.create_subscription(
             BatchObservation, "observation_batch", self._on_observation, qos.STEP_QOS))
-        self.stats_period = 0.05
         self._ended: list[tuple] = []
         self._flushed = time.monotonic()
-        node.create_timer(self.stats_period, self.flush_stats)
+        self.create_timer(self.stats_period, self.flush_stats)
 
-    def attach(self, learner) -> "BatchLearnerIO":
-        """Start answering with ``learner`` (fresh tables: the env announced itself)."""
-        self.learner = learner
+    def declare_learner(self) -> type:
+        allowed = ", ".join(ALGORITHMS)
+        self.algorithm = parameters.declare(self, "algorithm", "t", parameters.descriptor(
+            f"learning rule of the K learners: {allowed}", read_only=True), allowed)
+        if self.algorithm not in ALGORITHMS:
+            raise parameters.StartupError(self.get_name(), f"parameter algorithm: unknown "
+                                          f"algorithm {self.algorithm!r}; allowed: {allowed}")
+        self.copies = parameters.declare(self, "batch", 50, parameters.descriptor(
+            "independent learners in this node, one per copy of batch_env (batch:=K there "
+            "too)", BATCH, read_only=True, kind=int), f"{BATCH[0]} .. {BATCH[1]}")
+        return CONFIGS[self.algorithm]
+
+    # -- the learners -----------------------------------------------------------------------------
+
+    def start_learning(self, msg: EnvSpec, optimal, check_states, shift) -> None:
+        self.learner = BatchLearner(self.algorithm, msg.n_states, msg.n_actions, self.copies,
+                                    self.config, self.rng, optimal, check_states, shift)
         self.last_round = 0
         self.last_answer: BatchAction | None = None
-        self.total_steps = np.zeros(learner.copies, dtype=np.int64)
-        self.returns = np.zeros(learner.copies)
+        self.total_steps = np.zeros(self.copies, dtype=np.int64)
+        self.returns = np.zeros(self.copies)
         self._ended.clear()
-        return self
+        self.get_logger().info(f"env {self.spec_text}: {self.copies} {self.algorithm} "
+                               f"learners on {self.resolve_topic_name('observation_batch')}")
 
-    def env_restarted(self) -> None:
+    def env_restarted(self, msg: EnvSpec) -> None:
         self.last_round = 0
         self.last_answer = None
 
+    # -- topics -----------------------------------------------------------------------------------
+
     def _on_observation(self, msg: BatchObservation) -> None:
-        self.node.saw_observation()
+        self.saw_observation()
         if self.learner is None:
             self.counts["no_spec"] += 1
-            self.node.kinds.warn("no_spec", "observation_batch before env_spec: ignored until "
-                                            "the env announces itself")
+            self.kinds.warn("no_spec", "observation_batch before env_spec: ignored until the "
+                                       "env announces itself")
             return
         if msg.round == self.last_round and self.last_answer is not None:
             self.counts["duplicate"] += 1
@@ -66,13 +95,13 @@ class BatchLearnerIO:
                                                     f["reward"], f["terminal"], f["step"])
         except ValueError as err:
             self.counts["invalid"] += 1
-            self.node.get_logger().warning(f"ignored an invalid observation_batch: {err}",
-                                           throttle_duration_sec=5.0)
+            self.get_logger().warning(f"ignored an invalid observation_batch: {err}",
+                                      throttle_duration_sec=5.0)
             return
         answer = BatchAction()
         answer.round = msg.round
         answer.action = messages.as_field("i", actions)
-        answer.agent = self.node.get_name()
+        answer.agent = self.get_name()
         self.pub.publish(answer)
         self.last_round, self.last_answer = msg.round, answer
         moved = f["step"] > 0
@@ -89,16 +118,15 @@ class BatchLearnerIO:
 
     def flush_stats(self) -> None:
         """Publish the episodes ended since the last flush as one ``episode_stats_batch``
-        (at most every ``stats_period`` seconds: one message per round would cost the loop
-        a third of its speed)."""
+        (at most every ``stats_period`` seconds)."""
         self._flushed = time.monotonic()
         if not self._ended:
             return
         cols = [np.concatenate(c) for c in zip(*self._ended)]
         self._ended.clear()
         stats = BatchEpisodeStats()
-        messages.stamp_now(stats, self.node)
-        stats.agent = self.node.get_name()
+        messages.stamp_now(stats, self)
+        stats.agent = self.get_name()
         stats.copy = cols[0].astype(np.uint32).tolist()
         stats.episode = cols[1].astype(np.uint32).tolist()
         stats.total_steps = cols[2].astype(np.uint64).tolist()
@@ -107,3 +135,17 @@ class BatchLearnerIO:
         stats.policy_converged = cols[5].tolist()
         stats.prefers_shift = cols[6].tolist()
         self.stats_pub.publish(stats)
+
+    def destroy_node(self) -> None:
+        if rclpy.ok(context=self.context):
+            self.flush_stats()  # the episodes ended since the last report
+            qos.linger(self.stats_pub)
+        super().destroy_node()
+
+
+def main(args=None) -> int:
+    return node_main.run(BatchLearnerNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

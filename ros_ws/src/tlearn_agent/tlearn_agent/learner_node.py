@@ -1,33 +1,25 @@
-"""What the learner nodes share: a thin ROS wrapper around a core ``Learner`` and
-``AgentLoop``.
+"""What the single learner nodes share (t_learner, q_learner, skill_controller): a thin ROS
+wrapper around a core ``Learner`` and ``AgentLoop``.
 
 Reads ``env_spec`` (latched) to size its tables, learns from ``observation``, publishes
 ``action`` and one ``episode_stats`` per episode, serves ``save_table`` / ``load_table``
 (``.npz``, never pickled). Hyperparameters are ROS parameters declared from the core's config
-dataclass (defaults, ranges, descriptions), validated as a batch, effective from the next step.
+dataclass (defaults, ranges, descriptions), validated as a batch, effective from the next step
+(see ``learner_base``). One learner: K learners in one node are ``batch_learner``'s job.
 """
 
 from __future__ import annotations
 
-import dataclasses
-import time
-
-import numpy as np
 import rclpy
-from rclpy.node import Node
 from tlearn_core import ALGORITHMS, AgentLoop, storage
-from tlearn_core.batch import BatchLearner
-from tlearn_core.models import MODELS, make, solve
 from tlearn_msgs.msg import Action, EnvSpec, EpisodeStats, Observation
 from tlearn_msgs.srv import LoadTable, SaveTable
-from tlearn_ros import fault_log, messages, parameters, qos, spinning
+from tlearn_ros import messages, parameters, qos, spinning
 
-from .batch_learner import BatchLearnerIO
-
-ENV_TIMEOUT = (0.1, 3600.0)  # seconds
+from .learner_base import LearnerBase
 
 
-class LearnerNode(Node):
+class LearnerNode(LearnerBase):
     """Base of ``t_learner``, ``q_learner`` and ``skill_controller``."""
 
     learner_class: type = object
@@ -36,71 +28,37 @@ class LearnerNode(Node):
 
     def __init__(self, name: str, **kwargs):
         super().__init__(name, **kwargs)
-        config_class = self.learner_class.config_class
-        self.config = parameters.declare_config(self, config_class)
-        self.seed = parameters.declare(self, "seed", -1, parameters.descriptor(
-            "seed of the learner's random generator; -1: fresh entropy", (-1, 2**62),
-            kind=int, read_only=True), "-1 .. 2^62")
-        self.env_timeout = parameters.declare(self, "env_timeout", 5.0, parameters.descriptor(
-            "seconds without an observation before the env is reported silent",
-            ENV_TIMEOUT, dynamic=True), "0.1 .. 3600")
-        self.batch = parameters.declare(self, "batch", 1, parameters.descriptor(
-            "independent learners in this node, one per copy of a batch env (batch:=K on "
-            "the env too); above 1 they talk on observation_batch / action_batch",
-            (1, 10_000), read_only=True, kind=int), "1 .. 10000")
-        if self.batch > 1 and self.learner_class.algorithm not in ALGORITHMS:
-            raise parameters.StartupError(name, f"parameter batch: {name} runs one learner only")
         self.load_path = parameters.declare(self, "load_path", "", parameters.descriptor(
             "table file (.npz) to start from when the env announces itself; a missing file "
             "means a fresh start (so it can be the checkpoint_path)", read_only=True),
             "a path or empty")
-        self.checkpoint_path = parameters.declare(self, "checkpoint_path", "", parameters.descriptor(
-            "table file written every checkpoint_every episodes and at shutdown (atomic)",
-            read_only=True), "a path or empty")
-        self.checkpoint_every = parameters.declare(self, "checkpoint_every", 0, parameters.descriptor(
-            "episodes between checkpoints; 0: only at shutdown", (0, 10**9), read_only=True,
-            kind=int), "0 .. 1e9")
-        if self.batch > 1 and (self.load_path or self.checkpoint_path):
-            raise parameters.StartupError(name, "load_path and checkpoint_path are for batch:=1")
-        self.executor_name = parameters.declare_executor(self)
-        self.busy_wait = parameters.declare_busy_wait(self)
+        self.checkpoint_path = parameters.declare(
+            self, "checkpoint_path", "", parameters.descriptor(
+                "table file written every checkpoint_every episodes and at shutdown (atomic)",
+                read_only=True), "a path or empty")
+        self.checkpoint_every = parameters.declare(
+            self, "checkpoint_every", 0, parameters.descriptor(
+                "episodes between checkpoints; 0: only at shutdown", (0, 10**9),
+                read_only=True, kind=int), "0 .. 1e9")
         self.answers = self.declare_answers()
-        floats = [f.name for f in dataclasses.fields(config_class) if type(f.default) is float]
-        self.add_pre_set_parameters_callback(parameters.integers_as_floats([*floats, "env_timeout"]))
-        self.add_on_set_parameters_callback(parameters.config_validator(
-            config_class, lambda: self.config, {"env_timeout": ENV_TIMEOUT}))
-        self.add_post_set_parameters_callback(self._after_set)
-
-        self.rng = np.random.default_rng(None if self.seed < 0 else self.seed)
-        self.learner = None
         self.loop: AgentLoop | None = None
-        self.spec_text = ""
         self.ignored_no_spec = 0
         self._early: Observation | None = None  # the last observation before env_spec
-        self.last_obs_time = time.monotonic()
-        self.env_silent = False
 
-        self.kinds = fault_log.FaultLog(self)
-        self.create_subscription(EnvSpec, "env_spec", self._on_spec, qos.LATCHED_QOS)
-        if self.batch > 1:  # the batch topics only, from the start (a driver can wait on them)
-            self.batch_io = BatchLearnerIO(self, self.batch)
-        else:
-            # one message object each, refilled: publish copies it out
-            self._action_msg = Action(agent=self.get_name())
-            self._stats_msg = EpisodeStats()
-            self.action_pub = self.create_publisher(
-                Action, "action", qos.STEP_QOS,
-                event_callbacks=qos.qos_events(self, "action", self.kinds, True))
-            # one report per episode, up to hundreds a second: RECORD_QOS's history of 1000
-            # would not cover the seconds to the next heartbeat anyway
-            self.stats_pub = self.create_publisher(EpisodeStats, "episode_stats",
-                                                   qos.STEP_QOS)
-            spinning.step_subscription(self, self.create_subscription(
-                Observation, "observation", self._on_observation, qos.STEP_QOS,
-                event_callbacks=qos.qos_events(self, "observation", self.kinds, False)))
+        # one message object each, refilled: publish copies it out
+        self._action_msg = Action(agent=self.get_name())
+        self._stats_msg = EpisodeStats()
+        self.action_pub = self.create_publisher(
+            Action, "action", qos.STEP_QOS,
+            event_callbacks=qos.qos_events(self, "action", self.kinds, True))
+        # one report per episode, up to hundreds a second: RECORD_QOS's history of 1000
+        # would not cover the seconds to the next heartbeat anyway
+        self.stats_pub = self.create_publisher(EpisodeStats, "episode_stats", qos.STEP_QOS)
+        spinning.step_subscription(self, self.create_subscription(
+            Observation, "observation", self._on_observation, qos.STEP_QOS,
+            event_callbacks=qos.qos_events(self, "observation", self.kinds, False)))
         self.create_service(SaveTable, "save_table", self._on_save)
         self.create_service(LoadTable, "load_table", self._on_load)
-        self.create_timer(1.0, self._watch_env)
 
     # -- hooks for the subclasses -------------------------------------------------------------
 
@@ -110,75 +68,50 @@ class LearnerNode(Node):
     def after_observation(self, obs) -> None:
         """Called after each new observation was taken (the T-learner names goals here)."""
 
-    # -- parameters ---------------------------------------------------------------------------
+    # -- the learner ----------------------------------------------------------------------------
 
-    def _after_set(self, params) -> None:
-        for p in params:
-            if p.name == "env_timeout":
-                self.env_timeout = p.value
-        names = {f.name for f in dataclasses.fields(self.config)}
-        changes = {p.name: p.value for p in params if p.name in names}
-        if changes:
-            self.config = dataclasses.replace(self.config, **changes)
-            if self.learner is not None:
-                self.learner.with_config(self.config)
-            self.get_logger().info(f"from the next step on: {changes}")
+    def declare_learner(self) -> type:
+        """``batch`` is 1 here; any other value stops the node, naming ``batch_learner``."""
+        name, algorithm = self.get_name(), self.learner_class.algorithm
+        try:
+            parameters.declare(self, "batch", 1, parameters.descriptor(
+                "learners in this node: always 1 here (K learners: the batch_learner "
+                "executable)", (1, 1), read_only=True, kind=int), "1")
+        except parameters.StartupError:
+            if algorithm not in ALGORITHMS:  # no batch form of this one: the ones there are
+                algorithm = "|".join(ALGORITHMS)
+            raise parameters.StartupError(
+                name, f"parameter batch: {name} runs one learner; for K learners run "
+                f"`ros2 run tlearn_agent batch_learner --ros-args -p algorithm:={algorithm} "
+                "-p batch:=K` with batch_env") from None
+        return self.learner_class.config_class
 
-    # -- topics ---------------------------------------------------------------------------------
-
-    def _on_spec(self, msg: EnvSpec) -> None:
-        spec_text = messages.spec_key(msg.model, msg.n)
+    @staticmethod
+    def _start_state(msg: EnvSpec):
         # the env takes the next episode's first action as the answer to a terminal
-        start_state = msg.start_state if msg.accepts_first_action else None
-        if self.learner is not None and spec_text == self.spec_text \
-                and (msg.n_states, msg.n_actions) == (self.learner.n_states,
-                                                      self.learner.n_actions):
-            self.loop.env_restarted()  # the same env again (restarted): keep learning
-            self.loop.start_state = start_state
-            self.get_logger().info(f"env {spec_text} (re)announced; carrying on")
-            return
-        if self.learner is not None:
-            self.get_logger().warning(f"env changed from {self.spec_text} to {spec_text}: "
-                                      "starting with fresh tables")
-        optimal = check = shift = None
-        if msg.model in MODELS:
-            mdp = make(msg.model, msg.n)
-            if (mdp.n_states, mdp.n_actions) == (msg.n_states, msg.n_actions):
-                solution = solve(mdp, gamma=getattr(self.config, "gamma", 0.85))
-                optimal, check = solution.optimal, solution.check_states
-                if mdp.shift:
-                    s, to, alt = mdp.shift
-                    shift = (mdp.shift, mdp.actions_reaching(s, to),
-                             mdp.actions_reaching(s, alt))
-        self.spec_text = spec_text
-        if self.batch > 1:
-            self.learner = BatchLearner(self.learner_class.algorithm, msg.n_states,
-                                        msg.n_actions, self.batch, self.config, self.rng,
-                                        optimal, check, shift)
-            self.loop = self.batch_io.attach(self.learner)
-            self.get_logger().info(f"env {spec_text}: {self.batch} learners on "
-                                   f"{self.resolve_topic_name('observation_batch')}")
-            return
+        return msg.start_state if msg.accepts_first_action else None
+
+    def env_restarted(self, msg: EnvSpec) -> None:
+        self.loop.env_restarted()
+        self.loop.start_state = self._start_state(msg)
+
+    def start_learning(self, msg: EnvSpec, optimal, check_states, shift) -> None:
         self.learner = self.learner_class(msg.n_states, msg.n_actions, self.config, self.rng)
         if self.load_path:
             self._load_at_start()
         self.loop = AgentLoop(self.learner, answers=self.answers, defer=self.defer,
-                              optimal=optimal, check_states=check,
-                              start_state=start_state,
+                              optimal=optimal, check_states=check_states,
+                              start_state=self._start_state(msg),
                               send=lambda reply: self.send(reply),  # as self.send is now
                               wants_summary=self._wants_summary)
-        self.get_logger().info(f"env {spec_text}: {msg.n_states} states, {msg.n_actions} "
-                               f"actions; {'answering' if self.answers else 'not answering'}")
+        self.get_logger().info(f"env {self.spec_text}: {msg.n_states} states, "
+                               f"{msg.n_actions} actions; "
+                               f"{'answering' if self.answers else 'not answering'}")
         early, self._early = self._early, None
         if early is not None:  # it came first (its topic matched first): taken now
             self._on_observation(early)
 
-    def saw_observation(self) -> None:
-        """Note that the env is alive (for the silence warning)."""
-        self.last_obs_time = time.monotonic()
-        if self.env_silent:
-            self.env_silent = False
-            self.get_logger().info("observations again: carrying on")
+    # -- topics ---------------------------------------------------------------------------------
 
     def _on_observation(self, msg: Observation) -> None:
         if self.loop is None:
@@ -220,7 +153,7 @@ class LearnerNode(Node):
 
     def checkpoint(self) -> bool:
         """Save the tables to ``checkpoint_path`` (atomically); False if it failed."""
-        if not self.checkpoint_path or self.learner is None or self.batch > 1:
+        if not self.checkpoint_path or self.learner is None:
             return False
         try:
             storage.save_tables(self.checkpoint_path, self.learner, self.spec_text)
@@ -244,9 +177,7 @@ class LearnerNode(Node):
         if self.checkpoint_path and self.checkpoint():
             self.get_logger().info(f"tables saved to {self.checkpoint_path!r}")
         if rclpy.ok(context=self.context):
-            if self.batch > 1:
-                self.batch_io.flush_stats()  # the episodes ended since the last report
-            qos.linger(self.batch_io.stats_pub if self.batch > 1 else self.stats_pub)
+            qos.linger(self.stats_pub)
         super().destroy_node()
 
     def send(self, reply) -> None:
@@ -255,19 +186,11 @@ class LearnerNode(Node):
         msg._episode, msg._step, msg._action = reply
         self.action_pub.publish(msg)
 
-    def _watch_env(self) -> None:
-        if not self.env_silent and time.monotonic() - self.last_obs_time > self.env_timeout:
-            self.env_silent = True
-            self.get_logger().warning(f"no observation for {self.env_timeout:g} s: is the env "
-                                      "running? waiting for it")
-
     # -- services ---------------------------------------------------------------------------------
 
     def _table_service(self, response, what: str, action) -> object:
         """Run ``action()`` (a save or a load) for a service; the answer says what happened."""
-        if self.batch > 1:
-            response.success, response.message = False, "not available with batch > 1"
-        elif self.learner is None:
+        if self.learner is None:
             response.success, response.message = False, "no table yet: no env_spec received"
         else:
             try:

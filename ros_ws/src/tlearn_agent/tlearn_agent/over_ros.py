@@ -1,8 +1,8 @@
 """``scripts/reproduce --over-ros``: the same experiment through the real nodes.
 
-For each (algorithm, number of actions) it starts ``env_node batch:=K`` and the learner node
-with ``batch:=K`` (K = trials) as separate processes, and reads ``episode_stats_batch``: copy k
-of the env with learner k is trial k. A trial's ``steps`` and ``episodes`` are those at the end
+For each (algorithm, number of actions) it starts ``batch_env`` and ``batch_learner`` with
+``batch:=K`` (K = trials) as separate processes, and reads ``episode_stats_batch``: copy k of
+the env with learner k is trial k. A trial's ``steps`` and ``episodes`` are those at the end
 of the first episode after which its policy had converged (the same test as in-process), its
 ``shift_episode`` the first episode after which it preferred 1 -> 3. The K copies of a node
 share one random generator (seeded from the base seed), so a single trial cannot be re-run
@@ -18,9 +18,7 @@ from pathlib import Path
 
 import numpy as np
 from tlearn_core.experiment.runner import n_from_actions, trial_seed
-from tlearn_core.trial import TrialResult
-
-LEARNER_EXECUTABLES = {"t": "t_learner", "q": "q_learner"}
+from tlearn_core.trial import ALGORITHMS, TrialResult
 
 
 def run_group(algorithm: str, n_actions: int, trials: int, base_seed: int, max_steps: int,
@@ -34,8 +32,8 @@ def run_group(algorithm: str, n_actions: int, trials: int, base_seed: int, max_s
     from tlearn_ros import processes
 
     keep_all = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)
-    if algorithm not in LEARNER_EXECUTABLES:
-        raise ValueError(f"--over-ros runs {', '.join(LEARNER_EXECUTABLES)}; not {algorithm!r}")
+    if algorithm not in ALGORITHMS:
+        raise ValueError(f"unknown algorithm {algorithm!r}; allowed: {', '.join(ALGORITHMS)}")
     n = n_from_actions(n_actions)
     seed = trial_seed(base_seed, algorithm, n_actions, 0) % 2**31  # within the nodes' range
     logs = logs or Path(tempfile.mkdtemp(prefix="tlearn-over-ros-"))
@@ -84,16 +82,16 @@ def run_group(algorithm: str, n_actions: int, trials: int, base_seed: int, max_s
     procs = []
     try:
         procs.append(processes.start(
-            "tlearn_agent", LEARNER_EXECUTABLES[algorithm], namespace=ns, env=env,
+            "tlearn_agent", "batch_learner", namespace=ns, env=env,
             log_path=logs / f"{algorithm}_{n_actions}_learner.log",
-            params={"seed": seed + 1, **common}))
+            params={"algorithm": algorithm, "seed": seed + 1, **common}))
         deadline = time.monotonic() + 60.0
         while sub.get_publisher_count() == 0:
             executor_.spin_once(timeout_sec=0.05)
             if time.monotonic() > deadline or procs[0].poll() is not None:
                 raise RuntimeError(f"the learner did not come up; logs in {logs}")
         procs.append(processes.start(
-            "tlearn_env", "env_node", namespace=ns, env=env,
+            "tlearn_env", "batch_env", namespace=ns, env=env,
             log_path=logs / f"{algorithm}_{n_actions}_env.log",
             params={"model": "balance_beam", "n": n, "seed": seed, **common}))
         while True:

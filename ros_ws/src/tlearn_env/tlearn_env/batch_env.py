@@ -1,51 +1,72 @@
-"""The env side of batched trials (``batch:=K``): K copies of the env in one node, one
-``observation_batch`` per round, answered by one ``action_batch``."""
+"""``ros2 run tlearn_env batch_env``: K copies of one of the report's MDPs in one node, for
+batched trials (``batch:=K``; copy k with learner k of ``batch_learner`` is trial k).
+
+Node ``env``, as ``env_node``: publishes ``env_spec`` (latched) and ``env_stats``; one
+``observation_batch`` per round, answered by one ``action_batch``; the round is re-sent when
+no answer comes within ``resend_period`` seconds. The answer to an episode's end is
+END_OF_EPISODE, not the next episode's first action (``accepts_first_action`` is false).
+"""
 
 from __future__ import annotations
 
 import time
 
 import numpy as np
-from rclpy.node import Node
 from tlearn_core.lockstep import BatchLockStepEnv
-from tlearn_core.models import TabularMDP
 from tlearn_msgs.msg import BatchAction, BatchObservation
-from tlearn_ros import qos, spinning
+from tlearn_ros import node_main, parameters, qos, spinning
 from tlearn_ros.messages import batch_obs_to_msg
 
+from .env_base import EnvBase
 
-class BatchEnvIO:
-    """Publishes ``observation_batch`` for each round, applies ``action_batch`` answers,
-    re-sends the round when no answer comes within the node's resend period."""
+BATCH = (1, 10_000)  # copies
 
-    def __init__(self, node: Node, mdp: TabularMDP, copies: int, resend_period: float):
-        self.node = node
-        self.env = BatchLockStepEnv(mdp, copies)
-        self.resend_period = resend_period
-        self.pub = node.create_publisher(BatchObservation, "observation_batch", qos.STEP_QOS)
-        spinning.step_subscription(node, node.create_subscription(
+
+class BatchEnvNode(EnvBase):
+    """The batch env node (see the module docstring)."""
+
+    accepts_first_action = False
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.env = BatchLockStepEnv(self.mdp, self.copies)
+        self.pub = self.create_publisher(BatchObservation, "observation_batch", qos.STEP_QOS)
+        spinning.step_subscription(self, self.create_subscription(
             BatchAction, "action_batch", self._on_action, qos.STEP_QOS))
-        self.resend_timer = node.create_timer(resend_period / 2, self._on_timer)
-        self.last_sent = time.monotonic()
         self.publish()
+        self.get_logger().info(f"{self.model} n={self.n}: {self.copies} copies on "
+                               f"{self.resolve_topic_name('observation_batch')}")
+
+    def declare_copies(self) -> int:
+        return parameters.declare(self, "batch", 50, parameters.descriptor(
+            "independent copies of the env in this node", BATCH, read_only=True, kind=int),
+            f"{BATCH[0]} .. {BATCH[1]}")
 
     def publish(self) -> None:
         """Publish the current round (unless the node is paused: then when it carries on)."""
-        if self.node.paused:
+        if self.paused:
             return
-        self.pub.publish(batch_obs_to_msg(self.env, self.node))
+        self.pub.publish(batch_obs_to_msg(self.env, self))
         self.last_sent = time.monotonic()
+
+    def resend(self) -> None:
+        self.publish()
+
+    def progress(self) -> tuple[int, int]:
+        return int(self.env.episode[0]), int(self.env.step[0])
 
     def _on_action(self, msg: BatchAction) -> None:
         verdict = self.env.answer(msg.round, np.asarray(msg.action, dtype=np.int64), msg.agent)
         if verdict != "applied":
-            self.node.kinds.warn(verdict, f"ignored an action_batch for round {msg.round} "
-                                          f"from {msg.agent!r}; waiting for round "
-                                          f"{self.env.round}")
+            self.kinds.warn(verdict, f"ignored an action_batch for round {msg.round} from "
+                                     f"{msg.agent!r}; waiting for round {self.env.round}")
             return
         self.publish()
 
-    def _on_timer(self) -> None:
-        if not self.node.paused and time.monotonic() - self.last_sent >= self.resend_period:
-            self.env.counts["resent"] += 1
-            self.publish()
+
+def main(args=None) -> int:
+    return node_main.run(BatchEnvNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
