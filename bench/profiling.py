@@ -60,9 +60,9 @@ class TimedStepWaiter(StepWaiter):
 
     def _take(self) -> int:
         taken = 0
-        for sub in self.subscriptions:
+        for sub, take in self._steps:  # the waiter's takes: no rclpy internals here
             asked = time.perf_counter_ns()
-            msg_info = sub.handle.take_message(sub.msg_type, sub.raw)
+            msg_info = take()
             if msg_info is not None:
                 taken += 1
                 took = time.perf_counter_ns()

@@ -6,6 +6,7 @@ from __future__ import annotations
 import array
 import operator
 import time
+import weakref
 
 import numpy as np
 from rclpy.clock import JumpThreshold
@@ -46,11 +47,16 @@ class Stamper:
         stamp._sec, stamp._nanosec = divmod(ns, 1_000_000_000)
 
 
+#: The ``Stamper`` of each node that has stamped: kept beside the node, not in it, and gone
+#: with it (a Stamper holds the node's clock, not the node).
+_stampers: weakref.WeakKeyDictionary[Node, Stamper] = weakref.WeakKeyDictionary()
+
+
 def stamp_now(msg, node: Node) -> None:
     """Set ``msg.header.stamp`` to the node's clock, in place (by the node's ``Stamper``)."""
-    stamper = node.__dict__.get("stamper")
+    stamper = _stampers.get(node)
     if stamper is None:
-        stamper = node.__dict__["stamper"] = Stamper(node)
+        stamper = _stampers[node] = Stamper(node)
     stamper.stamp(msg)
 
 

@@ -1,11 +1,18 @@
-"""How every tlearn node spins: the chosen rclpy executor, with the lock-step
-subscriptions served from a wait set of their own (``StepWaiter``)."""
+"""How every tlearn node spins: the chosen rclpy executor. The "single" one is a
+``LockStepExecutor``: rclpy's single-threaded executor that serves the node's lock-step
+subscriptions from a wait set of their own (``StepWaiter``) between its rounds.
+
+The wait set and the take of a message are rclpy internals, all of them behind
+``StepWaitSet``; where they are missing or fail (another rclpy), the executor logs it once
+and runs as rclpy's plain single-threaded executor."""
 
 from __future__ import annotations
 
 import contextlib
+import functools
 import os
 import time
+import weakref
 from collections.abc import Callable
 
 import rclpy
@@ -14,22 +21,78 @@ from rclpy.node import Node
 
 EXECUTORS = ("single", "events")
 
-
-def make_executor(name: str, context=None):
-    if name == "events":
-        from rclpy.experimental import EventsExecutor
-
-        return EventsExecutor(context=context)
-    if name == "single":
-        return SingleThreadedExecutor(context=context)
-    raise ValueError(f"executor must be one of {', '.join(EXECUTORS)}, got {name!r}")
+#: The lock-step subscriptions of each node (``step_subscription``), in the order they were
+#: marked: weak references both ways, so a node and its subscriptions go as they would
+#: without this, and nothing is written into rclpy's objects.
+_step_subscriptions: weakref.WeakKeyDictionary[Node, list[weakref.ref]] = \
+    weakref.WeakKeyDictionary()
 
 
 def step_subscription(node: Node, sub):
     """Mark ``sub`` as a lock-step subscription of ``node`` (``observation``, ``action`` and
-    their batch forms): ``spin`` serves it through a ``StepWaiter``. Returns ``sub``."""
-    node.__dict__.setdefault("step_subscriptions", []).append(sub)
+    their batch forms): a ``LockStepExecutor`` the node is added to afterwards serves it
+    through a ``StepWaiter``. Returns ``sub``."""
+    _step_subscriptions.setdefault(node, []).append(weakref.ref(sub))
     return sub
+
+
+def step_subscriptions(node: Node) -> list:
+    """The lock-step subscriptions of ``node`` that still exist, in the order marked."""
+    return [sub for sub in (ref() for ref in _step_subscriptions.get(node, ())) if sub]
+
+
+class FastPathUnavailable(RuntimeError):
+    """rclpy lacks (or refused) what ``StepWaitSet`` needs."""
+
+
+def _rclpy_implementation():
+    """rclpy's C extension, where its wait sets and subscription handles come from."""
+    from rclpy.impl.implementation_singleton import rclpy_implementation
+
+    return rclpy_implementation
+
+
+class StepWaitSet:
+    """The rclpy internals the lock-step fast path uses, and nothing else does: a wait set
+    that holds only the given subscriptions, and taking a message from a subscription
+    without the executor. Raises ``FastPathUnavailable`` (naming the cause) at construction
+    if this rclpy does not have them as used here."""
+
+    def __init__(self, context, subscriptions):
+        self.context = context
+        self.subscriptions = list(subscriptions)
+        try:
+            wait_set_type = _rclpy_implementation().WaitSet
+            self.handles = [sub.handle for sub in self.subscriptions]
+            for handle in self.handles:
+                if not callable(getattr(handle, "take_message", None)):
+                    raise AttributeError(f"{type(handle).__name__} has no take_message")
+            self.wait_set = wait_set_type(len(self.handles), 0, 0, 0, 0, 0, context.handle)
+            #: for each subscription, in order: take its next message (only inside
+            #: ``held()``); returns None if it has none, else a pair, the message first
+            self.takes = [functools.partial(handle.take_message, sub.msg_type, sub.raw)
+                          for sub, handle in zip(self.subscriptions, self.handles)]
+        except Exception as err:
+            raise FastPathUnavailable(f"{type(err).__name__}: {err}") from err
+
+    def held(self) -> contextlib.ExitStack:
+        """A context in which the context's and the subscriptions' handles stay valid (what
+        rclpy's executor holds while it waits and takes)."""
+        handles = contextlib.ExitStack()
+        handles.enter_context(self.context.handle)
+        for handle in self.handles:
+            handles.enter_context(handle)
+        return handles
+
+    def wait(self, timeout_ns: int) -> bool:
+        """Wait up to ``timeout_ns`` for a message on any subscription: whether one came.
+        Only inside ``held()``."""
+        wait_set = self.wait_set
+        wait_set.clear_entities()
+        for handle in self.handles:
+            wait_set.add_subscription(handle)
+        wait_set.wait(timeout_ns)
+        return bool(wait_set.get_ready_entities("subscription"))
 
 
 class StepWaiter:
@@ -40,33 +103,34 @@ class StepWaiter:
     after each callback it wakes itself once more through its guard condition: two full
     rounds per message, most of a step's cost. While step messages keep coming (at most
     ``period`` apart), this takes them from a wait set that holds only the step
-    subscriptions and calls their callbacks, the same callbacks the executor would call, in
-    the same order; every ``period`` it lets the executor run the node's other work (timers,
-    services, events) once. rclpy's own ``wait_for_message`` waits the same way.
+    subscriptions (``StepWaitSet``) and calls their callbacks, the same callbacks the
+    executor would call, in the same order; every ``period`` it lets the executor run the
+    node's other work (timers, services, events) once. rclpy's own ``wait_for_message``
+    waits the same way.
 
     ``busy_wait``: seconds to keep trying to take the next message before blocking in the
     wait set. The loop is a ping-pong: while one process works the other waits, and waking a
     blocked process costs more than the work itself on a small VM. Polling starts with the
     first message taken in a ``serve`` (until then it blocks: an idle node woken by a timer
     does not poll), ends at the next message or after ``busy_wait``, and yields the core
-    between tries to any thread that has work."""
+    between tries to any thread that has work.
+
+    Raises ``FastPathUnavailable`` if this rclpy lacks what ``StepWaitSet`` needs."""
 
     def __init__(self, node: Node, subscriptions, period: float = 0.02, busy_wait: float = 0.0):
-        from rclpy.impl.implementation_singleton import rclpy_implementation
-
         self.context = node.context
         self.subscriptions = list(subscriptions)
         self.period = period
         self.busy_wait = busy_wait
-        self.wait_set = rclpy_implementation.WaitSet(len(self.subscriptions), 0, 0, 0, 0, 0,
-                                                     self.context.handle)
+        self.wait_set = StepWaitSet(self.context, self.subscriptions)
+        self._steps = list(zip(self.subscriptions, self.wait_set.takes))
 
     def _take(self) -> int:
         """Take the next message of each step subscription that has one, and run its
         callback; returns how many."""
         taken = 0
-        for sub in self.subscriptions:
-            msg_info = sub.handle.take_message(sub.msg_type, sub.raw)
+        for sub, take in self._steps:
+            msg_info = take()
             if msg_info is not None:
                 taken += 1
                 sub.callback(msg_info[0])
@@ -81,22 +145,16 @@ class StepWaiter:
         return taken
 
     def serve(self, executor, stopping: Callable[[], bool]) -> None:
-        """Take step messages until none comes for ``period`` (or ``stopping()``)."""
+        """Take step messages until none comes for ``period`` (or ``stopping()``); every
+        ``period`` meanwhile, one ``executor.spin_once(timeout_sec=0)`` for the other work."""
         others_due = time.monotonic() + self.period
         timeout = int(self.period * 1e9)
         wait_set = self.wait_set
-        with contextlib.ExitStack() as handles:
-            handles.enter_context(self.context.handle)
-            for sub in self.subscriptions:
-                handles.enter_context(sub.handle)
+        with wait_set.held():
             polling = False  # from the first step message on: the loop is running
             while not stopping():
                 if not (polling and self._poll()):
-                    wait_set.clear_entities()
-                    for sub in self.subscriptions:
-                        wait_set.add_subscription(sub.handle)
-                    wait_set.wait(timeout)
-                    if not wait_set.get_ready_entities("subscription"):
+                    if not wait_set.wait(timeout):
                         return
                     self._take()
                     polling = self.busy_wait > 0
@@ -108,27 +166,87 @@ class StepWaiter:
         """Called once the node stops spinning (a subclass may write what it measured)."""
 
 
+class LockStepExecutor(SingleThreadedExecutor):
+    """rclpy's single-threaded executor, and after each of its rounds, for each node added
+    that has lock-step subscriptions (``step_subscription``, marked before ``add_node``),
+    a ``serve`` of its ``StepWaiter`` (``waiter_class``, a subclass, if given) while step
+    messages keep coming. ``stopping()`` ends a serve early; ``busy_wait`` goes to each
+    waiter. A node whose waiter cannot be made on this rclpy (``FastPathUnavailable``) is
+    served as by the plain executor, and its logger says so once."""
+
+    def __init__(self, *, context=None, stopping: Callable[[], bool] | None = None,
+                 busy_wait: float = 0.0, waiter_class: type | None = None) -> None:
+        super().__init__(context=context)
+        self.stopping = stopping or (lambda: False)
+        self.busy_wait = busy_wait
+        self.waiter_class = waiter_class or StepWaiter
+        self._waiters: dict[Node, StepWaiter] = {}
+
+    def add_node(self, node: Node) -> bool:
+        added = super().add_node(node)
+        steps = step_subscriptions(node)
+        if added and steps:
+            try:
+                self._waiters[node] = self.waiter_class(node, steps, busy_wait=self.busy_wait)
+            except FastPathUnavailable as err:
+                node.get_logger().warning(
+                    f"lock-step fast path off, the plain executor serves the step "
+                    f"subscriptions: this rclpy lacks what it needs ({err})")
+        return added
+
+    def remove_node(self, node: Node) -> None:
+        super().remove_node(node)
+        waiter = self._waiters.pop(node, None)
+        if waiter is not None:
+            waiter.close()
+
+    def waiter(self, node: Node) -> StepWaiter | None:
+        """What serves ``node``'s lock-step subscriptions; None: the plain executor does."""
+        return self._waiters.get(node)
+
+    def spin_once(self, timeout_sec: float | None = None) -> None:
+        super().spin_once(timeout_sec)
+        for waiter in list(self._waiters.values()):
+            # the node's other work meanwhile: the plain round, not this one
+            waiter.serve(super(), self.stopping)
+
+    def shutdown(self, timeout_sec: float | None = None) -> bool:
+        done = super().shutdown(timeout_sec)
+        while self._waiters:
+            self._waiters.popitem()[1].close()
+        return done
+
+
+def make_executor(name: str, context=None, *, stopping: Callable[[], bool] | None = None,
+                  busy_wait: float = 0.0, waiter_class: type | None = None):
+    """The executor ``name`` (one of ``EXECUTORS``) in ``context``. "single": a
+    ``LockStepExecutor`` with ``stopping``, ``busy_wait`` and ``waiter_class``; "events":
+    rclpy's EventsExecutor, which has no lock-step fast path (those three do not apply)."""
+    if name == "events":
+        from rclpy.experimental import EventsExecutor
+
+        return EventsExecutor(context=context)
+    if name == "single":
+        return LockStepExecutor(context=context, stopping=stopping, busy_wait=busy_wait,
+                                waiter_class=waiter_class)
+    raise ValueError(f"executor must be one of {', '.join(EXECUTORS)}, got {name!r}")
+
+
 def spin(node: Node, executor_name: str = "single", stopping=lambda: False,
          busy_wait: float = 0.0, waiter_class: type | None = None) -> None:
     """Spin until shutdown or ``stopping()``. A loop of ``spin_once`` with a timeout, not
     ``spin()``: the EventsExecutor's ``spin()`` in the PyPI wheels busy-waits and ignores
     SIGINT/SIGTERM; this loop idles and stops on a signal with either executor. With the
-    single-threaded executor the node's step subscriptions are served by a ``StepWaiter``
-    (or ``waiter_class``, a subclass), polling up to ``busy_wait`` seconds for each next
-    message, between the executor's rounds; the waiter's ``close()`` is called at the end."""
-    executor = make_executor(executor_name, node.context)
+    single-threaded executor (a ``LockStepExecutor``) the node's step subscriptions are
+    served by a ``StepWaiter`` (or ``waiter_class``, a subclass), polling up to
+    ``busy_wait`` seconds for each next message; the waiter's ``close()`` is called at the
+    end."""
+    executor = make_executor(executor_name, node.context, stopping=stopping,
+                             busy_wait=busy_wait, waiter_class=waiter_class)
     executor.add_node(node)
-    steps = node.__dict__.get("step_subscriptions")
-    waiter = None
-    if steps and executor_name == "single":
-        waiter = (waiter_class or StepWaiter)(node, steps, busy_wait=busy_wait)
     try:
         while rclpy.ok(context=node.context) and not stopping():
             executor.spin_once(timeout_sec=0.2)
-            if waiter is not None:
-                waiter.serve(executor, stopping)
     finally:
         executor.remove_node(node)
         executor.shutdown()
-        if waiter is not None:
-            waiter.close()
