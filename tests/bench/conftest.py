@@ -1,23 +1,15 @@
-"""The fixtures of the ROS tests (``ros``, ``procs`` and the ``domain_id`` they stand on),
-for the tests of the benchmark: taken from tests/ros/conftest.py, not copied."""
+"""The tests of this folder run ROS 2 nodes: their fixtures (``domain_id``, ``ros``,
+``procs``) and report hook come from tests/support/ros_fixtures.py, shared by every folder of
+ROS tests; without ROS the folder is skipped."""
 
 from __future__ import annotations
 
-import importlib.util
+import os
 import sys
-from pathlib import Path
 
-_PATH = Path(__file__).resolve().parents[1] / "ros" / "conftest.py"
-_NAME = "tlearn_tests_ros_conftest"  # not "conftest": pytest loads that name for each folder
+_SUPPORT = os.path.normpath(os.path.join(os.path.dirname(os.path.abspath(__file__)),
+                                         os.pardir, "support"))
+if _SUPPORT not in sys.path:
+    sys.path.insert(0, _SUPPORT)
 
-if _NAME in sys.modules:
-    _ros = sys.modules[_NAME]
-else:
-    _spec = importlib.util.spec_from_file_location(_NAME, _PATH)
-    _ros = importlib.util.module_from_spec(_spec)
-    sys.modules[_NAME] = _ros
-    _spec.loader.exec_module(_ros)
-
-domain_id, ros, procs = _ros.domain_id, _ros.ros, _ros.procs
-# the hook that lets ``procs`` print the children's logs when a test fails
-pytest_runtest_makereport = _ros.pytest_runtest_makereport
+from ros_fixtures import domain_id, procs, pytest_runtest_makereport, ros  # noqa: E402,F401

@@ -1,9 +1,10 @@
 """Fixtures for the ROS 2 tests: node tests in this process and tests of the installed
-executables as separate processes.
+executables as separate processes. The conftest.py of each folder of ROS tests (tlearn_ros,
+tlearn_env, tlearn_agent, system, bench) imports them from here.
 
 Run from a shell that sourced the environment:
-    source scripts/env.sh && python -m pytest tests/ros -q
-Without it (rclpy or the workspace not importable) the whole folder is skipped.
+    source scripts/env.sh && python -m pytest tests/system -q
+Without it (rclpy or the workspace not importable) those folders are skipped.
 
 Habits (see shared/STYLE.md): every test gets its own ROS_DOMAIN_ID and its own rclpy
 Context; waits are bounded and wait for a condition (matched counts, messages), never a
