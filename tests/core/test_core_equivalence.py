@@ -146,6 +146,55 @@ def test_compiled_step_equals_observe_then_select_action(case, at_the_end):
     assert fused.step(1, 0, 2, 0.0, False, choose=False) == -1
 
 
+@pytest.mark.parametrize("case", sorted(CASES) + ["skill"])
+def test_one_call_step_equals_the_separate_calls(case):
+    """``step`` and ``end_and_start`` (``kernels.learn_and_choose``: learning and choice in
+    one compiled call) pick the same actions, learn the same tables and leave the generator
+    in the same state as ``observe``, ``end_episode`` and ``select_action`` called one at a
+    time (``kernels.learn``, then ``kernels.epsilon_greedy``), the skill controller too."""
+    from tlearn_core import SkillConfig, SkillController
+
+    mdp = balance_beam(3, rng=np.random.default_rng(6))
+    if case == "skill":
+        cls, config = SkillController, SkillConfig()
+    else:
+        _, cls, config = CASES[case]
+    fused, plain = (cls(mdp.n_states, mdp.n_actions, config, rng=np.random.default_rng(3))
+                    for _ in range(2))
+    if case == "skill":
+        for learner in (fused, plain):
+            for s in range(1, mdp.n_states - 1):
+                learner.set_goal(s, s + 2)
+    s, _ = mdp.reset()
+    a = plain.select_action(s)
+    assert fused.select_action(s) == a
+    episodes = 0
+    for i in range(3000):
+        s2, r, terminal, _, _ = mdp.step(a)
+        plain.observe(s, a, s2, r, terminal)
+        if terminal:
+            start, _ = mdp.reset()
+            plain.end_episode()
+            a_plain = plain.select_action(start)
+            if i % 2:
+                a_fused = fused.end_and_start(s, a, s2, r, start)
+            else:
+                assert fused.step(s, a, s2, r, True) == -1
+                fused.end_episode()
+                a_fused = fused.select_action(start)
+            episodes += 1
+            s2 = start
+        else:
+            a_plain = plain.select_action(s2)
+            a_fused = fused.step(s, a, s2, r, False)
+        assert a_fused == a_plain
+        assert fused.rng.bit_generator.state == plain.rng.bit_generator.state
+        s, a = s2, a_plain
+    assert episodes > 10
+    for name in plain.tables:
+        assert np.array_equal(fused.tables[name], plain.tables[name]), name
+
+
 @pytest.mark.parametrize("case", sorted(CASES))
 def test_compiled_convergence_check_equals_the_python_one(case):
     """``policy_converged`` (one compiled call for these learners) agrees with the check

@@ -374,12 +374,12 @@ def test_the_learners_compiled_step_is_looked_up_again_after_a_load():
 
     learner = TLearner(5, 3, rng=np.random.default_rng(0))
     learner.step(1, 0, 2, 0.0, False)
-    before = learner._observe_choose
+    before = learner._code.step
     learner.load_tables({name: table.copy() for name, table in learner.tables.items()})
-    assert learner._args_for is None
+    assert learner._compiled_for is None
     learner.step(2, 1, 3, 1.0, False)
-    assert learner._observe_choose is not None and learner._args_for is learner.config
-    assert before is learner._observe_choose  # the same types: the same compiled code
+    assert learner._code.step is not None and learner._compiled_for is learner.config
+    assert before is learner._code.step  # the same types: the same compiled code
 
 
 @pytest.mark.parametrize("bit_generator", [np.random.PCG64, np.random.MT19937,

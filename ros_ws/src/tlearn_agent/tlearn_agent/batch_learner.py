@@ -28,8 +28,8 @@ BATCH = (1, 10_000)  # learners
 class BatchLearnerNode(LearnerBase):
     """The batch learner node (see the module docstring)."""
 
-    #: Seconds between ``episode_stats_batch`` reports at most: one message per round would
-    #: cost the loop a third of its speed.
+    #: Seconds between ``episode_stats_batch`` reports at most: the episodes that end in
+    #: that time go out together instead of one message per round.
     stats_period = 0.05
 
     def __init__(self, **kwargs):

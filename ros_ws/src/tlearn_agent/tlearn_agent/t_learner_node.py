@@ -41,8 +41,8 @@ class TLearnerNode(LearnerNode):
             read_only=True), "true or false")
 
     def after_observation(self, obs) -> None:
-        # nobody listening (no skill controller, no topic echo): skip building the message;
-        # it cost the loop about a fifth of its speed
+        # nobody listening (no skill controller, no topic echo): the goal row is neither
+        # read from the table nor converted into a message
         if not self.publish_goals or not self.goal_listeners:
             return
         self.goal_pub.publish(messages.goal_to_msg(obs, *self.learner.goal_row(obs.state), self,

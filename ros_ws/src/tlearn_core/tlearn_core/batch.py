@@ -3,8 +3,9 @@
 
 Each copy has its own tables (stacked on a leading axis of length K); one compiled call per
 round learns from every copy's transition and picks every copy's action with the same
-``learn`` / ``act`` / ``converged`` / ``prefers`` pieces the trial loop uses, so a batched
-learner and a trial compute the same thing (the copies share one random generator).
+``learn`` / ``epsilon_greedy`` / ``converged`` / ``prefers`` of ``kernels.py`` the trial loop
+and the learner objects use, so a batched learner and a trial compute the same thing (the
+copies share one random generator).
 """
 
 from __future__ import annotations
@@ -12,21 +13,39 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from .trial import ALGORITHMS, CONFIGS, act, converged, learn, new_tables, prefers
+from .kernels import (
+    ALGORITHMS,
+    Tables,
+    converged,
+    epsilon_greedy,
+    learn,
+    new_tables,
+    params_of,
+    prefers,
+)
+from .trial import CONFIGS
 
 END_OF_EPISODE = -1
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _copy(tables, c):
+    """Copy c's tables (views into the stacked ones)."""
+    return Tables(tables.t_values[c], tables.seen[c], tables.c_sas[c], tables.c_sa[c],
+                  tables.pending[c], tables.pending_reward[c], tables.q_values[c],
+                  tables.v_values[c], tables.r_sas[c], tables.terminal_seen[c], tables.pairs[c],
+                  tables.n_pairs[c])
+
+
 @numba.njit(cache=True, nogil=True)
-def _round(algo, t_values, seen, c_sas, c_sa, pending, pending_reward, q_values, v_values,
-           r_sas, terminal_seen, pairs, n_pairs, step, previous_state, action, state,
-           reward, terminal, alpha, gamma, epsilon, kappa, on_policy, planning_steps, rng,
+def _round(algo, tables, params, step, previous_state, action, state, reward, terminal, rng,
            values, check_states, optimal, shift_s, shift_to, shift_alt, to_actions,
            alt_actions, out_action, out_converged, out_prefers):
     """The round: every copy checked first (a code > 0 names the first kind of fault, in
     the order of ``_FAULTS``, and nothing is learned or drawn), then learned and answered.
     Returns 0 or that code."""
-    n_states, n_actions = c_sa.shape[1] - 1, c_sa.shape[2]
+    n_states, n_actions = tables.c_sa.shape[1] - 1, tables.c_sa.shape[2]
+    epsilon, kappa, gamma = params.epsilon, params.kappa, params.gamma
     k = state.shape[0]
     for c in range(k):
         if not 1 <= state[c] <= n_states:
@@ -39,29 +58,23 @@ def _round(algo, t_values, seen, c_sas, c_sa, pending, pending_reward, q_values,
         if not np.isfinite(reward[c]):
             return 3
     for c in range(k):
+        one = _copy(tables, c)
         has_transition = step[c] > 0
         if has_transition:
-            learn(algo, t_values[c], seen[c], c_sas[c], c_sa[c], pending[c], pending_reward[c],
-                  q_values[c], v_values[c], r_sas[c], terminal_seen[c], pairs[c], n_pairs[c],
-                  previous_state[c], action[c], state[c], reward[c], terminal[c], alpha, gamma,
-                  on_policy, planning_steps, rng)
+            learn(algo, one, params, previous_state[c], action[c], state[c], reward[c],
+                  terminal[c], rng)
         if terminal[c]:
             out_action[c] = END_OF_EPISODE
             out_converged[c] = check_states.shape[0] > 0 and converged(
-                algo, t_values[c], seen[c], c_sas[c], c_sa[c], pending[c], pending_reward[c],
-                q_values[c], v_values[c], r_sas[c], terminal_seen[c], pairs[c], n_pairs[c],
-                check_states, optimal, kappa, gamma, values)
+                algo, one, check_states, optimal, kappa, gamma, values)
             out_prefers[c] = shift_s > 0 and prefers(
-                algo, t_values[c], seen[c], c_sas[c], c_sa[c], pending[c], pending_reward[c],
-                q_values[c], v_values[c], r_sas[c], terminal_seen[c], pairs[c], n_pairs[c],
-                shift_s, shift_to, shift_alt, to_actions, alt_actions, kappa, gamma, values)
+                algo, one, shift_s, shift_to, shift_alt, to_actions, alt_actions, kappa, gamma,
+                values)
         else:
             if not has_transition:
-                pending[c][0] = 0  # a fresh episode: nothing waits for a backup
-            out_action[c] = act(algo, t_values[c], seen[c], c_sas[c], c_sa[c], pending[c],
-                                pending_reward[c], q_values[c], v_values[c], r_sas[c],
-                                terminal_seen[c], pairs[c], n_pairs[c], state[c], epsilon,
-                                kappa, gamma, values, rng)
+                one.pending[0] = 0  # a fresh episode: nothing waits for a backup
+            out_action[c] = epsilon_greedy(algo, one, state[c], epsilon, kappa, gamma, values,
+                                           rng)
     return 0
 
 
@@ -92,7 +105,7 @@ class BatchLearner:
         self.config = config if config is not None else CONFIGS[algorithm]()
         self.rng = rng if rng is not None else np.random.default_rng()
         one = new_tables(n_states + 1, n_actions, float(getattr(self.config, "q_init", 0.0)))
-        self.tables = tuple(np.stack([t] * copies) for t in one)
+        self.tables = Tables(*(np.stack([t] * copies) for t in one))
         self.values = np.zeros(n_actions)
         self.optimal = optimal if optimal is not None else np.zeros((n_states + 1, n_actions),
                                                                     dtype=bool)
@@ -105,6 +118,7 @@ class BatchLearner:
         else:
             self.shift_s = self.shift_to = self.shift_alt = 0
             self.to_actions = self.alt_actions = np.zeros(1, dtype=np.int64)
+        self._params_for = None  # the config self._params are of
         self._out = (np.zeros(copies, dtype=np.int64), np.zeros(copies, dtype=bool),
                      np.zeros(copies, dtype=bool))
 
@@ -127,11 +141,11 @@ class BatchLearner:
         previous_state, action, state, step = (np.asarray(x, dtype=np.int64) for x in ints)
         c = self.config
         out_action, out_conv, out_pref = self._out
-        fault = _round(self.code, *self.tables, step, previous_state, action, state,
-                       np.asarray(reward, dtype=np.float64), np.asarray(terminal, dtype=np.bool_),
-                       float(c.alpha), float(c.gamma), float(c.epsilon),
-                       float(getattr(c, "kappa", 0.0)), bool(getattr(c, "on_policy", False)),
-                       int(getattr(c, "planning_steps", 0)), self.rng, self.values,
+        if self._params_for is not c:
+            self._params, self._params_for = params_of(c), c
+        fault = _round(self.code, self.tables, self._params, step, previous_state, action,
+                       state, np.asarray(reward, dtype=np.float64),
+                       np.asarray(terminal, dtype=np.bool_), self.rng, self.values,
                        self.check_states, self.optimal, self.shift_s, self.shift_to,
                        self.shift_alt, self.to_actions, self.alt_actions, out_action, out_conv,
                        out_pref)

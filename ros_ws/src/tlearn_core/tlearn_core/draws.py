@@ -3,27 +3,31 @@ machine code of a numba function for fixed argument types.
 
 ``draw_addresses`` and ``integer_address`` give the C functions of a ``Generator``'s bit
 generator; ``next_double`` and ``integer_below`` call them from numba code, drawing exactly
-what ``rng.random()`` and ``rng.integers(0, n)`` draw and moving the same state. No ROS here.
+what ``rng.random()`` and ``rng.integers(0, n)`` draw and moving the same state.
+``draws_of(rng)`` packs those addresses as one ``Draws``; the compiled rules draw through
+``uniform(draws)`` and ``integer(draws, n)``, which take either a ``Draws`` or a generator
+itself, so each rule is written once for callers of both kinds. No ROS here.
 """
 
 from __future__ import annotations
 
 import ctypes
+from collections import namedtuple
 
 import numba
 import numpy as np
 from llvmlite import ir  # a numba dependency; the draw intrinsic is written in its IR
-from numba.extending import intrinsic
+from numba.extending import intrinsic, overload
 
 
 def compiled_for(dispatcher, *example):
     """The machine code ``dispatcher`` (a numba function) runs for arguments of the types of
     ``example`` (compiled, or loaded from numba's cache, now if not yet): the same function,
     called without the dispatcher's matching of every argument's type to its signatures.
-    A caller that calls it once a step with arguments of those types always (a node) saves
-    that matching, which on a cold cache costs more than the call (the T-learner's compiled
-    step: about 16 -> 10 us with the caches flushed between calls). With numba's compilation
-    turned off (``NUMBA_DISABLE_JIT``) it is the function itself."""
+    A caller that calls it once a step with arguments of those types always (a node) skips
+    that matching, which walks every argument (and every field of a namedtuple argument) in
+    Python on each call. With numba's compilation turned off (``NUMBA_DISABLE_JIT``) it is
+    the function itself."""
     compile_ = getattr(dispatcher, "compile", None)
     if compile_ is None:
         return dispatcher
@@ -36,8 +40,8 @@ def draw_addresses(rng: np.random.Generator) -> tuple[int, int]:
     """(address of the C function ``next_double``, address of its state) of ``rng``'s bit
     generator, for ``next_double`` in compiled code: one call there draws what
     ``rng.random()`` draws and moves the same state, without ``rng.random()``'s layers of
-    Python (on a cold cache, a node's single most expensive line after its compiled call).
-    Valid while ``rng`` lives; no lock is taken, so one thread at a time."""
+    Python, and without the unboxing of a whole generator that passing ``rng`` into compiled
+    code costs. Valid while ``rng`` lives; no lock is taken, so one thread at a time."""
     ct = rng.bit_generator.ctypes
     return ctypes.cast(ct.next_double, ctypes.c_void_p).value, ct.state_address
 
@@ -105,3 +109,68 @@ def integer_below(n, fn32_address, state_address):
             m = next_uint32(fn32_address, state_address) * n  # uint32 * int64: an int64
             leftover = m & 0xFFFFFFFF
     return m >> 32
+
+
+#: The addresses of a generator's bit generator that compiled code draws from: its
+#: ``next_double`` and ``next_uint32`` functions and its state (``draws_of``).
+Draws = namedtuple("Draws", "next_double state next_uint32")
+
+
+def draws_of(rng: np.random.Generator) -> Draws:
+    """``rng``'s ``Draws``, for ``uniform`` and ``integer`` in compiled code: the same draws
+    from the same state as ``rng.random()`` and ``rng.integers(0, n)``. Valid while ``rng``
+    lives; one thread at a time."""
+    fn_address, state_address = draw_addresses(rng)
+    return Draws(fn_address, state_address, integer_address(rng))
+
+
+def uniform(draws):
+    """``rng.random()``, from a ``Draws`` or from a generator itself (either in compiled
+    code)."""
+    if isinstance(draws, np.random.Generator):
+        return draws.random()
+    return next_double(draws.next_double, draws.state)
+
+
+def integer(draws, n):
+    """``rng.integers(0, n)`` for 1 <= n <= 2**31, from a ``Draws`` or a generator."""
+    if isinstance(draws, np.random.Generator):
+        return draws.integers(0, n)
+    return integer_below(n, draws.next_uint32, draws.state)
+
+
+def integer_in_loop(draws, n):
+    """``integer(draws, n)`` inlined into its compiled caller: for Dyna-Q's planning loop,
+    which draws twice a backup (elsewhere a call is the better code)."""
+    return integer(draws, n)
+
+
+# The overloads that make ``uniform`` and ``integer`` compiled code.
+
+@overload(uniform)
+def _uniform(draws):
+    if isinstance(draws, numba.types.NumPyRandomGeneratorType):
+        return lambda draws: draws.random()
+    return lambda draws: next_double(draws.next_double, draws.state)
+
+
+@overload(integer)
+def _integer(draws, n):
+    if isinstance(draws, numba.types.NumPyRandomGeneratorType):
+        return lambda draws, n: draws.integers(0, n)
+    return lambda draws, n: integer_below(n, draws.next_uint32, draws.state)
+
+
+@overload(integer_in_loop, inline="always")
+def _integer_in_loop_from_generator(draws, n):
+    if isinstance(draws, numba.types.NumPyRandomGeneratorType):
+        return lambda draws, n: draws.integers(0, n)
+    return None
+
+
+@overload(integer_in_loop)
+def _integer_in_loop_from_addresses(draws, n):
+    # (integer_below's loop does not inline into numba's IR as it stands: a call)
+    if not isinstance(draws, numba.types.NumPyRandomGeneratorType):
+        return lambda draws, n: integer_below(n, draws.next_uint32, draws.state)
+    return None

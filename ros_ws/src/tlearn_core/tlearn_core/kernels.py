@@ -1,16 +1,24 @@
 """The learning rules and action selection, compiled with numba. No ROS in here.
 
 These are the only implementations of each rule. The learner classes in ``learners.py`` call
-them one transition at a time (as the ROS nodes do), and the compiled trial loop in
-``trial.py`` calls the very same functions millions of times. States are numbered
-``1 .. n_states`` (row 0 of every state-indexed array is unused); actions ``0 .. n_actions-1``.
-Random numbers come from a ``np.random.Generator`` passed in; nothing uses global state.
+them one transition at a time (as the ROS nodes do), the batched learner of ``batch.py`` once
+a round for every copy, and the compiled trial loop in ``trial.py`` millions of times: all
+through the same functions at the end of this file (``learn``, ``action_values``,
+``epsilon_greedy``, ``converged``, ``prefers``), which take a learner's tables as one
+``Tables`` and its hyperparameters as one ``Params``. States are numbered ``1 .. n_states``
+(row 0 of every state-indexed array is unused); actions ``0 .. n_actions-1``. Random numbers
+come from the ``draws`` passed in (a ``np.random.Generator`` or its ``draws.Draws``);
+nothing uses global state.
 """
 
 from __future__ import annotations
 
+from collections import namedtuple
+
 import numba
 import numpy as np
+
+from .draws import integer, integer_in_loop, uniform
 
 _jit = numba.njit(cache=True, nogil=True)
 #: For the small pieces the compiled loops call every step: inlined there (numba does not
@@ -196,9 +204,9 @@ def model_record(c_sas, c_sa, r_sas, terminal_seen, pairs, n_pairs, s, a, s2, r,
 
 
 @_jit
-def sample_model(c_sas, c_sa, s, a, rng):
+def sample_model(c_sas, c_sa, s, a, draws):
     """A successor of (s, a) drawn in proportion to the counts C_sas'."""
-    k = rng.integers(0, c_sa[s, a])
+    k = integer_in_loop(draws, c_sa[s, a])
     for s2 in range(1, c_sas.shape[2]):
         k -= c_sas[s, a, s2]
         if k < 0:
@@ -208,16 +216,16 @@ def sample_model(c_sas, c_sa, s, a, rng):
 
 @_jit
 def dyna_plan(q_values, c_sas, c_sa, r_sas, terminal_seen, pairs, n_pairs, k, alpha, gamma,
-              rng):
+              draws):
     """Dyna-Q's planning: k Q-learning backups of (s, a) pairs drawn uniformly from those
     tried, with outcomes drawn from the learned model."""
     if n_pairs[0] == 0:
         return
     for _ in range(k):
-        i = rng.integers(0, n_pairs[0])
+        i = integer_in_loop(draws, n_pairs[0])
         s = pairs[i, 0]
         a = pairs[i, 1]
-        s2 = sample_model(c_sas, c_sa, s, a, rng)
+        s2 = sample_model(c_sas, c_sa, s, a, draws)
         q_learn(q_values, s, a, s2, r_sas[s, a, s2], terminal_seen[s2], alpha, gamma)
 
 
@@ -252,3 +260,143 @@ def empty_counts(n_states: int, n_actions: int) -> tuple[np.ndarray, np.ndarray]
     """Zeroed counters C_sas' and C_sa."""
     return (np.zeros((n_states + 1, n_actions, n_states + 1), dtype=np.int64),
             np.zeros((n_states + 1, n_actions), dtype=np.int64))
+
+
+# -- a learner's tables as one argument, and each algorithm's rules over them -------------
+
+#: Algorithm codes of the functions below: the four of the trial loop (by the names
+#: ``scripts/reproduce`` takes) and the skill controller's.
+ALGORITHMS = {"t": 0, "q": 1, "dyna": 2, "td0": 3}
+T_LEARNING, Q_LEARNING, DYNA_Q, TD0, SKILL = 0, 1, 2, 3, 4
+
+#: Every learner's tables, as the compiled functions take them (numba passes a namedtuple of
+#: arrays as its arrays). Each algorithm uses its own and leaves the others alone: T-learning
+#: ``t_values``, ``seen``, the counts ``c_sas`` / ``c_sa`` and the on-policy backup waiting in
+#: ``pending`` / ``pending_reward`` (see ``t_learn``); Q-learning ``q_values``; Dyna-Q
+#: ``q_values`` and the learned model (the counts, ``r_sas``, ``terminal_seen``, ``pairs``,
+#: ``n_pairs``: see ``model_record``); TD(0) ``v_values`` and the model; the skill controller
+#: ``seen``, the counts, and its goal indicators in ``t_values``.
+Tables = namedtuple("Tables", "t_values seen c_sas c_sa pending pending_reward q_values "
+                              "v_values r_sas terminal_seen pairs n_pairs")
+
+#: A learner's hyperparameters as the compiled functions take them (see ``params_of``).
+Params = namedtuple("Params", "alpha gamma epsilon kappa on_policy planning_steps")
+
+
+def params_of(config) -> Params:
+    """The ``Params`` of a learner config; 0 (or False) for what it does not have."""
+    return Params(float(getattr(config, "alpha", 0.0)), float(getattr(config, "gamma", 0.0)),
+                  float(config.epsilon), float(getattr(config, "kappa", 0.0)),
+                  bool(getattr(config, "on_policy", False)),
+                  int(getattr(config, "planning_steps", 0)))
+
+
+@_jit
+def new_tables(n_states1, n_actions, q_init):
+    """Zeroed ``Tables`` for ``n_states1 - 1`` states and ``n_actions`` actions (``q_values``
+    at ``q_init``)."""
+    return Tables(np.zeros((n_states1, n_states1)),
+                  np.zeros((n_states1, n_states1), dtype=np.bool_),
+                  np.zeros((n_states1, n_actions, n_states1), dtype=np.int64),
+                  np.zeros((n_states1, n_actions), dtype=np.int64),
+                  np.zeros(3, dtype=np.int64), np.zeros(1),
+                  np.full((n_states1, n_actions), q_init), np.zeros(n_states1),
+                  np.zeros((n_states1, n_actions, n_states1)),
+                  np.zeros(n_states1, dtype=np.bool_),
+                  np.zeros((n_states1 * n_actions, 2), dtype=np.int64),
+                  np.zeros(1, dtype=np.int64))
+
+
+@_jit_inline
+def action_values(algo, tables, s, kappa, gamma, out):
+    """The values the greedy policy of ``algo`` compares in state s, into ``out``: Algorithm
+    1's lookahead over T (T-learning; the skill controller over its goal indicators), the
+    lookahead over the model and V (TD(0)), or the row Q(s, .)."""
+    if algo == T_LEARNING or algo == SKILL:
+        t_action_values(tables.t_values, tables.seen, tables.c_sas, tables.c_sa, s, kappa, out)
+    elif algo == TD0:
+        td0_action_values(tables.v_values, tables.c_sas, tables.c_sa, tables.r_sas,
+                          tables.terminal_seen, s, gamma, out)
+    else:
+        out[:] = tables.q_values[s]
+
+
+@_jit_inline
+def epsilon_greedy(algo, tables, s, epsilon, kappa, gamma, values, draws):
+    """The action in s: with probability epsilon one drawn uniformly, else the best of
+    ``action_values`` (into ``values``), a tie broken uniformly at random. The draws, in
+    order: ``uniform`` (only if epsilon > 0); then ``integer(n_actions)`` to explore, or on
+    a tie of k best actions ``integer(k)`` (none for a single best)."""
+    if epsilon > 0.0 and uniform(draws) < epsilon:
+        return integer(draws, values.shape[0])
+    action_values(algo, tables, s, kappa, gamma, values)
+    first, ties = best_and_ties(values)
+    if ties == 1:  # the common case, first
+        return first
+    return nth_best(values, first, integer(draws, ties))
+
+
+@_jit_inline
+def learn(algo, tables, params, s, a, s2, r, terminal, draws):
+    """What each algorithm learns from s --a--> s2 with reward r (terminal: s2 ends the
+    episode, and no backup waits any longer): the T backup with Algorithm 1's counts; the
+    Q backup; the Q backup, the model and Dyna-Q's planning (its draws from ``draws``); the
+    TD(0) backup and the model; the skill controller's counts."""
+    if algo == T_LEARNING:
+        count_transition(tables.c_sas, tables.c_sa, s, a, s2)
+        t_learn(tables.t_values, tables.seen, tables.pending, tables.pending_reward, s, s2, r,
+                terminal, params.alpha, params.gamma, params.on_policy)
+    elif algo == Q_LEARNING:
+        q_learn(tables.q_values, s, a, s2, r, terminal, params.alpha, params.gamma)
+    elif algo == DYNA_Q:
+        q_learn(tables.q_values, s, a, s2, r, terminal, params.alpha, params.gamma)
+        model_record(tables.c_sas, tables.c_sa, tables.r_sas, tables.terminal_seen,
+                     tables.pairs, tables.n_pairs, s, a, s2, r, terminal)
+    elif algo == TD0:
+        td0_learn(tables.v_values, s, s2, r, terminal, params.alpha, params.gamma)
+        model_record(tables.c_sas, tables.c_sa, tables.r_sas, tables.terminal_seen,
+                     tables.pairs, tables.n_pairs, s, a, s2, r, terminal)
+    else:
+        count_transition(tables.c_sas, tables.c_sa, s, a, s2)
+        tables.seen[s, s2] = True
+    if terminal:
+        tables.pending[0] = 0  # the episode's end
+    if algo == DYNA_Q:
+        dyna_plan(tables.q_values, tables.c_sas, tables.c_sa, tables.r_sas,
+                  tables.terminal_seen, tables.pairs, tables.n_pairs, params.planning_steps,
+                  params.alpha, params.gamma, draws)
+
+
+@_jit
+def learn_and_choose(algo, tables, params, s, a, s2, r, terminal, choose_at, values, draws):
+    """A learner's step in one call: ``learn`` from s --a--> s2, then (``choose_at`` >= 0)
+    ``epsilon_greedy`` in the state ``choose_at`` (s2; after a terminal s2, the next
+    episode's start state). Returns the action, or -1 if ``choose_at`` is -1."""
+    learn(algo, tables, params, s, a, s2, r, terminal, draws)
+    if choose_at < 0:
+        return -1
+    return epsilon_greedy(algo, tables, choose_at, params.epsilon, params.kappa, params.gamma,
+                          values, draws)
+
+
+@_jit_inline
+def converged(algo, tables, check_states, optimal, kappa, gamma, values):
+    """The convergence check (see ``trial.py``): in every check state every tied-best action
+    of ``action_values`` is optimal (``optimal[s]``, a boolean mask)."""
+    for i in range(check_states.shape[0]):
+        cs = check_states[i]
+        action_values(algo, tables, cs, kappa, gamma, values)
+        if not greedy_within(values, optimal[cs]):
+            return False
+    return True
+
+
+@_jit_inline
+def prefers(algo, tables, shift_s, shift_to, shift_alt, to_actions, alt_actions, kappa, gamma,
+            values):
+    """The behaviour shift: T(1, 3) > T(1, 2); for the others the best 1 -> 3 action value
+    above the best 1 -> 2 one (``to_actions`` / ``alt_actions``: the actions making each)."""
+    if algo == T_LEARNING:
+        return tables.t_values[shift_s, shift_to] > tables.t_values[shift_s, shift_alt]
+    action_values(algo, tables, shift_s, kappa, gamma, values)
+    return values[to_actions].max() > values[alt_actions].max()

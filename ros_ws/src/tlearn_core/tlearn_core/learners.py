@@ -2,9 +2,13 @@
 
 Every learner has ``observe(s, a, s2, r, terminal)``, ``select_action(s)``,
 ``action_values(s)``, ``greedy_actions(s)``, ``end_episode()`` and its tables as a dict of
-arrays for saving. The rules themselves are in ``kernels.py``; the compiled trial loop in
-``trial.py`` calls the same kernels, in the same order, with the same random draws, so a
-learner driven step by step reproduces a compiled trial exactly (a test checks it).
+arrays for saving. Each of them is one call of a compiled function of ``kernels.py``
+(``learn``, ``epsilon_greedy``, ``action_values``, ``converged``), the very functions the
+compiled trial loop of ``trial.py`` calls, on the learner's tables as one ``kernels.Tables``;
+``step`` and ``end_and_start`` (a node's answer to an observation) are one compiled call each
+too (``kernels.learn_and_choose``). Every random draw is made in compiled code, from the
+learner's generator through its ``draws.Draws``, in the order of the trial loop, so a learner
+driven step by step reproduces a compiled trial exactly (a test checks it).
 """
 
 from __future__ import annotations
@@ -15,8 +19,11 @@ import numpy as np
 
 from . import kernels as k
 from .config import DynaQConfig, QConfig, SkillConfig, TConfig, TD0Config
-from .draws import compiled_for, draw_addresses, integer_address
-from .trial import ALGORITHMS, converged, new_tables, observe_act, observe_draw_choose
+from .draws import compiled_for, draws_of
+
+#: Stand-ins for the tables a learner does not have, in its ``kernels.Tables`` (the tables of
+#: one state and one action: the same types as the real ones).
+_ABSENT = k.new_tables(1, 1, 0.0)._asdict()
 
 
 class Learner:
@@ -24,7 +31,11 @@ class Learner:
 
     #: Short algorithm name, as ``scripts/reproduce --algorithms`` and saved tables call it.
     algorithm = ""
+    #: The algorithm code of the compiled functions (``kernels.T_LEARNING``, ...).
+    code = -1
     config_class: type = object
+    #: Tables saved under another name than their ``kernels.Tables`` field.
+    table_fields: dict[str, str] = {}
 
     def __init__(self, n_states: int, n_actions: int, config=None,
                  rng: np.random.Generator | None = None):
@@ -39,18 +50,15 @@ class Learner:
                             f"got {type(self.config).__name__}")
         self.rng = rng if rng is not None else np.random.default_rng()
         self._values = np.zeros(self.n_actions)
+        # the on-policy T backup waiting for its successor (not saved: an episode's state)
+        self._pending = np.zeros(3, dtype=np.int64)
+        self._pending_reward = np.zeros(1)
         self.tables: dict[str, np.ndarray] = self._new_tables()
         self._bind()
 
     # -- to be provided by each learner ----------------------------------------------------
 
     def _new_tables(self) -> dict[str, np.ndarray]:
-        raise NotImplementedError
-
-    def _learn(self, s: int, a: int, s2: int, r: float, terminal: bool) -> None:
-        raise NotImplementedError
-
-    def _fill_values(self, s: int, out: np.ndarray) -> None:
         raise NotImplementedError
 
     # -- the interface ---------------------------------------------------------------------
@@ -84,47 +92,59 @@ class Learner:
         return s, a, s2, r
 
     def observe(self, s: int, a: int, s2: int, r: float, terminal: bool) -> None:
-        """Learn from the transition s --a--> s2 with reward r (terminal: s2 ends the episode)."""
-        self._learn(*self.check_transition(s, a, s2, r), bool(terminal))
+        """Learn from the transition s --a--> s2 with reward r (terminal: s2 ends the episode):
+        ``kernels.learn``."""
+        s, a, s2, r = self.check_transition(s, a, s2, r)
+        compiled = self._compiled()
+        compiled.learn(self.code, self._tables, self._params, s, a, s2, r, bool(terminal),
+                       self._draws)
 
     def step(self, s: int, a: int, s2: int, r: float, terminal: bool,
              choose: bool = True) -> int:
         """``observe(s, a, s2, r, terminal)``, then ``select_action(s2)`` if ``choose`` and
-        s2 is not terminal, else -1: what a learner node does with each observation."""
-        self.observe(s, a, s2, r, terminal)
-        return -1 if terminal or not choose else self.select_action(s2)
+        s2 is not terminal, else -1: what a learner node does with each observation, in one
+        compiled call (``kernels.learn_and_choose``)."""
+        # called for every step of a learner node: kept lean (its cost is mostly the
+        # interpreter's, and on a lock-step link the env waits for it)
+        s, a, s2, r = self.check_transition(s, a, s2, r)
+        compiled = self._compiled()
+        terminal = bool(terminal)
+        return compiled.step(self.code, self._tables, self._params, s, a, s2, r, terminal,
+                             s2 if choose and not terminal else -1, self._values, self._draws)
 
     def end_and_start(self, s: int, a: int, s2: int, r: float, start: int) -> int:
         """Learn from the transition s --a--> s2 that ended the episode, end it and choose
         the first action of the next one, in its start state ``start``: ``observe(s, a,
-        s2, r, True)``, ``end_episode()``, ``select_action(start)``, what a learner node does
-        with a terminal observation when the env takes that action as its answer."""
-        self.observe(s, a, s2, r, True)
-        self.end_episode()
-        return self.select_action(start)
+        s2, r, True)``, ``end_episode()``, ``select_action(start)`` in one compiled call,
+        what a learner node does with a terminal observation when the env takes that action
+        as its answer."""
+        s, a, s2, r = self.check_transition(s, a, s2, r)
+        start = self.check_state(start)
+        compiled = self._compiled()
+        action = compiled.step(self.code, self._tables, self._params, s, a, s2, r, True, start,
+                               self._values, self._draws)
+        self.end_episode()  # (the compiled learn has ended it already)
+        return action
 
     def action_values(self, s: int) -> np.ndarray:
-        """The values the greedy policy compares in state s, one per action (a copy)."""
-        self._fill_values(self.check_state(s), self._values)
+        """The values the greedy policy compares in state s, one per action (a copy):
+        ``kernels.action_values``."""
+        s = self.check_state(s)
+        p = self._compiled_params()
+        self._compiled().action_values(self.code, self._tables, s, p.kappa, p.gamma,
+                                       self._values)
         return self._values.copy()
 
     def select_action(self, s: int, explore: bool = True) -> int:
-        """Epsilon-greedy over ``action_values(s)``, ties broken uniformly at random: the
-        draws of the compiled ``trial.act`` (``random()``, then ``integers(0, n_actions)``
-        or, on a tie, ``integers(0, ties)``) from the same generator, made here: passing a
-        generator into compiled code costs more than the rest of a learner's step."""
-        self._fill_values(self.check_state(s), self._values)
-        epsilon = self.config.epsilon if explore else 0.0
-        if epsilon > 0.0 and self.rng.random() < epsilon:
-            return int(self.rng.integers(0, self.n_actions))
-        return self._pick(*k.best_and_ties(self._values))
-
-    def _pick(self, first: int, ties: int) -> int:
-        """The best action: ``first``, or on a tie of ``ties`` values in ``self._values`` one
-        of them, drawn uniformly (``integers(0, ties)``)."""
-        if ties == 1:
-            return int(first)
-        return int(k.nth_best(self._values, first, self.rng.integers(0, ties)))
+        """Epsilon-greedy over ``action_values(s)``, ties broken uniformly at random
+        (``kernels.epsilon_greedy``, its draws from this learner's generator); without
+        ``explore`` the greedy choice (epsilon 0)."""
+        s = self.check_state(s)
+        compiled = self._compiled()
+        p = self._params
+        return int(compiled.epsilon_greedy(self.code, self._tables, s,
+                                           p.epsilon if explore else 0.0, p.kappa, p.gamma,
+                                           self._values, self._draws))
 
     def greedy_actions(self, s: int) -> np.ndarray:
         """Boolean mask of the tied-best actions in s (what the policy picks without
@@ -132,8 +152,16 @@ class Learner:
         values = self.action_values(s)
         return values == values.max()
 
+    def converged_on(self, optimal: np.ndarray, check_states: np.ndarray) -> bool:
+        """``policy_converged`` in one compiled call (``kernels.converged``)."""
+        p = self._compiled_params()
+        return bool(self._compiled().converged(self.code, self._tables, check_states, optimal,
+                                               p.kappa, p.gamma, self._values))
+
     def end_episode(self) -> None:
-        """Called when an episode ends or is cut short (a reset)."""
+        """Called when an episode ends or is cut short (a reset): no backup waits any
+        longer."""
+        self._pending[0] = 0
 
     def with_config(self, config) -> None:
         """Use a new config from the next step on (a ROS parameter change)."""
@@ -169,96 +197,63 @@ class Learner:
         """Consistency checks between tables (subclasses add theirs)."""
 
     def _bind(self) -> None:
-        """Each table as an attribute of its name (``self.t_values``, ...), again after a
-        load."""
+        """Each table as an attribute of its name (``self.t_values``, ...) and all of them
+        as one ``kernels.Tables`` (``self._tables``), again after a load."""
         for name, table in self.tables.items():
             setattr(self, name, table)
-        self._arrays = None
-        self._args_for = None  # the compiled step is looked up again for these tables
-
-
-#: Stand-ins for the tables a learner does not have, in the compiled step's argument list
-#: (the trial loop's tables for one state and one action: the same types).
-_ABSENT = new_tables(1, 1, 0.0)._asdict()
-
-
-class _CompiledStep:
-    """``step`` as one compiled call (``trial.observe_draw_choose``, for Dyna-Q
-    ``trial.observe_act``) and the epsilon-greedy draws: the same kernels and random draws
-    as ``observe`` + ``select_action``, one call into compiled code instead of four or five
-    (a test checks the two give the same tables and actions)."""
-
-    _arrays = None
-    _args_for = None
-    _draws_from = None  # the generator _draw_addresses are of
+        own = {self.table_fields.get(name, name): table for name, table in self.tables.items()}
+        own.update(pending=self._pending, pending_reward=self._pending_reward)
+        self._tables = k.Tables(**{name: own.get(name, absent)
+                                   for name, absent in _ABSENT.items()})
+        self._compiled_for = None  # the compiled code is looked up again for these tables
 
     def _compiled_arrays(self) -> tuple:
-        if self._arrays is None:
-            own = {**self.tables, "pending": getattr(self, "_pending", None),
-                   "pending_reward": getattr(self, "_pending_reward", None)}
-            self._arrays = tuple(own[name] if own.get(name) is not None else absent
-                                 for name, absent in _ABSENT.items())
-            self._head = (ALGORITHMS[self.algorithm], *self._arrays)
-        return self._arrays
+        """The tables argument of the compiled functions for this learner: ``(Tables,)``."""
+        return (self._tables,)
 
-    def converged_on(self, optimal: np.ndarray, check_states: np.ndarray) -> bool:
-        """``policy_converged`` in one compiled call (``trial.converged``)."""
-        c = self.config
-        return bool(converged(ALGORITHMS[self.algorithm], *self._compiled_arrays(),
-                              check_states, optimal, float(getattr(c, "kappa", 0.0)),
-                              float(c.gamma), self._values))
+    def _compiled_params(self) -> k.Params:
+        if self._compiled_for is not self.config:
+            self._compiled()
+        return self._params
 
-    def _step_args(self) -> None:
-        """The compiled step's arguments that change only with a load or a config."""
-        self._compiled_arrays()
-        c = self.config
-        self._epsilon = float(c.epsilon)
-        self._learn_args = (float(c.alpha), float(c.gamma), bool(getattr(c, "on_policy", False)))
-        self._kappa = float(getattr(c, "kappa", 0.0))
-        self._planning_steps = int(getattr(c, "planning_steps", 0))
-        if self.algorithm != "dyna":  # the types step() calls it with, always
-            self._observe_choose = compiled_for(
-                observe_draw_choose, *self._head, 1, 0, 1, 0.0, False, *self._learn_args,
-                self._kappa, self._values, 1, self._epsilon, 1, 1, 1)
-        self._args_for = c
-
-    def step(self, s, a, s2, r, terminal, choose=True):
-        # called for every step of a learner node: kept lean (its cost is mostly the
-        # interpreter's, and on a lock-step link the env waits for it)
-        s, a, s2, r = self.check_transition(s, a, s2, r)
-        if self._args_for is not self.config:  # a new config, or tables bound anew (_bind)
-            self._step_args()
-        terminal = bool(terminal)
-        if self.algorithm == "dyna":  # its planning draws within the learning step
-            return int(observe_act(*self._head, s, a, s2, r, terminal, *self._learn_args,
-                                   self._planning_steps, self._epsilon, self._kappa,
-                                   self._values, self.rng, bool(choose) and not terminal))
-        return self._choose(s, a, s2, r, terminal, s2 if choose and not terminal else -1)
-
-    def end_and_start(self, s, a, s2, r, start):
-        # one compiled call, as step: the node's answer to a terminal observation
-        if self.algorithm == "dyna":
-            return super().end_and_start(s, a, s2, r, start)
-        s, a, s2, r = self.check_transition(s, a, s2, r)
-        start = self.check_state(start)
-        if self._args_for is not self.config:
-            self._step_args()
-        action = self._choose(s, a, s2, r, True, start)
-        self.end_episode()  # (the compiled update has ended it already: the same for T)
-        return action
-
-    def _choose(self, s, a, s2, r, terminal, choose_at):
-        """The compiled step (``trial.observe_draw_choose``, all its draws made in there):
-        the action chosen in ``choose_at``, or -1 if it is -1."""
-        if self._draws_from is not self.rng:
-            self._draw_addresses = (*draw_addresses(self.rng), integer_address(self.rng))
+    def _compiled(self) -> _Compiled:
+        """The compiled functions for this learner's tables, config and generator, each
+        looked up once for the types it is called with (``draws.compiled_for``)."""
+        if self._compiled_for is self.config and self._draws_from is self.rng:
+            return self._code
+        if self._draws_from is not self.rng:  # a first call, or a generator assigned
+            self._draws = draws_of(self.rng)
             self._draws_from = self.rng
-        return self._observe_choose(*self._head, s, a, s2, r, terminal, *self._learn_args,
-                                    self._kappa, self._values, choose_at, self._epsilon,
-                                    *self._draw_addresses)
+        if self._compiled_for is not self.config:  # a new config, or tables bound anew
+            self._params = k.params_of(self.config)
+            self._code = _Compiled(self._tables, self._params, self._values, self._draws)
+            self._compiled_for = self.config
+        return self._code
+
+    _compiled_for = None  # the config self._code and self._params are of
+    _draws_from = None  # the generator self._draws are of
 
 
-class TLearner(_CompiledStep, Learner):
+class _Compiled:
+    """``kernels.learn_and_choose``, ``learn``, ``epsilon_greedy``, ``action_values`` and
+    ``converged``, each the machine code for the argument types a learner calls it with:
+    a call then skips numba's matching of every argument (each field of the tables) to the
+    compiled signatures, which a node would otherwise pay at every step."""
+
+    __slots__ = ("step", "learn", "epsilon_greedy", "action_values", "converged")
+
+    def __init__(self, tables: k.Tables, params: k.Params, values: np.ndarray, draws):
+        self.step = compiled_for(k.learn_and_choose, 0, tables, params, 1, 0, 1, 0.0, False,
+                                 1, values, draws)
+        self.learn = compiled_for(k.learn, 0, tables, params, 1, 0, 1, 0.0, False, draws)
+        self.epsilon_greedy = compiled_for(k.epsilon_greedy, 0, tables, 1, 0.0, 0.0, 0.0,
+                                           values, draws)
+        self.action_values = compiled_for(k.action_values, 0, tables, 1, 0.0, 0.0, values)
+        self.converged = compiled_for(k.converged, 0, tables, np.zeros(1, dtype=np.int64),
+                                      np.zeros((1, 1), dtype=np.bool_), 0.0, 0.0, values)
+
+
+class TLearner(Learner):
     """T-learning (section 3.2; the on-policy rule of 3.1 with ``on_policy=True``) with the
     action selection of Algorithm 1.
 
@@ -266,6 +261,7 @@ class TLearner(_CompiledStep, Learner):
     """
 
     algorithm = "t"
+    code = k.T_LEARNING
     config_class = TConfig
 
     def _new_tables(self):
@@ -274,29 +270,11 @@ class TLearner(_CompiledStep, Learner):
         return {"t_values": np.zeros((s1, s1)), "seen": np.zeros((s1, s1), dtype=np.bool_),
                 "c_sas": c_sas, "c_sa": c_sa}
 
-    def __init__(self, n_states, n_actions, config: TConfig | None = None, rng=None):
-        super().__init__(n_states, n_actions, config, rng)
-        self._pending = np.zeros(3, dtype=np.int64)
-        self._pending_reward = np.zeros(1)
-
     def _check_loaded(self, tables):
         if np.any(tables["c_sa"] != tables["c_sas"].sum(axis=2)):
             raise ValueError("table c_sa does not match the sums of c_sas")
         if np.any((tables["c_sas"].sum(axis=1) > 0) & ~tables["seen"]):
             raise ValueError("table seen misses transitions that c_sas counts")
-
-    def _learn(self, s, a, s2, r, terminal):
-        c = self.config
-        k.count_transition(self.c_sas, self.c_sa, s, a, s2)
-        k.t_learn(self.t_values, self.seen, self._pending, self._pending_reward, s, s2, r,
-                  terminal, c.alpha, c.gamma, c.on_policy)
-
-    def _fill_values(self, s, out):
-        k.t_action_values(self.t_values, self.seen, self.c_sas, self.c_sa, s, self.config.kappa,
-                          out)
-
-    def end_episode(self):
-        self._pending[0] = 0
 
     def goal_state(self, s: int) -> int:
         """argmax_{s'} T(s, s') over the observed successors of s (lowest on a tie), -1 if
@@ -323,23 +301,18 @@ class TLearner(_CompiledStep, Learner):
         return bool(self.t_values[s, preferred] > self.t_values[s, alternative])
 
 
-class QLearner(_CompiledStep, Learner):
+class QLearner(Learner):
     """Epsilon-greedy Q-learning with random tie-breaking and an optional optimistic start.
 
     Tables: ``q_values`` Q(s, a).
     """
 
     algorithm = "q"
+    code = k.Q_LEARNING
     config_class = QConfig
 
     def _new_tables(self):
         return {"q_values": np.full((self.n_states + 1, self.n_actions), self.config.q_init)}
-
-    def _learn(self, s, a, s2, r, terminal):
-        k.q_learn(self.q_values, s, a, s2, r, terminal, self.config.alpha, self.config.gamma)
-
-    def _fill_values(self, s, out):
-        out[:] = self.q_values[s]
 
     def prefers(self, s: int, preferred_actions: np.ndarray, alternative_actions: np.ndarray):
         """max Q over ``preferred_actions`` > max Q over ``alternative_actions`` (masks)."""
@@ -359,10 +332,6 @@ class _ModelTables:
                 "pairs": np.zeros((s1 * self.n_actions, 2), dtype=np.int64),
                 "n_pairs": np.zeros(1, dtype=np.int64)}
 
-    def _record(self, s, a, s2, r, terminal):
-        k.model_record(self.c_sas, self.c_sa, self.r_sas, self.terminal_seen, self.pairs,
-                       self.n_pairs, s, a, s2, r, terminal)
-
     def _check_loaded(self, tables):
         if np.any(tables["c_sa"] != tables["c_sas"].sum(axis=2)):
             raise ValueError("table c_sa does not match the sums of c_sas")
@@ -376,45 +345,29 @@ class _ModelTables:
             raise ValueError("table pairs does not list exactly the (s, a) pairs tried in c_sa")
 
 
-class DynaQLearner(_CompiledStep, _ModelTables, Learner):
+class DynaQLearner(_ModelTables, Learner):
     """Dyna-Q: Q-learning from each real step, then ``planning_steps`` backups of tried
     (s, a) pairs with outcomes drawn from the learned model."""
 
     algorithm = "dyna"
+    code = k.DYNA_Q
     config_class = DynaQConfig
 
     def _new_tables(self):
         return {"q_values": np.full((self.n_states + 1, self.n_actions), self.config.q_init),
                 **self._model_tables()}
 
-    def _learn(self, s, a, s2, r, terminal):
-        c = self.config
-        k.q_learn(self.q_values, s, a, s2, r, terminal, c.alpha, c.gamma)
-        self._record(s, a, s2, r, terminal)
-        k.dyna_plan(self.q_values, self.c_sas, self.c_sa, self.r_sas, self.terminal_seen,
-                    self.pairs, self.n_pairs, c.planning_steps, c.alpha, c.gamma, self.rng)
 
-    def _fill_values(self, s, out):
-        out[:] = self.q_values[s]
-
-
-class TD0Learner(_CompiledStep, _ModelTables, Learner):
+class TD0Learner(_ModelTables, Learner):
     """TD(0) state values V(s); actions by a one-step lookahead over the learned model,
     ``argmax_a sum_s' P^(s'|s, a) (R^ + gamma V(s'))``."""
 
     algorithm = "td0"
+    code = k.TD0
     config_class = TD0Config
 
     def _new_tables(self):
         return {"v_values": np.zeros(self.n_states + 1), **self._model_tables()}
-
-    def _learn(self, s, a, s2, r, terminal):
-        k.td0_learn(self.v_values, s, s2, r, terminal, self.config.alpha, self.config.gamma)
-        self._record(s, a, s2, r, terminal)
-
-    def _fill_values(self, s, out):
-        k.td0_action_values(self.v_values, self.c_sas, self.c_sa, self.r_sas,
-                            self.terminal_seen, s, self.config.gamma, out)
 
 
 #: Learner classes by algorithm name.
@@ -436,7 +389,9 @@ class SkillController(Learner):
     """
 
     algorithm = "skill"
+    code = k.SKILL
     config_class = SkillConfig
+    table_fields = {"targets": "t_values"}  # in Algorithm 1's lookahead in place of T
 
     def _new_tables(self):
         s1 = self.n_states + 1
@@ -457,14 +412,6 @@ class SkillController(Learner):
         row = self.targets[self.check_state(s)]
         return int(row.argmax()) if row.max() > 0 else -1
 
-    def _learn(self, s, a, s2, r, terminal):
-        k.count_transition(self.c_sas, self.c_sa, s, a, s2)
-        self.seen[s, s2] = True
-
-    def _fill_values(self, s, out):
-        k.t_action_values(self.targets, self.seen, self.c_sas, self.c_sa, s, self.config.kappa,
-                          out)
-
 
 LEARNERS[SkillController.algorithm] = SkillController
 
@@ -472,10 +419,5 @@ LEARNERS[SkillController.algorithm] = SkillController
 def policy_converged(learner: Learner, optimal: np.ndarray, check_states) -> bool:
     """The project's convergence test (see ``trial.py``): in every check state, every
     tied-best greedy action of ``learner`` is optimal."""
-    if isinstance(learner, _CompiledStep):
-        return learner.converged_on(np.asarray(optimal, dtype=np.bool_),
-                                    np.asarray(check_states, dtype=np.int64))
-    for s in check_states:
-        if not k.greedy_within(learner.action_values(int(s)), optimal[int(s)]):
-            return False
-    return True
+    return learner.converged_on(np.asarray(optimal, dtype=np.bool_),
+                                np.asarray(check_states, dtype=np.int64))

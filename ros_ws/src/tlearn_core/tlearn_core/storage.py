@@ -1,6 +1,6 @@
 """Atomic writes, and learner tables as ``.npz`` files that load without pickle. No ROS here.
 
-A table file holds the learner's arrays plus three text entries: ``algorithm``, ``n_states``,
+A table file holds the learner's arrays plus four text entries: ``algorithm``, ``n_states``,
 ``n_actions`` and, when given, ``spec`` (a text identifying the environment, e.g.
 ``balance_beam n=4``). Loading validates everything before anything is replaced.
 """

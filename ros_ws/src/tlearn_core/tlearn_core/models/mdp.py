@@ -248,9 +248,9 @@ class TabularMDP:
         (next_state, reward, terminated, probability of that outcome)."""
         s = self.state
         outcomes = self.P[s][action]
-        # the draw of sample_outcome, from the same generator state: a generator passed
-        # into compiled code costs more than the rest of the step, so the call gets the
-        # addresses of its bit generator's next_double and state instead
+        # the draw of sample_outcome, from the same generator state, made in compiled code:
+        # the call gets the addresses of the bit generator's next_double and state rather
+        # than the generator, which numba would unbox in Python at every call
         k = 0 if len(outcomes) == 1 else self._outcome_drawn()(
             self.table.out_prob, self.table.n_out, s, action, *self._draw_addresses)
         prob, s2, reward, terminated = outcomes[k]
