@@ -97,3 +97,21 @@ def test_the_bench_is_not_installed():
     assert not [p for p in SRC.rglob("*bench*.py")]
     for setup in SRC.glob("*/setup.py"):
         assert "bench" not in setup.read_text(), setup
+
+
+MIRRORS = {"tlearn_core": SRC / "tlearn_core" / "tlearn_core",
+           "tlearn_ros": SRC / "tlearn_ros" / "tlearn_ros",
+           "tlearn_env": SRC / "tlearn_env" / "tlearn_env",
+           "tlearn_agent": SRC / "tlearn_agent" / "tlearn_agent",
+           "bench": REPO / "bench"}
+
+
+@pytest.mark.parametrize("folder", sorted(MIRRORS))
+def test_the_tests_mirror_the_source_tree(folder):
+    """tests/<package>/[sub/]test_<module>.py tests <package>/[sub/]<module>.py: the test of a
+    module is found by its name (the system tests live in tests/system)."""
+    tests = REPO / "tests" / folder
+    orphans = [str(t.relative_to(REPO)) for t in sorted(tests.rglob("test_*.py"))
+               if not (MIRRORS[folder] / t.relative_to(tests).parent
+                       / f"{t.stem.removeprefix('test_')}.py").is_file()]
+    assert orphans == [], "test modules without a source module of that name"

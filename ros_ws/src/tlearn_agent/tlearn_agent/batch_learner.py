@@ -31,6 +31,8 @@ class BatchLearnerNode(LearnerBase):
     #: Seconds between ``episode_stats_batch`` reports at most: the episodes that end in
     #: that time go out together instead of one message per round.
     stats_period = 0.05
+    #: Set in ``__init__``; a node whose start-up was refused has no reports to flush.
+    stats_pub = None
 
     def __init__(self, **kwargs):
         super().__init__("batch_learner", **kwargs)
@@ -137,7 +139,7 @@ class BatchLearnerNode(LearnerBase):
         self.stats_pub.publish(stats)
 
     def destroy_node(self) -> None:
-        if rclpy.ok(context=self.context):
+        if self.stats_pub is not None and rclpy.ok(context=self.context):
             self.flush_stats()  # the episodes ended since the last report
             qos.linger(self.stats_pub)
         super().destroy_node()

@@ -25,6 +25,10 @@ class LearnerNode(LearnerBase):
     learner_class: type = object
     answers_default = True
     defer = False
+    #: Set in ``__init__``; a node whose start-up was refused (rclpy still destroys it) has
+    #: neither a checkpoint to write nor reports to linger for.
+    checkpoint_path = ""
+    stats_pub = None
 
     def __init__(self, name: str, **kwargs):
         super().__init__(name, **kwargs)
@@ -176,7 +180,7 @@ class LearnerNode(LearnerBase):
     def destroy_node(self) -> None:
         if self.checkpoint_path and self.checkpoint():
             self.get_logger().info(f"tables saved to {self.checkpoint_path!r}")
-        if rclpy.ok(context=self.context):
+        if self.stats_pub is not None and rclpy.ok(context=self.context):
             qos.linger(self.stats_pub)
         super().destroy_node()
 

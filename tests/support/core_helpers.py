@@ -37,3 +37,12 @@ def drive(learner, mdp, steps: int, *, on_episode_end=None) -> int:
         else:
             s = s2
     return episodes
+
+
+def run_to_terminal(env, action: int = 0):
+    """Answer ``env`` (a LockStepEnv) with ``action`` until its current observation is
+    terminal; returns that observation."""
+    while not env.current.terminal:
+        cur = env.current
+        assert env.answer(cur.episode, cur.step, action, "a")[0] == "applied"
+    return env.current

@@ -1,6 +1,6 @@
-"""Convergence: learned T-values reach T#, and every algorithm's policy converges on the
-balance beam to what the project calls converged (state 1: every tied-best action leads to 3
-for sure; states 3, 5, ..., 13: the tied-best set is exactly {a*})."""
+"""``run_trial``, the compiled trial loop: it converges on the balance beam, reports no
+convergence when the budget is too small, is reproducible from its seed, refuses bad
+arguments."""
 
 from __future__ import annotations
 
@@ -11,71 +11,24 @@ from tlearn_core import (
     DynaQLearner,
     QConfig,
     QLearner,
-    TConfig,
     TD0Learner,
     TLearner,
     run_trial,
 )
-from tlearn_core.models import balance_beam, solve, two_path
-
-# Why T-values converge *exactly* with a constant alpha = 0.5 in a stochastic environment:
-# rewards depend on the transition only, so the off-policy target of T(s, s'),
-# R(s, s') + gamma * max_s'' T(s', s''), is the same whichever action was taken and whichever
-# outcome happened. Once the row T(s', .) has settled, every visit of s -> s' halves the error
-# of T(s, s'). (Not so for Q(3, a) with an unskilled a: its target is 2 or 0 by a coin flip,
-# and with alpha = 0.5 it keeps moving; only its average is Q*.)
-
-
-def random_policy_t(mdp_builder, seed, episodes):
-    g = np.random.default_rng(seed)
-    mdp = mdp_builder(g)
-    L = TLearner(mdp.n_states, mdp.n_actions, TConfig(epsilon=1.0), rng=g)  # uniform actions
-    done = 0
-    while done < episodes:
-        done += drive(L, mdp, 1000)
-    return mdp, L
-
-
-def test_t_values_converge_to_t_sharp_on_two_path():
-    mdp, L = random_policy_t(lambda g: two_path(2, rng=g), seed=0, episodes=3000)
-    T_sharp = solve(mdp).t_sharp
-    possible = ~np.isnan(T_sharp)
-    assert np.array_equal(L.seen, possible)  # every possible transition, nothing else
-    # T#(1,2) = 0.935, T#(1,3) = 1.7, T#(2,4) = 1.1, T#(3,5) = 2, T#(3,6) = 0
-    assert L.t_values[1, 3] == pytest.approx(0.85 * 2, abs=1e-9)
-    assert L.t_values[1, 2] == pytest.approx(0.85 * 1.1, abs=1e-9)
-    assert np.allclose(L.t_values[possible], T_sharp[possible], rtol=0, atol=1e-9)
-    assert np.all(L.t_values[~possible] == 0.0)
-    # the lookahead at state 1 now prefers the actions that reach 3 for sure
-    assert L.goal_state(1) == 3 and L.goal_state(3) == 5
-
-
-def test_t_values_converge_to_t_sharp_on_the_balance_beam():
-    mdp, L = random_policy_t(lambda g: balance_beam(2, rng=g), seed=1, episodes=6000)
-    T_sharp = solve(mdp).t_sharp
-    possible = ~np.isnan(T_sharp)
-    assert np.array_equal(L.seen, possible)
-    assert L.t_values[1, 3] == pytest.approx(0.85 ** 6 * 2, abs=1e-9)
-    assert L.t_values[1, 2] == pytest.approx(0.85 ** 6, abs=1e-9)
-    assert np.allclose(L.t_values[possible], T_sharp[possible], rtol=0, atol=1e-9)
-
-
-def test_t_values_without_a_star_still_prefer_3_the_reports_failure_case():
-    # section 3.2.1: without a*, T-learning still values 1 -> 3 above 1 -> 2 (1.7 > 0.935)
-    # although Q*(1, ->3) = 0.85 < Q*(1, ->2) = 0.935
-    mdp, L = random_policy_t(lambda g: two_path(2, with_a_star=False, rng=g), seed=2,
-                             episodes=2000)
-    assert L.t_values[1, 3] == pytest.approx(1.7, abs=1e-9)
-    assert L.t_values[1, 2] == pytest.approx(0.935, abs=1e-9)
-    assert L.prefers(1, 3, 2)
-
-
-# -- run_trial on the balance beam ---------------------------------------------------------
+from tlearn_core.models import balance_beam, solve
 
 N = 2
+
+
 A_STAR = 2 * N
+
+
 TO_3 = {N, N + 1}  # actions a_{n+1} .. a_{2n}: 1 -> 3 for sure
+
+
 BEAM = (3, 5, 7, 9, 11, 13)
+
+
 LEARNER = {"t": TLearner, "td0": TD0Learner, "q": QLearner, "dyna": DynaQLearner}
 
 

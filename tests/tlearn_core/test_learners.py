@@ -1,4 +1,6 @@
-"""The learning rules and Algorithm 1's action selection, one backup at a time, by hand.
+"""The learners (``tlearn_core.learners``): the learning rules and Algorithm 1's action
+selection, one backup at a time, by hand; T-values converging to T# under a random policy;
+the compiled step's look-up.
 
 Defaults: alpha = 0.5, gamma = 0.85, kappa = 0.75 (section 4)."""
 
@@ -6,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from core_helpers import CHI2_999, chi_square
+from core_helpers import CHI2_999, chi_square, drive
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from tlearn_core import (
@@ -20,7 +22,7 @@ from tlearn_core import (
     trial,
 )
 from tlearn_core import kernels as k
-from tlearn_core.models import balance_beam, two_path
+from tlearn_core.models import balance_beam, solve, two_path
 from tlearn_core.trial import ALGORITHMS
 
 A, G, KAPPA = 0.5, 0.85, 0.75
@@ -537,3 +539,63 @@ def test_greedy_within_checks_every_tied_best():
     assert k.greedy_within(np.array([0.0, 1.0, 1.0]), allowed)
     assert not k.greedy_within(np.array([1.0, 1.0, 0.0]), allowed)
     assert k.greedy_within(np.array([0.0, 0.5, 1.0]), allowed)
+
+
+# -- T-values converge to T# under a random policy ----------------------------------------
+
+
+def random_policy_t(mdp_builder, seed, episodes):
+    g = np.random.default_rng(seed)
+    mdp = mdp_builder(g)
+    L = TLearner(mdp.n_states, mdp.n_actions, TConfig(epsilon=1.0), rng=g)  # uniform actions
+    done = 0
+    while done < episodes:
+        done += drive(L, mdp, 1000)
+    return mdp, L
+
+
+def test_t_values_converge_to_t_sharp_on_two_path():
+    mdp, L = random_policy_t(lambda g: two_path(2, rng=g), seed=0, episodes=3000)
+    T_sharp = solve(mdp).t_sharp
+    possible = ~np.isnan(T_sharp)
+    assert np.array_equal(L.seen, possible)  # every possible transition, nothing else
+    # T#(1,2) = 0.935, T#(1,3) = 1.7, T#(2,4) = 1.1, T#(3,5) = 2, T#(3,6) = 0
+    assert L.t_values[1, 3] == pytest.approx(0.85 * 2, abs=1e-9)
+    assert L.t_values[1, 2] == pytest.approx(0.85 * 1.1, abs=1e-9)
+    assert np.allclose(L.t_values[possible], T_sharp[possible], rtol=0, atol=1e-9)
+    assert np.all(L.t_values[~possible] == 0.0)
+    # the lookahead at state 1 now prefers the actions that reach 3 for sure
+    assert L.goal_state(1) == 3 and L.goal_state(3) == 5
+
+
+def test_t_values_converge_to_t_sharp_on_the_balance_beam():
+    mdp, L = random_policy_t(lambda g: balance_beam(2, rng=g), seed=1, episodes=6000)
+    T_sharp = solve(mdp).t_sharp
+    possible = ~np.isnan(T_sharp)
+    assert np.array_equal(L.seen, possible)
+    assert L.t_values[1, 3] == pytest.approx(0.85 ** 6 * 2, abs=1e-9)
+    assert L.t_values[1, 2] == pytest.approx(0.85 ** 6, abs=1e-9)
+    assert np.allclose(L.t_values[possible], T_sharp[possible], rtol=0, atol=1e-9)
+
+
+def test_t_values_without_a_star_still_prefer_3_the_reports_failure_case():
+    # section 3.2.1: without a*, T-learning still values 1 -> 3 above 1 -> 2 (1.7 > 0.935)
+    # although Q*(1, ->3) = 0.85 < Q*(1, ->2) = 0.935
+    mdp, L = random_policy_t(lambda g: two_path(2, with_a_star=False, rng=g), seed=2,
+                             episodes=2000)
+    assert L.t_values[1, 3] == pytest.approx(1.7, abs=1e-9)
+    assert L.t_values[1, 2] == pytest.approx(0.935, abs=1e-9)
+    assert L.prefers(1, 3, 2)
+
+
+def test_the_learners_compiled_step_is_looked_up_again_after_a_load():
+    from tlearn_core import TLearner
+
+    learner = TLearner(5, 3, rng=np.random.default_rng(0))
+    learner.step(1, 0, 2, 0.0, False)
+    before = learner._code.step
+    learner.load_tables({name: table.copy() for name, table in learner.tables.items()})
+    assert learner._compiled_for is None
+    learner.step(2, 1, 3, 1.0, False)
+    assert learner._code.step is not None and learner._compiled_for is learner.config
+    assert before is learner._code.step  # the same types: the same compiled code
