@@ -18,17 +18,12 @@ import fcntl
 import itertools
 import os
 import subprocess
-import sys
 import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
 
 import pytest
-
-# ros_helpers (the helpers the test modules import) lives beside this file.
-if os.path.dirname(os.path.abspath(__file__)) not in sys.path:
-    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 # Nothing leaves this host, whatever the calling shell says: set before any rclpy context
 # exists, and inherited by every child started below.
