@@ -30,7 +30,7 @@ def callback_costs(n: int, steps: int = 20_000) -> dict[str, float]:
                    signal_handler_options=SignalHandlerOptions.NO)
         env, learner = EnvNode(context=context), learner_class(context=context)
         try:
-            learner._on_spec(env.spec)
+            learner._on_spec(env.spec, None)  # None: no MessageInfo, taken as the env served
             last = {}
             for key, pub in (("obs", env.obs_pub), ("action", learner.action_pub)):
                 def keep(msg, key=key, publish=pub.publish):

@@ -60,14 +60,17 @@ class TimedStepWaiter(StepWaiter):
 
     def _take(self) -> int:
         taken = 0
-        for sub, take in self._steps:  # the waiter's takes: no rclpy internals here
+        for sub, take, with_info in self._steps:  # the waiter's takes: no rclpy internals
             asked = time.perf_counter_ns()
             msg_info = take()
             if msg_info is not None:
                 taken += 1
                 took = time.perf_counter_ns()
                 self._published = None
-                sub.callback(msg_info[0])
+                if with_info:
+                    sub.callback(*msg_info)
+                else:
+                    sub.callback(msg_info[0])
                 ended = time.perf_counter_ns()
                 if self._published is not None and self._ended is not None \
                         and len(self.rows) < self.MAX_STEPS:

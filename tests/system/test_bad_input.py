@@ -12,6 +12,7 @@ import errno
 import io
 import math
 import pathlib
+import signal
 import time
 import zipfile
 
@@ -25,7 +26,7 @@ from tlearn_core.models import make
 from tlearn_env.env_node import EnvNode
 from tlearn_msgs.msg import Action, EnvSpec, EnvStats, EpisodeStats, Observation
 from tlearn_msgs.srv import LoadTable, SaveTable
-from tlearn_ros import messages, qos
+from tlearn_ros import messages, processes, qos
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -377,12 +378,13 @@ class _Marker:
         return (pathlib.Path.touch, (pathlib.Path(self.path),))
 
 
-def _trained(ros):
-    """An env + t_learner pair in this process after 20 episodes, the env then frozen."""
+def _trained(ros, table_dir):
+    """An env + t_learner pair in this process after 20 episodes, the env then frozen; its
+    table files are in ``table_dir``."""
     env = ros.add(EnvNode(context=ros.context, parameter_overrides=parameter_overrides(
         n=4, seed=5, resend_period=0.5)))
-    learner = ros.add(TLearnerNode(context=ros.context,
-                                   parameter_overrides=parameter_overrides(seed=5)))
+    learner = ros.add(TLearnerNode(context=ros.context, parameter_overrides=parameter_overrides(
+        seed=5, table_dir=str(table_dir))))
     ros.spin_until(lambda: env.env.episode > 20, 20.0, "20 episodes")
     ros.remove(env)
     ros.spin_until(lambda: took_current(learner, env), 5.0,
@@ -397,15 +399,15 @@ def _save(ros, client, path):
 
 def _saving(ros, tmp_path):
     """A trained learner, a save_table client and an empty folder for its files."""
-    learner = _trained(ros)
-    save = ros.node("probe").create_client(SaveTable, "save_table")
     folder = tmp_path / "tables"
     folder.mkdir()
+    learner = _trained(ros, folder)
+    save = ros.node("probe").create_client(SaveTable, "save_table")
     return learner, save, folder
 
 
 def test_load_table_refuses_bad_files_and_keeps_the_table(ros, tmp_path):
-    learner = _trained(ros)
+    learner = _trained(ros, tmp_path)
     probe = ros.node("probe")
     save = probe.create_client(SaveTable, "save_table")
     load = probe.create_client(LoadTable, "load_table")
@@ -415,9 +417,10 @@ def test_load_table_refuses_bad_files_and_keeps_the_table(ros, tmp_path):
     assert arrays["spec"].item() == "balance_beam n=4"
 
     # tables saved by learners of other envs and of another algorithm
-    small = learner_with_spec(ros, probe, namespace="/small", n=2)
-    two_path = learner_with_spec(ros, probe, namespace="/tp", model="two_path", n=4)
-    q = learner_with_spec(ros, probe, QLearnerNode, namespace="/q")
+    here = {"table_dir": str(tmp_path)}
+    small = learner_with_spec(ros, probe, namespace="/small", n=2, **here)
+    two_path = learner_with_spec(ros, probe, namespace="/tp", model="two_path", n=4, **here)
+    q = learner_with_spec(ros, probe, QLearnerNode, namespace="/q", **here)
     assert small.spec_text == "balance_beam n=2" and two_path.spec_text == "two_path n=4"
     assert q.learner.algorithm == "q"
     for namespace, name in (("/small", "n2.npz"), ("/tp", "two_path.npz"), ("/q", "q.npz")):
@@ -443,6 +446,7 @@ def test_load_table_refuses_bad_files_and_keeps_the_table(ros, tmp_path):
     truncated.write_bytes(good.read_bytes()[: good.stat().st_size // 2])
     empty = tmp_path / "empty.npz"
     empty.write_bytes(b"")
+    (tmp_path / "logs.npz").mkdir()
     marker = tmp_path / "unpickled"
     pickled = tmp_path / "pickled.npz"
     np.savez(pickled, **{**arrays, "t_values": np.array([_Marker(marker)], dtype=object)},
@@ -450,7 +454,8 @@ def test_load_table_refuses_bad_files_and_keeps_the_table(ros, tmp_path):
 
     cases = [
         (tmp_path / "missing.npz", "no table file"),
-        (tmp_path, "no table file"),  # a folder
+        (tmp_path, "table folder"),  # the folder itself
+        (tmp_path / "logs.npz", "directory"),
         (truncated, "not a readable table file"),
         (empty, "not a readable table file"),
         (pickled, "pickle"),
@@ -464,6 +469,8 @@ def test_load_table_refuses_bad_files_and_keeps_the_table(ros, tmp_path):
         (variant("extra.npz", q_values=np.zeros((17, 9))), "tables must be"),
         (variant("spec.npz", spec=np.array("two_path n=4")), "two_path n=4"),
         (no_spec, "lacks"),
+        (variant("empty_spec.npz", spec=np.array("")), "names no env"),
+        (pathlib.Path("/etc/passwd"), "outside the table folder"),
         (tmp_path / "n2.npz", "5 actions"),
         (tmp_path / "two_path.npz", "6 states"),
         (tmp_path / "q.npz", "'q'"),
@@ -487,7 +494,7 @@ def test_load_table_refuses_a_file_whose_header_claims_a_huge_array(ros, tmp_pat
     """A table file whose .npy header claims 10**12 elements (a corrupt or hostile file): the
     load is refused with a message, the node keeps running and its table is untouched."""
     probe = ros.node("probe")
-    node = learner_with_spec(ros, probe)
+    node = learner_with_spec(ros, probe, table_dir=str(tmp_path))
     before = copy_tables(node.learner)
     header = io.BytesIO()
     npy_format.write_array_header_1_0(
@@ -512,10 +519,11 @@ def test_save_table_refuses_places_it_cannot_write(ros, tmp_path, monkeypatch):
     (folder / "a_folder.npz").mkdir()
     monkeypatch.chdir(folder)
     cases = [(folder / "no" / "such" / "t.npz", "does not exist"),
-             ("/proc/tlearn-test-table.npz", "No such file"),  # not even root writes there
-             ("/proc/self/status/t.npz", "does not exist"),     # a file, not a folder
+             ("/proc/tlearn-test-table.npz", "outside"),  # outside table_dir
+             ("/proc/self/status/t.npz", "outside"),
+             ("../t.npz", "outside"),
              (folder / "a_folder.npz", "directory"),
-             ("", ""), (".", "")]
+             ("", "empty"), (".", "itself"), ("t.txt", ".npz")]
     for path, words in cases:
         response = _save(ros, save, path)
         assert not response.success, f"saved to {str(path)!r}: {response.message}"
@@ -560,3 +568,131 @@ def test_a_save_that_fails_midway_keeps_the_old_file(ros, tmp_path, monkeypatch)
     assert [p.name for p in folder.iterdir()] == ["t.npz"]
     with np.load(path, allow_pickle=False) as data:
         assert np.array_equal(data["c_sa"], learner.learner.c_sa)
+
+
+# -- issue 17: start-up (misspelled parameters, bad ROS arguments, signals, sizes, sim time) ---
+
+def _one_line(proc, timeout: float = 15.0) -> tuple[int, str]:
+    """Exit status and the one line a refused start-up printed (fails on more or fewer)."""
+    rc = proc.wait(timeout)
+    log = proc.log()
+    lines = [line for line in log.splitlines() if line.strip()]
+    assert "Traceback" not in log, log
+    assert len(lines) == 1, f"expected one line, got {len(lines)}:\n{log}"
+    return rc, lines[0]
+
+
+MISSPELLED = [
+    ("tlearn_env", "env_node", "resend_perod", "resend_period"),
+    ("tlearn_env", "batch_env", "bach", "batch"),
+    ("tlearn_agent", "t_learner", "chekpoint_path", "checkpoint_path"),
+    ("tlearn_agent", "q_learner", "chekpoint_path", "checkpoint_path"),
+    ("tlearn_agent", "skill_controller", "chekpoint_path", "checkpoint_path"),
+    ("tlearn_agent", "batch_learner", "algoritm", "algorithm"),
+]
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("package,executable,name,nearest", MISSPELLED,
+                         ids=[f"{e}-{n}" for _, e, n, _ in MISSPELLED])
+def test_a_misspelled_parameter_stops_the_node_naming_the_nearest(procs, package, executable,
+                                                                  name, nearest):
+    # case 8: `-p chekpoint_path:=...` ran with no checkpoints and no word about it
+    rc, line = _one_line(procs.start(package, executable, params={name: "x"}))
+    assert rc == 2, line
+    assert "cannot start" in line and f"no such parameter: {name}" in line, line
+    assert f"nearest: {nearest}" in line, line
+
+
+@pytest.mark.timeout(60)
+def test_rclpys_own_parameters_are_not_refused(procs):
+    # use_sim_time is declared by rclpy, not by us; a QoS override is rclpy's business
+    env = procs.start("tlearn_env", "env_node", params={
+        "use_sim_time": True, "qos_overrides./env_spec.publisher.depth": 3,
+        "start_type_description_service": True})
+    deadline = time.monotonic() + 20.0
+    while "waiting for answers" not in env.log() and time.monotonic() < deadline:
+        assert env.running(), env.log()
+        time.sleep(0.2)
+    assert "waiting for answers" in env.log(), env.log()
+    assert "no such parameter" not in env.log()
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("rule", ["model:=", "model"])
+def test_an_unparsable_ros_argument_is_one_line(domain_id, tmp_path, rule):
+    # case 9: `-p model:=` gave rcl's 19-line parse error and a traceback
+    log_path = tmp_path / "env_node.log"
+    popen = processes.spawn([str(processes.executable("tlearn_env", "env_node")),
+                             "--ros-args", "-p", rule], None, log_path)
+    try:
+        popen.wait(15.0)
+    finally:
+        processes.stop(popen)
+    log = log_path.read_text()
+    lines = [line for line in log.splitlines() if line.strip()]
+    assert popen.returncode == 2, log
+    assert len(lines) == 1, f"expected one line, got {len(lines)}:\n{log}"
+    assert f"'-p {rule}'" in lines[0] and "-p name:=value" in lines[0], lines[0]
+
+
+@pytest.mark.timeout(60)
+def test_a_model_over_max_model_bytes_is_refused_with_the_estimate(procs):
+    # case 9: n:=100000 took 2.3 GB; now the cost is stated and a limit refuses it up front
+    started = time.monotonic()
+    rc, line = _one_line(procs.start("tlearn_env", "env_node",
+                                     params={"n": 100000, "max_model_bytes": 10**9}))
+    assert time.monotonic() - started < 10.0, "the model was built before it was refused"
+    assert rc == 2, line
+    assert "parameter n: balance_beam n=100000 needs about 2." in line, line
+    assert "max_model_bytes 1.0 GB" in line and "allowed: n up to" in line, line
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT], ids=["TERM", "INT"])
+def test_a_signal_during_a_long_start_up_stops_it_promptly(procs, signum):
+    # case 9: SIGTERM 3 s into an n:=100000 start-up took 38.6 s to take effect
+    env = procs.start("tlearn_env", "env_node", params={"n": 100000})
+    time.sleep(3.0)
+    assert env.running() and "waiting for answers" not in env.log(), env.log()
+    sent = time.monotonic()
+    env.signal(signum)
+    rc = env.wait(60.0)
+    took = time.monotonic() - sent
+    log = env.log()
+    assert took < 3.0, f"exit {took:.1f} s after the signal:\n{log}"
+    assert rc == 0, log
+    assert "Traceback" not in log, log
+    assert f"stopped while starting ({signal.Signals(signum).name})" in log, log
+    # and before the long step it said what it was doing, and what it costs
+    assert "building balance_beam n=100000: about 2." in log, log
+
+
+@pytest.mark.timeout(90)
+def test_sim_time_without_a_clock_still_runs_the_loop_and_says_so(ros, procs):
+    # case 3: with use_sim_time and no /clock the env's timers never fired: no re-send (the
+    # first observation went out before the learner listened), no env_stats, and the
+    # learner's silence warning never came either
+    env = procs.start("tlearn_env", "env_node", params={"use_sim_time": True, "seed": 1})
+    procs.start("tlearn_agent", "t_learner", params={"use_sim_time": True, "seed": 1})
+    probe = ros.node("watcher")
+    stats = collect(probe, EnvStats, "env_stats")
+    ros.spin_until(lambda: len(stats) >= 3 and stats[-1].applied_steps >= 100, 40.0,
+                   "env_stats with 100 applied steps")
+    assert stats[-1].applied_steps > stats[0].applied_steps
+    assert probe.count_publishers("/clock") == 0
+    deadline = time.monotonic() + 10.0
+    while "nothing has come on /clock" not in env.log() and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert "use_sim_time is true and nothing has come on /clock yet" in env.log(), env.log()
+
+
+@pytest.mark.timeout(90)
+def test_sim_time_without_a_clock_the_learner_still_reports_a_silent_env(procs):
+    # case 3: the silence watch runs on steady time, not on a ROS time that stands still
+    learner = procs.start("tlearn_agent", "t_learner",
+                          params={"use_sim_time": True, "env_timeout": 1.0})
+    deadline = time.monotonic() + 30.0
+    while "no observation for 1 s" not in learner.log() and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert "no observation for 1 s" in learner.log(), learner.log()

@@ -153,7 +153,9 @@ def test_dropped_messages_either_way_lose_and_double_nothing(ros, procs):
     probe = ros.node("watcher")
     env_stats = collect(probe, EnvStats, "env_stats", qos.RECORD_QOS)
     stats = collect(probe, EpisodeStats, "episode_stats", qos.RECORD_QOS)
-    learner = start_with_args(procs, "tlearn_agent", "t_learner", {"seed": 3},
+    # the relay's observations are not the env's own: taken all the same
+    learner = start_with_args(procs, "tlearn_agent", "t_learner",
+                              {"seed": 3, "check_publisher": False},
                               ["-r", "observation:=observation_lossy",
                                "-r", "action:=action_lossy"], "t_learner_lossy")
     ros.wait_matched(stats.subscription)  # so that episode 1's EpisodeStats is seen too
@@ -315,7 +317,8 @@ def test_learner_killed_env_resends_and_a_new_learner_loads_the_checkpoint(ros, 
 
     # the loaded tables are exactly the file's: a learner with no env to learn from
     check = procs.start("tlearn_agent", "t_learner", namespace="/check", label="check",
-                        params={"seed": 3, "load_path": str(snapshot)})
+                        params={"seed": 3, "load_path": str(snapshot),
+                                "table_dir": str(tmp_path)})
     spec_pub = probe.create_publisher(EnvSpec, "/check/env_spec", qos.LATCHED_QOS)
     spec_pub.publish(messages.spec_to_msg(make("balance_beam", 4), "balance_beam"))
     wait_log(ros, check, "carrying on from", 20.0)
@@ -398,3 +401,32 @@ def test_a_best_effort_publisher_on_action_is_reported(ros, procs):
     assert line is not None, log
     assert "RELIABILITY" in line and "/action" in line, line
     assert pub.get_subscription_count() == 0
+
+
+@pytest.mark.timeout(60)
+def test_a_save_that_fails_at_shutdown_is_logged_and_the_exit_status_says_so(ros, procs,
+                                                                            tmp_path):
+    """Issue 17 case 5: with every checkpoint failing (here its path is a directory, as
+    portable as a full disk and failing for root too), the first failure is warned and the
+    next ones are rate-limited; the save at SIGTERM, seconds later, fell inside that window:
+    nothing logged, exit 0. Now it is an error line, whatever the rate limit, and exit 1."""
+    probe = ros.node("watcher")
+    stats = collect(probe, EpisodeStats, "episode_stats", qos.RECORD_QOS)
+    checkpoint = tmp_path / "t.npz"
+    checkpoint.mkdir()
+    learner = procs.start("tlearn_agent", "t_learner", params={
+        "seed": 6, "checkpoint_path": str(checkpoint), "checkpoint_every": 1})
+    ros.wait_matched(stats.subscription)
+    env = procs.start("tlearn_env", "env_node", params={"n": 4, "seed": 6})
+    ros.spin_until(lambda: alive(env, learner) and len(stats) >= 3, 30.0, "3 episodes")
+    wait_log(ros, learner, "cannot write the checkpoint", 5.0)
+
+    learner.signal(signal.SIGTERM)
+    rc = learner.wait(10.0)
+    log = learner.log()
+    errors = [line for line in log.splitlines()
+              if "ERROR" in line and f"cannot write the checkpoint {str(checkpoint)!r}" in line]
+    assert rc == 1, f"exit status {rc} after a failed save at shutdown:\n{log}"
+    assert errors and "lost" in errors[-1], log
+    assert "Traceback" not in log and "tables saved" not in log, log
+    assert checkpoint.is_dir() and not any(checkpoint.iterdir())

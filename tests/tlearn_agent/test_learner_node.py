@@ -4,6 +4,11 @@ services. batch_learner's parameters follow its ``algorithm``."""
 
 from __future__ import annotations
 
+import os
+import shutil
+import stat
+import subprocess
+import sys
 import time
 
 import numpy as np
@@ -169,11 +174,11 @@ def copy_tables(learner):
     return {k: v.copy() for k, v in learner.tables.items()}
 
 
-def trained_learner(ros):
+def trained_learner(ros, table_dir, **params):
     env = ros.add(EnvNode(context=ros.context,
                           parameter_overrides=parameter_overrides(n=4, seed=5)))
-    learner = ros.add(TLearnerNode(context=ros.context,
-                                   parameter_overrides=parameter_overrides(seed=5)))
+    learner = ros.add(TLearnerNode(context=ros.context, parameter_overrides=parameter_overrides(
+        seed=5, table_dir=str(table_dir), **params)))
     stats = []
     probe = ros.node("probe")
     probe.create_subscription(EpisodeStats, "episode_stats", stats.append, qos.STEP_QOS)
@@ -182,16 +187,17 @@ def trained_learner(ros):
     return learner, probe
 
 
-def fresh_learner(ros, probe, namespace, n=4):
+def fresh_learner(ros, probe, namespace, table_dir, n=4):
     node = ros.add(TLearnerNode(context=ros.context, namespace=namespace,
-                                parameter_overrides=parameter_overrides(seed=9)))
+                                parameter_overrides=parameter_overrides(
+                                    seed=9, table_dir=str(table_dir))))
     announce_env(ros, probe, n=n, namespace=f"{namespace}/")
     ros.spin_until(lambda: node.learner is not None, 10.0, f"{namespace}/t_learner's spec")
     return node
 
 
 def test_save_then_load_into_a_fresh_learner(ros, tmp_path):
-    trained, probe = trained_learner(ros)
+    trained, probe = trained_learner(ros, tmp_path)
     assert trained.learner.c_sa.sum() > 0
     path = tmp_path / "t_table.npz"
     save = probe.create_client(SaveTable, "save_table")
@@ -199,7 +205,7 @@ def test_save_then_load_into_a_fresh_learner(ros, tmp_path):
     assert response.success, response.message
     assert path.is_file() and str(path) in response.message
 
-    fresh = fresh_learner(ros, probe, "/fresh")
+    fresh = fresh_learner(ros, probe, "/fresh", tmp_path)
     assert not tables_equal(fresh.learner.tables, trained.learner.tables)
     load = probe.create_client(LoadTable, "/fresh/load_table")
     response = ros.call(load, LoadTable.Request(path=str(path)))
@@ -210,12 +216,12 @@ def test_save_then_load_into_a_fresh_learner(ros, tmp_path):
 
 
 def test_load_refuses_missing_garbage_and_foreign_files(ros, tmp_path):
-    trained, probe = trained_learner(ros)
+    trained, probe = trained_learner(ros, tmp_path)
     good = tmp_path / "good.npz"
     save = probe.create_client(SaveTable, "save_table")
     assert ros.call(save, SaveTable.Request(path=str(good))).success
 
-    fresh = fresh_learner(ros, probe, "/fresh")
+    fresh = fresh_learner(ros, probe, "/fresh", tmp_path)
     load = probe.create_client(LoadTable, "/fresh/load_table")
     before = copy_tables(fresh.learner)
     garbage = tmp_path / "garbage.npz"
@@ -227,7 +233,7 @@ def test_load_refuses_missing_garbage_and_foreign_files(ros, tmp_path):
         assert words in response.message and str(path) in response.message, response.message
         assert tables_equal(fresh.learner.tables, before), f"{path} changed the table"
 
-    other = fresh_learner(ros, probe, "/other", n=2)  # 5 actions: the file has 9
+    other = fresh_learner(ros, probe, "/other", tmp_path, n=2)  # 5 actions: the file has 9
     load_other = probe.create_client(LoadTable, "/other/load_table")
     before = copy_tables(other.learner)
     response = ros.call(load_other, LoadTable.Request(path=str(good)))
@@ -236,12 +242,111 @@ def test_load_refuses_missing_garbage_and_foreign_files(ros, tmp_path):
 
 
 def test_save_refused_into_a_missing_folder(ros, tmp_path):
-    trained, probe = trained_learner(ros)
+    trained, probe = trained_learner(ros, tmp_path)
     save = probe.create_client(SaveTable, "save_table")
     path = tmp_path / "no" / "such" / "table.npz"
     response = ros.call(save, SaveTable.Request(path=str(path)))
     assert not response.success and "does not exist" in response.message, response.message
     assert not path.exists()
+
+
+def test_save_and_load_table_stay_inside_table_dir(ros, tmp_path):
+    """Issue 17 case 6: a peer names files relative to table_dir; anything that resolves
+    outside it (``../``, an absolute path, symlinks out, a device), is not a regular file or
+    lacks the suffix is refused with a message and left as it was. The checkpoint_path and
+    load_path given at start are allowed wherever they are."""
+    tables, checkpoint = tmp_path / "tables", tmp_path / "elsewhere" / "ckpt.npz"
+    tables.mkdir()
+    checkpoint.parent.mkdir()
+    outside = tmp_path / "outside.npz"
+    outside.write_bytes(b"precious")
+    (tables / "link_out.npz").symlink_to(outside)
+    (tables / "dir_out").symlink_to(tmp_path)
+    os.mkfifo(tables / "fifo.npz")
+    (tables / "a_folder.npz").mkdir()
+    readonly = tables / "readonly.npz"
+    readonly.write_bytes(b"keep")
+    readonly.chmod(0o444)
+    trained, probe = trained_learner(ros, tables, checkpoint_path=str(checkpoint))
+    save = probe.create_client(SaveTable, "save_table")
+    refused = [("../outside.npz", "outside the table folder"), (str(outside), "outside"),
+               ("link_out.npz", "outside"), ("dir_out/outside.npz", "outside"),
+               ("/dev/null", "outside"), ("fifo.npz", "not a regular file"),
+               ("a_folder.npz", "directory"), ("readonly.npz", "read-only"),
+               ("t.txt", ".npz"), ("", "empty"), (".", "itself")]
+    for path, words in refused:
+        response = ros.call(save, SaveTable.Request(path=path))
+        assert not response.success and words in response.message, (path, response.message)
+    assert outside.read_bytes() == b"precious" and readonly.read_bytes() == b"keep"
+    assert stat.S_ISFIFO((tables / "fifo.npz").stat().st_mode)
+    assert sorted(p.name for p in tables.iterdir()) == sorted(
+        ["link_out.npz", "dir_out", "fifo.npz", "a_folder.npz", "readonly.npz"])
+
+    (tables / "sub").mkdir()
+    for path in ("t.npz", str(tables / "absolute.npz"), "sub/t.npz", str(checkpoint)):
+        response = ros.call(save, SaveTable.Request(path=path))
+        assert response.success, response.message
+    assert all((tables / name).is_file() for name in ("t.npz", "absolute.npz", "sub/t.npz"))
+    assert checkpoint.is_file()
+
+    fresh = fresh_learner(ros, probe, "/fresh", tables)
+    load = probe.create_client(LoadTable, "/fresh/load_table")
+    shutil.copyfile(tables / "t.npz", tmp_path / "copy.npz")
+    for path in ("../copy.npz", str(tmp_path / "copy.npz"), str(checkpoint)):
+        response = ros.call(load, LoadTable.Request(path=path))
+        assert not response.success and "outside" in response.message, response.message
+    response = ros.call(load, LoadTable.Request(path="t.npz"))
+    assert response.success, response.message
+    assert tables_equal(fresh.learner.tables, trained.learner.tables)
+    # the learner whose checkpoint_path it is may read it back
+    response = ros.call(probe.create_client(LoadTable, "load_table"),
+                        LoadTable.Request(path=str(checkpoint)))
+    assert response.success, response.message
+
+
+def test_table_dir_defaults_to_a_per_user_folder_made_on_the_first_save(ros, tmp_path,
+                                                                        monkeypatch):
+    monkeypatch.setenv("XDG_DATA_HOME", str(tmp_path / "data"))
+    node, probe = learner_with_env(ros)
+    folder = tmp_path / "data" / "tlearn" / "tables"
+    assert node.get_parameter("table_dir").value == str(folder)
+    assert not folder.exists()  # nothing made before it is needed
+    response = ros.call(probe.create_client(SaveTable, "save_table"),
+                        SaveTable.Request(path="t.npz"))
+    assert response.success, response.message
+    assert (folder / "t.npz").is_file() and stat.S_IMODE(folder.stat().st_mode) == 0o700
+
+
+def test_a_table_dir_that_is_a_file_stops_the_learner(ros, tmp_path):
+    from tlearn_ros.parameters import StartupError
+
+    (tmp_path / "file").write_text("")
+    with pytest.raises(StartupError, match="table_dir.*not a folder"):
+        TLearnerNode(context=ros.context, parameter_overrides=parameter_overrides(
+            table_dir=str(tmp_path / "file")))
+
+
+def test_stale_temporaries_of_the_checkpoint_are_removed_at_start(ros, tmp_path, capfd):
+    """Issue 17 case 9: a learner killed while writing its checkpoint leaves the temporary
+    file; the next start removes those of its checkpoint (only those, only dead writers')
+    and says so."""
+    checkpoint = tmp_path / "t.npz"
+    writer = ("import os, sys\nfrom tlearn_core import storage\n"
+              "with storage.atomic_write(sys.argv[1]) as f:\n"
+              "    f.write(b'half a table'); f.flush(); os._exit(9)\n")
+    for _ in range(2):
+        subprocess.run([sys.executable, "-c", writer, str(checkpoint)], timeout=30)
+    stale = sorted(p.name for p in tmp_path.iterdir())
+    assert len(stale) == 2 and all(name.endswith(".tmp") for name in stale), stale
+    others = [".other.npz.abcdefgh.tmp", "t.npz.tmp", ".t.npz.backup"]
+    for name in others:
+        (tmp_path / name).write_bytes(b"not ours")
+    node = ros.add(TLearnerNode(context=ros.context, parameter_overrides=parameter_overrides(
+        checkpoint_path=str(checkpoint))))
+    assert node.checkpoint_path == str(checkpoint)
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(others)
+    err = capfd.readouterr().err
+    assert "removed 2 temporary file(s)" in err and all(name in err for name in stale), err
 
 
 def test_the_latest_observation_before_env_spec_is_answered_once_it_comes(ros):

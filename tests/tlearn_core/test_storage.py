@@ -1,11 +1,24 @@
 """Learner.load_tables is all or nothing: every bad input is rejected with a clear message and
-leaves the learner's tables exactly as they were."""
+leaves the learner's tables exactly as they were. Table files (storage): each entry's header
+is checked before its data is read, temporary files of atomic writes stay short and are
+cleaned after a kill, and table_path keeps a peer's paths inside one folder."""
 
 from __future__ import annotations
+
+import io
+import os
+import pathlib
+import re
+import subprocess
+import sys
+import time
+import tracemalloc
+import zipfile
 
 import numpy as np
 import pytest
 from core_helpers import drive
+from numpy.lib import format as npy_format
 from tlearn_core import (
     DynaQConfig,
     DynaQLearner,
@@ -13,6 +26,7 @@ from tlearn_core import (
     TConfig,
     TD0Learner,
     TLearner,
+    storage,
 )
 from tlearn_core.models import two_path
 
@@ -215,3 +229,215 @@ def test_load_tables_ends_a_pending_on_policy_backup():
     L.load_tables(copy_tables(L))
     L.observe(3, 0, 5, 2.0, True)
     assert L.t_values[1, 3] == 0.0  # the pending backup did not survive the load
+
+
+# -- table files on disk (storage): headers checked before data, issue 17 cases 4 and 9 -------
+
+SPEC = "balance_beam n=4"
+
+
+def t_learner():
+    return TLearner(16, 9, None, rng=np.random.default_rng(0))
+
+
+def npy(value) -> bytes:
+    member = io.BytesIO()
+    np.save(member, np.asarray(value), allow_pickle=False)
+    return member.getvalue()
+
+
+def npy_header(descr: str, shape: tuple, version=(1, 0)) -> bytes:
+    header = io.BytesIO()
+    d = {"descr": descr, "fortran_order": False, "shape": shape}
+    if version == (1, 0):
+        npy_format.write_array_header_1_0(header, d)
+    else:
+        npy_format.write_array_header_2_0(header, d)
+    return header.getvalue()
+
+
+def table_file(path, learner, spec_text=SPEC, **replaced) -> None:
+    """A table file for ``learner`` as save_tables writes it, with some members' bytes
+    replaced (``name=bytes``) or left out (``name=None``)."""
+    members = {**{name: npy(t) for name, t in learner.tables.items()},
+               "algorithm": npy(learner.algorithm), "n_states": npy(learner.n_states),
+               "n_actions": npy(learner.n_actions),
+               "spec": None if spec_text is None else npy(spec_text)}
+    members.update(replaced)
+    with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as archive:
+        for name, data in members.items():
+            if data is not None:
+                archive.writestr(f"{name}.npy", data)
+
+
+def test_a_saved_table_reads_back_writable_and_equal(tmp_path):
+    learner = trained(TLearner)
+    storage.save_tables(tmp_path / "t.npz", learner, SPEC)
+    tables = storage.read_tables(tmp_path / "t.npz", learner, SPEC)
+    assert set(tables) == set(learner.tables)
+    for name, table in tables.items():
+        assert table.flags.writeable and table.dtype == learner.tables[name].dtype
+        assert np.array_equal(table, learner.tables[name]), name
+
+
+def test_a_spec_claiming_millions_of_characters_is_refused_before_it_is_read(tmp_path):
+    """Issue 17 case 4: a small file (its data compressed) whose ``spec`` header claims
+    10,000,000 characters (40 MB of zeros, read as an empty spec) was read whole and then
+    accepted without the env check. Its header alone now refuses it."""
+    learner = t_learner()
+    path = tmp_path / "spec.npz"
+    table_file(path, learner, spec_text=None)
+    with zipfile.ZipFile(path, "a", zipfile.ZIP_DEFLATED) as archive, \
+            archive.open("spec.npy", "w") as member:
+        member.write(npy_header("<U10000000", ()))
+        for _ in range(40):
+            member.write(bytes(10**6))
+    assert path.stat().st_size < 200_000
+    tracemalloc.start()
+    start = time.perf_counter()
+    try:
+        with pytest.raises(ValueError, match="entry 'spec' claims 10000000 characters"):
+            storage.read_tables(path, learner, SPEC)
+        elapsed, peak = time.perf_counter() - start, tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert elapsed < 0.5 and peak < 5 * 2**20, (elapsed, peak)
+
+
+HEADER_CASES = {
+    # a right-shaped table of 3,500,000-byte strings: its dtype refuses it
+    "table_dtype": (dict(t_values=npy_header("|S3500000", (17, 17))), "dtype |S3500000"),
+    "table_shape": (dict(c_sas=npy_header("<i8", (10**6, 10**6, 9))), "table c_sas has shape"),
+    "algorithm_long": (dict(algorithm=npy_header("<U100000000", ())), "claims 100000000"),
+    "algorithm_array": (dict(algorithm=npy(["t", "t"])), "a text expected"),
+    "n_states_text": (dict(n_states=npy("16")), "an integer expected"),
+    "n_actions_float": (dict(n_actions=npy(9.0)), "an integer expected"),
+    "header_length": (dict(spec=b"\x93NUMPY\x02\x00" + (2**32 - 1).to_bytes(4, "little")),
+                      "claims a header of 4294967295 bytes"),
+    "format_3": (dict(spec=b"\x93NUMPY\x03\x00" + npy_header("<U16", (), (2, 0))[8:]),
+                 "format (3, 0)"),
+    "truncated": (dict(t_values=npy_header("<f8", (17, 17)) + bytes(100)), "truncated"),
+    "pickled": (dict(seen=npy_header("|O", (17, 17))), "pickled"),
+    "empty_spec": (dict(spec=npy("")), "names no env"),
+    "no_spec": (dict(spec=None), "lacks the entries ['spec']"),
+    "other_spec": (dict(spec=npy("two_path n=4")), "two_path n=4"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(HEADER_CASES))
+def test_each_entry_is_checked_from_its_header_before_its_data(tmp_path, case):
+    replaced, words = HEADER_CASES[case]
+    learner = t_learner()
+    path = tmp_path / f"{case}.npz"
+    table_file(path, learner, **replaced)
+    with pytest.raises(ValueError, match=re.escape(words)):
+        storage.read_tables(path, learner, SPEC)
+
+
+def test_a_file_with_more_entries_or_bytes_than_the_tables_take_is_refused(tmp_path):
+    learner = t_learner()
+    many = tmp_path / "many.npz"
+    table_file(many, learner, **{f"x{i}": npy(0) for i in range(20)})
+    with pytest.raises(ValueError, match="has more than 24 entries"):
+        storage.read_tables(many, learner, SPEC)
+    big = tmp_path / "big.npz"
+    storage.save_tables(big, TLearner(200, 9, None, rng=np.random.default_rng(0)), SPEC)
+    with pytest.raises(ValueError, match="bytes; a 't' table file for 16 states"):
+        storage.read_tables(big, learner, SPEC)
+
+
+def test_tables_are_saved_only_with_an_env_spec(tmp_path):
+    with pytest.raises(ValueError, match="no env spec"):
+        storage.save_tables(tmp_path / "t.npz", t_learner(), "")
+    assert not any(tmp_path.iterdir())
+
+
+def test_any_file_name_the_filesystem_takes_is_saved(tmp_path):
+    """Issue 17 case 9: the temporary file was named ``.<name>.<random>.tmp``, 14
+    characters more than the name: a valid name of 242 to 255 characters was refused."""
+    longest = os.statvfs(tmp_path).f_namemax
+    learner = t_learner()
+    for length in (longest - 10, longest):
+        path = tmp_path / ("t" * (length - 4) + ".npz")
+        storage.save_tables(path, learner, SPEC)
+        storage.load_tables(path, learner, SPEC)
+    assert sorted(len(p.name) for p in tmp_path.iterdir()) == [longest - 10, longest]
+
+
+_KILLED_WRITER = ("import os, sys\nfrom tlearn_core import storage\n"
+                  "with storage.atomic_write(sys.argv[1]) as f:\n"
+                  "    f.write(b'half a table'); f.flush(); os._exit(9)\n")
+
+
+def test_stale_temporaries_are_removed_only_ours_and_only_of_dead_writers(tmp_path):
+    """Issue 17 case 9: writers killed mid-write leave their temporary files; those of one
+    path are found by name and removed unless a live writer holds them."""
+    path = tmp_path / "t.npz"
+    for _ in range(2):
+        assert subprocess.run([sys.executable, "-c", _KILLED_WRITER, str(path)],
+                              timeout=60).returncode == 9
+    stale = sorted(p.name for p in tmp_path.iterdir())
+    assert len(stale) == 2 and all(len(name) < 60 for name in stale), stale
+    legacy = ".t.npz.abcd_123.tmp"  # as earlier versions named them
+    others = [".u.npz.abcd_123.tmp", ".t.npz.tmp", "t.npz.abcd_123.tmp", ".t.npz.backup"]
+    for name in [legacy, *others]:
+        (tmp_path / name).write_bytes(b"x")
+    (tmp_path / ".t.npz.link_123.tmp").symlink_to(tmp_path / ".t.npz.backup")
+    others.append(".t.npz.link_123.tmp")
+    with storage.atomic_write(path) as live:
+        live.write(b"being written")
+        live_name = next(p.name for p in tmp_path.iterdir() if p.name not in
+                         [*stale, legacy, *others])
+        assert storage.remove_stale_temporaries(path) == sorted([*stale, legacy])
+        assert sorted(p.name for p in tmp_path.iterdir()) == sorted([*others, live_name])
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([*others, "t.npz"])
+    assert path.read_bytes() == b"being written"
+    assert storage.remove_stale_temporaries(tmp_path / "missing" / "t.npz") == []
+
+
+# -- where tables may be (issue 17 case 6) -------------------------------------------------------
+
+@pytest.fixture
+def folder(tmp_path):
+    root = tmp_path / "tables"
+    (root / "sub").mkdir(parents=True)
+    (root / "t.npz").write_bytes(b"t")
+    (tmp_path / "outside.npz").write_bytes(b"o")
+    (root / "out.npz").symlink_to(tmp_path / "outside.npz")
+    (root / "in.npz").symlink_to(root / "t.npz")
+    os.mkfifo(root / "pipe.npz")
+    return root
+
+
+@pytest.mark.parametrize("request_path,writing,words", [
+    ("", True, "is empty"), ("../outside.npz", True, "outside the table folder"),
+    ("/etc/passwd", False, "outside"), ("out.npz", False, "outside"), (".", True, "itself"),
+    ("sub", False, "does not end in .npz"),
+    ("t.txt", True, "does not end in .npz"), ("pipe.npz", True, "not a regular file"),
+    ("missing.npz", False, "no table file"), ("/dev/null", True, "outside"),
+])
+def test_table_path_refuses_what_is_not_a_table_file_in_the_folder(folder, request_path,
+                                                                    writing, words):
+    with pytest.raises(ValueError, match=re.escape(words)):
+        storage.table_path(folder, request_path, writing)
+
+
+def test_table_path_resolves_inside_the_folder_and_allows_the_given_paths(folder, tmp_path):
+    assert storage.table_path(folder, "t.npz", False) == folder / "t.npz"
+    assert storage.table_path(folder, str(folder / "new.npz"), True) == folder / "new.npz"
+    assert storage.table_path(folder, "sub/../sub/new.npz", True) == folder / "sub" / "new.npz"
+    assert storage.table_path(folder, "in.npz", True) == folder / "t.npz"  # the link's target
+    outside = tmp_path / "outside.npz"
+    assert storage.table_path(folder, str(outside), False, [outside]) == outside
+    (folder / "t.npz").chmod(0o444)
+    with pytest.raises(ValueError, match="read-only"):
+        storage.table_path(folder, "t.npz", True)
+
+
+def test_default_table_dir_follows_xdg_data_home():
+    home = os.path.expanduser("~")
+    assert storage.default_table_dir({"XDG_DATA_HOME": "/data"}) == \
+        pathlib.Path("/data/tlearn/tables")
+    for environ in ({}, {"XDG_DATA_HOME": ""}, {"XDG_DATA_HOME": "relative"}):
+        assert storage.default_table_dir(environ) == \
+            pathlib.Path(home, ".local/share/tlearn/tables")

@@ -117,6 +117,21 @@ def test_env_resends_the_current_observation_when_nobody_answers(ros):
     assert all(period * 0.8 <= gap < period + 1.0 for gap in gaps), gaps
 
 
+def test_with_sim_time_and_no_clock_the_env_resends_reports_and_says_so(ros, capfd):
+    # issue 17, case 3: the timers ran on ROS time, which stands still without /clock
+    env = make_env(ros, resend_period=0.2, stats_period=0.3, use_sim_time=True)
+    assert env.get_clock().ros_time_is_active
+    probe = ros.node("listener")
+    observations = collect(probe, Observation, "observation")
+    stats = collect(probe, EnvStats, "env_stats")
+    ros.spin_until(lambda: len(observations) >= 3 and len(stats) >= 2, 10.0,
+                   "re-sent observations and env_stats without a clock")
+    assert env.env.counts["resent"] >= 2
+    assert observations[0].header.stamp.sec == 0, "stamps follow ROS time, which is 0 here"
+    ros.spin_until(lambda: env.kinds.counts["no_clock"] >= 1, 5.0, "the word about /clock")
+    assert "use_sim_time is true and nothing has come on /clock yet" in capfd.readouterr().err
+
+
 @pytest.mark.timeout(30)
 def test_learner_answers_a_resend_again_without_learning_twice(ros):
     env = make_env(ros, resend_period=0.1)

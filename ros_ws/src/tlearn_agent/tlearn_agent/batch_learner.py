@@ -40,11 +40,15 @@ class BatchLearnerNode(LearnerBase):
         self.pub = self.create_publisher(BatchAction, "action_batch", qos.STEP_QOS)
         self.stats_pub = self.create_publisher(BatchEpisodeStats, "episode_stats_batch",
                                                qos.RECORD_QOS)
+        # with each message's MessageInfo: only the served env's publisher is listened to
         self.sub = spinning.step_subscription(self, self.create_subscription(
-            BatchObservation, "observation_batch", self._on_observation, qos.STEP_QOS))
+            BatchObservation, "observation_batch",
+            self.step_callback(lambda msg, info: self.from_served_env(info)
+                               and self._on_observation(msg)),
+            qos.STEP_QOS))
         self._ended: list[tuple] = []
         self._flushed = time.monotonic()
-        self.create_timer(self.stats_period, self.flush_stats)
+        spinning.steady_timer(self, self.stats_period, self.flush_stats)
 
     def declare_learner(self) -> type:
         allowed = ", ".join(ALGORITHMS)
@@ -74,6 +78,13 @@ class BatchLearnerNode(LearnerBase):
     def env_restarted(self, msg: EnvSpec) -> None:
         self.last_round = 0
         self.last_answer = None
+
+    def table_bytes(self, n_states: int, n_actions: int) -> int:
+        """The K learners' tables (``kernels.new_tables`` each: T and seen, C_sas' and the
+        rewards r_sas', C_sa, Q and the pairs tried), with one more copy while stacked."""
+        rows = n_states + 1
+        one = 9 * rows * rows + 16 * rows * n_actions * rows + 32 * rows * n_actions + 9 * rows
+        return (self.copies + 1) * one
 
     # -- topics -----------------------------------------------------------------------------------
 

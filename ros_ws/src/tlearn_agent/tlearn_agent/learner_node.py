@@ -10,8 +10,12 @@ dataclass (defaults, ranges, descriptions), validated as a batch, effective from
 
 from __future__ import annotations
 
+import re
+import time
+from pathlib import Path
+
 import rclpy
-from tlearn_core import ALGORITHMS, AgentLoop, storage
+from tlearn_core import ALGORITHMS, AgentLoop, sizes, storage
 from tlearn_msgs.msg import Action, EnvSpec, EpisodeStats, Observation
 from tlearn_msgs.srv import LoadTable, SaveTable
 from tlearn_ros import messages, parameters, qos, spinning
@@ -29,25 +33,47 @@ class LearnerNode(LearnerBase):
     #: neither a checkpoint to write nor reports to linger for.
     checkpoint_path = ""
     stats_pub = None
+    exit_status = 0
 
     def __init__(self, name: str, **kwargs):
         super().__init__(name, **kwargs)
+        self.table_dir = Path(parameters.declare(
+            self, "table_dir", str(storage.default_table_dir()), parameters.descriptor(
+                "the only folder save_table writes to and load_table reads from (.npz "
+                "regular files; a request's path is taken relative to it; created when "
+                "first saved to)", read_only=True), "a folder")).expanduser().absolute()
+        if self.table_dir.exists() and not self.table_dir.is_dir():
+            raise parameters.StartupError(self.get_name(), f"parameter table_dir: "
+                                          f"{str(self.table_dir)!r} is not a folder")
         self.load_path = parameters.declare(self, "load_path", "", parameters.descriptor(
             "table file (.npz) to start from when the env announces itself; a missing file "
-            "means a fresh start (so it can be the checkpoint_path)", read_only=True),
-            "a path or empty")
+            "means a fresh start (so it can be the checkpoint_path); may be anywhere (given "
+            "at start, it is allowed outside table_dir, and load_table may read it too)",
+            read_only=True), "a path or empty")
         self.checkpoint_path = parameters.declare(
             self, "checkpoint_path", "", parameters.descriptor(
-                "table file written every checkpoint_every episodes and at shutdown (atomic)",
-                read_only=True), "a path or empty")
+                "table file written every checkpoint_every episodes and at shutdown (atomic); "
+                "may be anywhere (given at start, it is allowed outside table_dir, and "
+                "save_table / load_table may name it too); a save that fails at shutdown is "
+                "logged as an error and the exit status is 1", read_only=True),
+            "a path or empty")
         self.checkpoint_every = parameters.declare(
             self, "checkpoint_every", 0, parameters.descriptor(
                 "episodes between checkpoints; 0: only at shutdown", (0, 10**9),
                 read_only=True, kind=int), "0 .. 1e9")
+        #: 1 once a save at shutdown failed: the exit status ``node_main.run`` returns
+        self.exit_status = 0
+        if self.checkpoint_path:
+            removed = storage.remove_stale_temporaries(self.checkpoint_path)
+            if removed:
+                self.get_logger().info(
+                    f"removed {len(removed)} temporary file(s) left by an interrupted "
+                    f"checkpoint beside {self.checkpoint_path!r}: {', '.join(removed)}")
         self.answers = self.declare_answers()
         self.loop: AgentLoop | None = None
         self.ignored_no_spec = 0
-        self._early: Observation | None = None  # the last observation before env_spec
+        #: the last observation before env_spec, with its MessageInfo
+        self._early: tuple[Observation, dict | None] | None = None
 
         # one message object each, refilled: publish copies it out
         self._action_msg = Action(agent=self.get_name())
@@ -58,9 +84,11 @@ class LearnerNode(LearnerBase):
         # one report per episode, up to hundreds a second: RECORD_QOS's history of 1000
         # would not cover the seconds to the next heartbeat anyway
         self.stats_pub = self.create_publisher(EpisodeStats, "episode_stats", qos.STEP_QOS)
+        # with each message's MessageInfo: only the served env's publisher is listened to
         spinning.step_subscription(self, self.create_subscription(
-            Observation, "observation", self._on_observation, qos.STEP_QOS,
-            event_callbacks=qos.qos_events(self, "observation", self.kinds, False)))
+            Observation, "observation", self.step_callback(self._on_observation),
+            qos.STEP_QOS, event_callbacks=qos.qos_events(self, "observation", self.kinds,
+                                                         False)))
         self.create_service(SaveTable, "save_table", self._on_save)
         self.create_service(LoadTable, "load_table", self._on_load)
 
@@ -112,19 +140,41 @@ class LearnerNode(LearnerBase):
                                f"{msg.n_actions} actions; "
                                f"{'answering' if self.answers else 'not answering'}")
         early, self._early = self._early, None
-        if early is not None:  # it came first (its topic matched first): taken now
-            self._on_observation(early)
+        if early is not None and self.from_served_env(early[1]):
+            self._on_observation(*early)  # it came first (its topic matched first): taken now
+
+    def table_bytes(self, n_states: int, n_actions: int) -> int:
+        return sizes.table_bytes(n_states, n_actions, self.learner_class.algorithm)
+
+    def save_aside(self) -> str | None:
+        """Save the tables to a new file in ``table_dir``: ``<checkpoint name or node
+        name>.<env>.<time>.npz`` (a counter added if that exists)."""
+        if self.learner is None:
+            return None
+        stem = Path(self.checkpoint_path).name if self.checkpoint_path else self.get_name()
+        stem = stem.removesuffix(".npz")[:100]
+        env = re.sub(r"[^A-Za-z0-9_=.-]+", "_", self.spec_text)[:60]
+        base = f"{stem}.{env}.{time.strftime('%Y%m%dT%H%M%S')}"
+        self.table_dir.mkdir(mode=0o700, parents=True, exist_ok=True)
+        path, count = self.table_dir / f"{base}.npz", 1
+        while path.exists():
+            path, count = self.table_dir / f"{base}-{count}.npz", count + 1
+        storage.save_tables(path, self.learner, self.spec_text)
+        return str(path)
 
     # -- topics ---------------------------------------------------------------------------------
 
-    def _on_observation(self, msg: Observation) -> None:
+    def _on_observation(self, msg: Observation, info: dict | None = None) -> None:
+        """An observation, with its MessageInfo (None: taken as the served env's)."""
+        if info is not None and not self.from_served_env(info):
+            return
         if self.loop is None:
             # the env's topics can match in any order: the latest observation waits for
             # env_spec, an earlier one is ignored (the env re-sends the one it waits for)
             self.saw_observation()
             if self._early is not None:
                 self.ignored_no_spec += 1
-            self._early = msg
+            self._early = (msg, info)
             self.kinds.warn("no_spec", "observation before env_spec: the latest is kept until "
                                        "the env announces itself")
             return
@@ -142,7 +192,8 @@ class LearnerNode(LearnerBase):
             if self.loop.started is not None:  # answered with the next episode's first action
                 self.after_observation(self.loop.started)
         if summary is not None:
-            counts = dict(self.loop.counts, no_spec=self.ignored_no_spec)
+            counts = dict(self.loop.counts, no_spec=self.ignored_no_spec,
+                          other_publisher=self.kinds.counts["other_publisher"])
             self.stats_pub.publish(messages.summary_to_msg(summary, self.get_name(), counts, self,
                                                          self._stats_msg))
             if self.checkpoint_every and summary.episode % self.checkpoint_every == 0:
@@ -156,16 +207,23 @@ class LearnerNode(LearnerBase):
         return self.checkpoint_every > 0 or self.stats_pub.get_subscription_count() > 0
 
     def checkpoint(self) -> bool:
-        """Save the tables to ``checkpoint_path`` (atomically); False if it failed."""
+        """Save the tables to ``checkpoint_path`` (atomically); False if it failed (warned,
+        rate-limited: a full disk fails every checkpoint)."""
+        problem = self._save_checkpoint()
+        if problem:
+            self.kinds.warn("checkpoint_failed", problem)
+        return problem is None
+
+    def _save_checkpoint(self) -> str | None:
+        """Save to ``checkpoint_path``; what went wrong, or None (saved, or nothing to
+        save)."""
         if not self.checkpoint_path or self.learner is None:
-            return False
+            return None
         try:
             storage.save_tables(self.checkpoint_path, self.learner, self.spec_text)
-        except OSError as err:
-            self.kinds.warn("checkpoint_failed", f"cannot write the checkpoint "
-                                                 f"{self.checkpoint_path!r}: {err}")
-            return False
-        return True
+        except (OSError, ValueError) as err:
+            return f"cannot write the checkpoint {self.checkpoint_path!r}: {err}"
+        return None
 
     def _load_at_start(self) -> None:
         try:
@@ -178,8 +236,16 @@ class LearnerNode(LearnerBase):
             self.get_logger().info(f"carrying on from {self.load_path!r}")
 
     def destroy_node(self) -> None:
-        if self.checkpoint_path and self.checkpoint():
-            self.get_logger().info(f"tables saved to {self.checkpoint_path!r}")
+        if self.checkpoint_path and self.learner is not None:
+            # the last word: logged whatever the rate limit of the warnings, and the exit
+            # status says it
+            problem = self._save_checkpoint()
+            if problem:
+                self.exit_status = 1
+                self.get_logger().error(f"{problem}; the tables learned since the last "
+                                        "checkpoint are lost (exit status 1)")
+            else:
+                self.get_logger().info(f"tables saved to {self.checkpoint_path!r}")
         if self.stats_pub is not None and rclpy.ok(context=self.context):
             qos.linger(self.stats_pub)
         super().destroy_node()
@@ -205,12 +271,23 @@ class LearnerNode(LearnerBase):
                 response.success, response.message = True, what
         return response
 
+    def _table_file(self, request: str, writing: bool):
+        """The file a service request names: under ``table_dir`` (made if missing, for a
+        save), or the checkpoint_path (and, to read, the load_path) given at start;
+        ValueError naming what is wrong otherwise (see ``storage.table_path``)."""
+        allowed = [self.checkpoint_path] + ([] if writing else [self.load_path])
+        if writing and not self.table_dir.is_dir():
+            self.table_dir.mkdir(mode=0o700, parents=True, exist_ok=True)
+        return storage.table_path(self.table_dir, request, writing, allowed)
+
     def _on_save(self, request: SaveTable.Request, response: SaveTable.Response):
         return self._table_service(
             response, f"saved to {request.path!r}",
-            lambda: storage.save_tables(request.path, self.learner, self.spec_text))
+            lambda: storage.save_tables(self._table_file(request.path, True), self.learner,
+                                        self.spec_text))
 
     def _on_load(self, request: LoadTable.Request, response: LoadTable.Response):
         return self._table_service(
             response, f"loaded {request.path!r}",
-            lambda: storage.load_tables(request.path, self.learner, self.spec_text))
+            lambda: storage.load_tables(self._table_file(request.path, False), self.learner,
+                                        self.spec_text))

@@ -30,7 +30,7 @@ class SkillControllerNode(LearnerNode):
             "known goal", (0.001, 60.0), read_only=True), "0.001 .. 60")
         spinning.step_subscription(self, self.create_subscription(
             GoalState, "goal_state", self._on_goal, qos.STEP_QOS))
-        self.create_timer(self.goal_timeout, self._on_goal_timeout)
+        spinning.steady_timer(self, self.goal_timeout, self._on_goal_timeout)
         self.waiting_since = None
         self.goal_key = (0, -1)  # (episode, step) of the last goal_state received
 

@@ -1,45 +1,121 @@
 """Atomic writes, and learner tables as ``.npz`` files that load without pickle. No ROS here.
 
 A table file holds the learner's arrays plus four text entries: ``algorithm``, ``n_states``,
-``n_actions`` and, when given, ``spec`` (a text identifying the environment, e.g.
-``balance_beam n=4``). Loading validates everything before anything is replaced.
+``n_actions`` and ``spec`` (a short text identifying the environment, e.g. ``balance_beam
+n=4``). Loading validates everything before anything is replaced: each entry's declared dtype
+and shape is read from its header and checked against what the learner holds before its data
+is read, so a file cannot make a load allocate more than the learner's own tables.
+
+``table_path`` confines the paths a peer may name (the table services) to one folder.
 """
 
 from __future__ import annotations
 
 import contextlib
+import fcntl
+import hashlib
+import io
+import math
 import os
+import re
+import stat
+import struct
 import tempfile
 import zipfile
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 
 import numpy as np
 
 _META = ("algorithm", "n_states", "n_actions", "spec")
+#: Longest ``spec`` / ``algorithm`` entry read (characters): they are short texts. A longer
+#: spec of the learner's own env is allowed up to its own length.
+MAX_SPEC_CHARS = 1024
+MAX_ALGORITHM_CHARS = 64
+#: Longest ``.npy`` header read (bytes), as numpy's own limit.
+MAX_HEADER_BYTES = 10000
+_HEADER_LENGTH = {(1, 0): "<H", (2, 0): "<I"}
+#: What table files are called.
+TABLE_SUFFIX = ".npz"
+
+# -- atomic writes --------------------------------------------------------------------------
+
+#: Characters of the target's name kept in its temporary file's name (for a reader of the
+#: folder); the rest of that name is a digest of the full name and random characters, so it
+#: stays short whatever the target's name is.
+_TMP_HEAD = 16
+
+
+def _temp_prefix(name: str) -> str:
+    digest = hashlib.sha1(os.fsencode(name)).hexdigest()[:8]
+    return f".{name[:_TMP_HEAD]}.{digest}."
 
 
 @contextlib.contextmanager
 def atomic_write(path: str | os.PathLike, mode: str = "wb") -> Iterator:
     """Open a temporary file beside ``path``; on success fsync it and rename it over
-    ``path``, so a reader (or a crash) sees the old file or the new one, never half of one."""
+    ``path``, so a reader (or a crash) sees the old file or the new one, never half of one.
+
+    The temporary file is ``.<first characters of the name>.<digest of the name>.<random>.tmp``
+    (short, so any name the filesystem takes works) and is locked (``flock``) while it is
+    written: ``remove_stale_temporaries`` tells a dead writer's file from a live one."""
     path = Path(path)
     if not path.parent.is_dir():
         raise FileNotFoundError(f"folder {str(path.parent)!r} does not exist")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(fd, 0o666 & ~umask)  # mkstemp makes 0600; give the file the usual mode
+    fd, tmp = tempfile.mkstemp(prefix=_temp_prefix(path.name), suffix=".tmp", dir=path.parent)
     try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)  # a new file: nobody else holds it
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(fd, 0o666 & ~umask)  # mkstemp makes 0600; give the file the usual mode
         with os.fdopen(fd, mode) as handle:
+            fd = -1  # closed with the handle from here on
             yield handle
             handle.flush()
             os.fsync(handle.fileno())
-        os.replace(tmp, path)
+            os.replace(tmp, path)  # before the close releases the lock
     except BaseException:
+        if fd >= 0:
+            os.close(fd)
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
         raise
+
+
+def remove_stale_temporaries(path: str | os.PathLike) -> list[str]:
+    """Remove the temporary files that ``atomic_write`` left beside ``path`` when its writer
+    died (killed mid-write); returns their names. Only files named as ``atomic_write`` names
+    them for this ``path`` (or as earlier versions did: ``.<name>.<random>.tmp``), regular
+    files, and not locked by a writer still at work."""
+    path = Path(path)
+    patterns = [re.compile(re.escape(_temp_prefix(path.name)) + r"[A-Za-z0-9_]{1,16}\.tmp"),
+                re.compile(re.escape(f".{path.name}.") + r"[A-Za-z0-9_]{8}\.tmp")]
+    removed = []
+    try:
+        names = os.listdir(path.parent)
+    except OSError:
+        return removed
+    for name in sorted(names):
+        if not any(p.fullmatch(name) for p in patterns):
+            continue
+        candidate = path.parent / name
+        try:
+            fd = os.open(candidate, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK)
+        except OSError:
+            continue  # a symlink, gone, unreadable: not ours to remove
+        try:
+            if not stat.S_ISREG(os.fstat(fd).st_mode):
+                continue
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                continue  # a writer holds it: not stale
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(candidate)
+                removed.append(name)
+        finally:
+            os.close(fd)
+    return removed
 
 
 def write_text(path: str | os.PathLike, text: str) -> None:
@@ -48,8 +124,65 @@ def write_text(path: str | os.PathLike, text: str) -> None:
         handle.write(text)
 
 
-def save_tables(path: str | os.PathLike, learner, spec: str = "") -> None:
-    """Save ``learner``'s tables to ``path`` (an ``.npz``) atomically."""
+# -- where tables may be --------------------------------------------------------------------
+
+def default_table_dir(environ=None) -> Path:
+    """The per-user folder for table files: ``$XDG_DATA_HOME/tlearn/tables`` (an absolute
+    ``XDG_DATA_HOME``), else ``~/.local/share/tlearn/tables``."""
+    environ = os.environ if environ is None else environ
+    data_home = environ.get("XDG_DATA_HOME", "")
+    if not os.path.isabs(data_home):
+        data_home = os.path.join(os.path.expanduser("~"), ".local", "share")
+    return Path(data_home) / "tlearn" / "tables"
+
+
+def table_path(folder: str | os.PathLike, request: str, writing: bool,
+               allowed: Iterable[str | os.PathLike] = ()) -> Path:
+    """The file a table request names, resolved (symlinks followed), or ``ValueError``
+    saying why it is refused. ``request`` is taken relative to ``folder`` (an absolute path
+    inside it is fine) and must resolve inside it, to a name ending in ``TABLE_SUFFIX`` that
+    is a regular file (for a read: an existing one; for a write: a missing one or a writable
+    one). ``allowed``: paths outside the folder given by the node's own user (resolved the
+    same way), accepted as they are."""
+    if not request:
+        raise ValueError("is empty; give the name of a table file (.npz) in "
+                         f"{str(folder)!r}")
+    root = Path(os.path.realpath(folder))
+    target = Path(os.path.realpath(root / Path(request).expanduser()))
+    if target not in {Path(os.path.realpath(p)) for p in allowed if str(p)}:
+        if target == root:
+            raise ValueError(f"names the table folder {str(root)!r} itself; give a file "
+                             "name in it")
+        if not target.is_relative_to(root):
+            raise ValueError(f"resolves to {str(target)!r}, outside the table folder "
+                             f"{str(root)!r}; give a file name in that folder")
+        if target.suffix != TABLE_SUFFIX:
+            raise ValueError(f"does not end in {TABLE_SUFFIX}; table files do")
+    try:
+        info = target.stat()
+    except FileNotFoundError:
+        if not writing:
+            raise ValueError(f"no table file at {str(target)!r}") from None
+        return target
+    except OSError as err:
+        raise ValueError(f"cannot be read ({err})") from None
+    if stat.S_ISDIR(info.st_mode):
+        raise ValueError(f"{'no table file at' if not writing else 'is'} {str(target)!r}: a "
+                         "directory, not a regular file")
+    if not stat.S_ISREG(info.st_mode):
+        raise ValueError(f"{str(target)!r} is not a regular file (a device, pipe or socket)")
+    if writing and not info.st_mode & 0o222:
+        raise ValueError(f"{str(target)!r} is read-only; not replacing it")
+    return target
+
+
+# -- table files ----------------------------------------------------------------------------
+
+def save_tables(path: str | os.PathLike, learner, spec: str) -> None:
+    """Save ``learner``'s tables to ``path`` (an ``.npz``) atomically, for the env ``spec``
+    (not empty: a table is only loaded back for the env it was learned in)."""
+    if not spec:
+        raise ValueError("no env spec to save the tables for; a table file names its env")
     if not str(path) or Path(path).is_dir():
         raise IsADirectoryError(f"{str(path)!r} is empty or a directory; give a file path")
     meta = {"algorithm": np.array(learner.algorithm), "n_states": np.array(learner.n_states),
@@ -62,58 +195,133 @@ def read_tables(path: str | os.PathLike, learner, spec: str | None = None) -> di
     """Read and check a table file for ``learner`` without changing the learner.
 
     Raises ``ValueError`` (or ``FileNotFoundError``) with a message saying what is wrong:
-    not an npz, truncated, pickled objects, another algorithm, other sizes, another env. Only
-    the arrays' headers are read before the file is known to fit (a corrupt header could
-    otherwise ask for terabytes)."""
+    not an npz, truncated, pickled objects, another algorithm, other sizes, another env (or
+    none: a file without a spec is refused), an entry larger than the learner's tables. Each
+    entry's header is checked before its data is read (a corrupt or hostile header could
+    otherwise ask for terabytes). ``spec`` None: any env (the file must still name one)."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"no table file at {str(path)!r}")
+    # a table file is its arrays plus small headers (stored; less when compressed)
+    limit = 2 * sum(table.nbytes for table in learner.tables.values()) + 2**20
     try:
-        shapes = _headers(path)
-        missing = [name for name in _META if name not in shapes]
-        if missing:
-            raise _Refused(f"lacks the entries {missing}; not a tlearn table file")
-        bad_meta = [name for name in _META if shapes[name] != ()]
-        if bad_meta:
-            raise _Refused(f"entries {bad_meta} are not single values")
-        with np.load(path, allow_pickle=False) as data:
-            _check_meta({name: data[name].item() for name in _META}, learner, spec)
-            unknown = sorted(set(shapes) - set(_META) - set(learner.tables))
-            if unknown:
-                raise _Refused(f"tables must be {sorted(learner.tables)}; it also has "
-                               f"{unknown}")
-            for name, table in learner.tables.items():
-                if name in shapes and shapes[name] != table.shape:
-                    raise _Refused(f"table {name} has shape {shapes[name]}; expected "
-                                   f"{table.shape} for {learner.n_states} states and "
-                                   f"{learner.n_actions} actions")
-            return {name: data[name] for name in shapes if name not in _META}
+        size = path.stat().st_size
+        if size > limit:
+            raise _Refused(f"is {size} bytes; a {learner.algorithm!r} table file for "
+                           f"{learner.n_states} states and {learner.n_actions} actions takes "
+                           f"at most {limit}")
+        with zipfile.ZipFile(path) as archive:
+            return _read_archive(archive, learner, spec)
     except _Refused as err:
         raise ValueError(f"{str(path)!r} {err}") from None
-    except (zipfile.BadZipFile, OSError, EOFError, ValueError, MemoryError) as err:
+    except (zipfile.BadZipFile, OSError, EOFError, ValueError, MemoryError, RuntimeError,
+            NotImplementedError, struct.error) as err:
         raise ValueError(f"{str(path)!r} is not a readable table file ({err})") from None
+
+
+#: Entries beyond the expected ones whose names are still read (to name them in the
+#: refusal); a file with more is refused on its count alone.
+_MORE_ENTRIES = 16
 
 
 class _Refused(Exception):
     """A readable file that does not fit (the message says why)."""
 
 
-def _headers(path: Path) -> dict[str, tuple]:
-    """The shape of every array in an npz, from its header alone; refuses Python objects."""
-    shapes = {}
-    with zipfile.ZipFile(path) as archive:
-        for info in archive.infolist():
-            name = info.filename.removesuffix(".npy")
-            with archive.open(info) as member:
-                version = np.lib.format.read_magic(member)
-                if version == (1, 0):
-                    shape, _, dtype = np.lib.format.read_array_header_1_0(member)
-                else:
-                    shape, _, dtype = np.lib.format.read_array_header_2_0(member)
-            if dtype.hasobject:
-                raise _Refused(f"has an entry {name!r} with Python objects (pickled); refused")
-            shapes[name] = tuple(shape)
-    return shapes
+def _read_archive(archive: zipfile.ZipFile, learner, spec: str | None) -> dict:
+    members = {}
+    most = len(_META) + len(learner.tables) + _MORE_ENTRIES
+    for info in archive.infolist():
+        name = info.filename.removesuffix(".npy")
+        if name in members:
+            raise _Refused(f"has the entry {name!r} twice")
+        members[name] = info
+        if len(members) > most:
+            raise _Refused(f"has more than {most} entries; a {learner.algorithm!r} table "
+                           f"file has {sorted(learner.tables)} and {list(_META)}")
+    missing = [name for name in _META if name not in members]
+    if missing:
+        raise _Refused(f"lacks the entries {missing}; not a tlearn table file")
+    spec_chars = max(MAX_SPEC_CHARS, len(spec or ""))
+    meta = {"algorithm": _read_text(archive, members["algorithm"], "algorithm",
+                                    MAX_ALGORITHM_CHARS),
+            "n_states": _read_count(archive, members["n_states"], "n_states"),
+            "n_actions": _read_count(archive, members["n_actions"], "n_actions"),
+            "spec": _read_text(archive, members["spec"], "spec", spec_chars)}
+    _check_meta(meta, learner, spec)
+    unknown = sorted(set(members) - set(_META) - set(learner.tables))
+    if unknown:
+        raise _Refused(f"tables must be {sorted(learner.tables)}; it also has {unknown}")
+    tables = {}
+    for name, table in learner.tables.items():
+        if name not in members:
+            continue  # the learner's own check names what is missing
+        tables[name] = _read_entry(archive, members[name], name, lambda shape, dtype, t=table,
+                                   n=name: _fits_table(n, shape, dtype, t, learner))
+    return tables
+
+
+def _read_entry(archive: zipfile.ZipFile, info: zipfile.ZipInfo, name: str,
+                check) -> np.ndarray:
+    """One ``.npy`` entry: its header is read and ``check(shape, dtype)`` run (raising
+    ``_Refused``) before any of its data is read; then exactly the data it declared."""
+    with archive.open(info) as member:
+        version = np.lib.format.read_magic(member)
+        if version not in _HEADER_LENGTH:
+            raise _Refused(f"entry {name!r} is in .npy format {version}; 1.0 or 2.0 expected")
+        # numpy reads as many header bytes as the header claims before it checks the size:
+        # the length is checked here first
+        length_format = _HEADER_LENGTH[version]
+        length_bytes = member.read(struct.calcsize(length_format))
+        if len(length_bytes) < struct.calcsize(length_format):
+            raise _Refused(f"entry {name!r} is truncated in its header")
+        (length,) = struct.unpack(length_format, length_bytes)
+        if length > MAX_HEADER_BYTES:
+            raise _Refused(f"entry {name!r} claims a header of {length} bytes; at most "
+                           f"{MAX_HEADER_BYTES} are read")
+        header = io.BytesIO(length_bytes + member.read(length))
+        if version == (1, 0):
+            shape, fortran, dtype = np.lib.format.read_array_header_1_0(header)
+        else:
+            shape, fortran, dtype = np.lib.format.read_array_header_2_0(header)
+        if dtype.hasobject:
+            raise _Refused(f"has an entry {name!r} with Python objects (pickled); refused")
+        check(tuple(shape), dtype)
+        data = np.empty(math.prod(shape) * dtype.itemsize, dtype=np.uint8)
+        view, done = memoryview(data), 0
+        while done < len(view):
+            got = member.readinto(view[done:])
+            if not got:
+                raise _Refused(f"entry {name!r} is truncated: {done} of {len(view)} bytes")
+            done += got
+        return data.view(dtype).reshape(shape, order="F" if fortran else "C")
+
+
+def _read_text(archive, info, name: str, max_chars: int) -> str:
+    def check(shape, dtype):
+        if shape != () or dtype.kind != "U":
+            raise _Refused(f"entry {name!r} is {dtype} of shape {shape}; a text expected")
+        if dtype.itemsize // 4 > max_chars:
+            raise _Refused(f"entry {name!r} claims {dtype.itemsize // 4} characters; at most "
+                           f"{max_chars} are read")
+    return str(_read_entry(archive, info, name, check).item())
+
+
+def _read_count(archive, info, name: str) -> int:
+    def check(shape, dtype):
+        if shape != () or dtype.kind not in "iu" or dtype.itemsize > 8:
+            raise _Refused(f"entry {name!r} is {dtype} of shape {shape}; an integer expected")
+    return int(_read_entry(archive, info, name, check).item())
+
+
+def _fits_table(name: str, shape: tuple, dtype: np.dtype, table: np.ndarray, learner) -> None:
+    if shape != table.shape:
+        size = math.prod(shape) if all(isinstance(n, int) for n in shape) else "?"
+        raise _Refused(f"table {name} has shape {shape} ({size} elements); expected "
+                       f"{table.shape} for {learner.n_states} states and {learner.n_actions} "
+                       "actions")
+    if dtype != table.dtype:
+        raise _Refused(f"table {name} has dtype {dtype}; expected {table.dtype}")
 
 
 def _check_meta(meta: dict, learner, spec: str | None) -> None:
@@ -123,7 +331,10 @@ def _check_meta(meta: dict, learner, spec: str | None) -> None:
     if (meta["n_states"], meta["n_actions"]) != (learner.n_states, learner.n_actions):
         raise _Refused(f"is for {meta['n_states']} states and {meta['n_actions']} actions; "
                        f"this learner has {learner.n_states} and {learner.n_actions}")
-    if spec is not None and meta["spec"] and meta["spec"] != spec:
+    if not meta["spec"]:
+        raise _Refused("names no env (its spec entry is empty); refused: a table is loaded "
+                       "only for the env it was learned in")
+    if spec is not None and meta["spec"] != spec:
         raise _Refused(f"was saved for env {meta['spec']!r}, not {spec!r}")
 
 

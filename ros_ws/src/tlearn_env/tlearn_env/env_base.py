@@ -9,10 +9,16 @@ import time
 
 import numpy as np
 from rclpy.node import Node
+from tlearn_core import sizes
 from tlearn_core.lockstep import IGNORED_KINDS
 from tlearn_core.models import MODELS, make
 from tlearn_msgs.msg import EnvSpec, EnvStats
-from tlearn_ros import fault_log, messages, parameters, qos
+from tlearn_ros import fault_log, messages, parameters, qos, spinning
+
+MAX_MODEL_BYTES = 2**31  # 2 GiB
+MODEL_BYTES = (1, 2**62)
+#: From this estimated size on, the env says that it is building the model (it takes seconds).
+LARGE_MODEL_BYTES = 10**8
 
 
 class EnvBase(Node):
@@ -47,11 +53,19 @@ class EnvBase(Node):
         stats_period = parameters.declare(self, "stats_period", 1.0, parameters.descriptor(
             "seconds between env_stats reports", (0.01, 3600.0), read_only=True),
             "0.01 .. 3600")
+        max_model_bytes = parameters.declare(
+            self, "max_model_bytes", MAX_MODEL_BYTES, parameters.descriptor(
+                "bytes the model may take (an estimate from its table sizes, made before "
+                "building it); a larger model (model and n) is refused at start; default "
+                "2^31 (2 GiB)",
+                MODEL_BYTES, read_only=True, kind=int), "1 .. 2^62")
         self.add_post_set_parameters_callback(self._after_set)
         if model not in MODELS:
             raise parameters.StartupError(self.get_name(), f"parameter model: unknown model "
                                       f"{model!r}; allowed: {', '.join(sorted(MODELS))}")
         self.model = model
+        parameters.check_overrides(self)  # all declared: a misspelled one stops us here
+        self._check_size(max_model_bytes)
         self.mdp = make(model, self.n, rng=np.random.default_rng(None if seed < 0 else seed))
         self.kinds = fault_log.FaultLog(self)
         self.spec = messages.spec_to_msg(self.mdp, model)
@@ -60,10 +74,13 @@ class EnvBase(Node):
         self.spec_pub.publish(self.spec)
         self.stats_pub = self.create_publisher(EnvStats, "env_stats", qos.STEP_QOS)
         self.last_sent = time.monotonic()
-        # the timers that rest while the env is paused: nothing to report or re-send then
-        self.pause_timers = [self.create_timer(stats_period, self._publish_stats),
-                             self.create_timer(self.resend_period / 2, self._on_timer)]
+        # the timers that rest while the env is paused: nothing to report or re-send then;
+        # on steady time, so that they run with use_sim_time and no /clock too
+        self.pause_timers = [
+            spinning.steady_timer(self, stats_period, self._publish_stats),
+            spinning.steady_timer(self, self.resend_period / 2, self._on_timer)]
         self._rest_timers()
+        spinning.steady_timer(self, 1.0, self._watch_clock)
 
     # -- for the subclasses -------------------------------------------------------------------
 
@@ -84,6 +101,30 @@ class EnvBase(Node):
         raise NotImplementedError
 
     # -- shared -------------------------------------------------------------------------------
+
+    def _check_size(self, limit: int) -> None:
+        """Refuse a model whose estimated size is over ``limit`` bytes (naming the estimate,
+        the limit and the largest ``n`` that fits); say so before building a large one."""
+        need = sizes.model_bytes(self.model, self.n)
+        if need > limit:
+            fits = sizes.largest_n(self.model, limit, self.n)
+            raise parameters.StartupError(
+                self.get_name(), f"parameter n: {self.model} n={self.n} needs about "
+                f"{sizes.describe(need)}, over max_model_bytes {sizes.describe(limit)}; "
+                + (f"allowed: n up to {fits} for {self.model}, or a larger max_model_bytes"
+                   if fits else "allowed: a larger max_model_bytes"))
+        if need >= LARGE_MODEL_BYTES:
+            self.get_logger().info(f"building {self.model} n={self.n}: about "
+                                   f"{sizes.describe(need)}, this takes a while")
+
+    def _watch_clock(self) -> None:
+        """With use_sim_time on, say (rate-limited) while no /clock has come: the stamps
+        stay at zero until one does; the loop itself runs on steady time and carries on."""
+        clock = self.get_clock()
+        if clock.ros_time_is_active and clock.now().nanoseconds == 0:
+            self.kinds.warn("no_clock", "use_sim_time is true and nothing has come on "
+                                        "/clock yet: message stamps stay at 0 until a clock "
+                                        "is published; the loop carries on in wall time")
 
     def _publish_stats(self) -> None:
         counts = dict(self.env.counts, incompatible_qos=self.kinds.counts["incompatible_qos"])

@@ -166,7 +166,8 @@ def summary_to_msg(summary, agent: str, counts, node: Node,
     msg.episode_return = float(summary.episode_return)
     msg.final_state = summary.final_state
     msg.policy_converged = bool(summary.policy_converged)
-    msg.ignored_observations = sum(counts.get(k, 0) for k in ("stale", "invalid", "no_spec"))
+    msg.ignored_observations = sum(counts.get(k, 0) for k in ("stale", "invalid", "no_spec",
+                                                              "other_publisher"))
     msg.resent_observations = counts.get("duplicate", 0)
     return msg
 

@@ -2,47 +2,123 @@
 
 from __future__ import annotations
 
+import os
+import re
 import signal
 import sys
+import tempfile
 from collections.abc import Callable
 
 import rclpy
 from rclpy.executors import ExternalShutdownException
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
+from . import parameters
 from .parameters import StartupError
 from .spinning import StepWaiter, spin
 
 
+class StartupInterrupted(BaseException):
+    """SIGINT or SIGTERM while the node is being built: raised out of its construction by
+    ``run``'s signal handler (a BaseException: no ``except Exception`` on the way catches it)."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+
+def _program(args) -> str:
+    argv = sys.argv if args is None else args
+    return os.path.basename(argv[0]) if argv else "tlearn"
+
+
+def _init(args) -> None:
+    """``rclpy.init``; a ROS argument rcl cannot parse stops the start-up with one line
+    naming it and the forms that work (``StartupError``). rcl's own report of it (an error
+    log line, on stderr) is held back while rclpy.init runs and written out only if the
+    start-up goes on."""
+    saved = os.dup(2)
+    failure = None
+    with tempfile.TemporaryFile() as held:
+        sys.stderr.flush()
+        os.dup2(held.fileno(), 2)
+        try:
+            rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+        except _rclpy.RCLError as err:
+            failure = err
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            if failure is None:
+                held.seek(0)
+                text = held.read()
+                if text:
+                    os.write(2, text)
+    if failure is not None:
+        text = str(failure)
+        rule = re.search(r"rule: '([^']*)'", text)
+        what = (f"cannot parse the ROS argument {rule.group(1)!r}" if rule
+                else f"bad ROS arguments ({text.split(', at ')[0]})")
+        raise StartupError(_program(args), f"{what}; the forms that work: -p name:=value "
+                                           "(an empty string: -p name:=\"''\"), "
+                                           "-r from:=to, --params-file FILE") from None
+
+
 def run(make_node: Callable[[], Node], args=None, waiter_class: type = StepWaiter) -> int:
     """``main()`` of every executable, after ros2/examples' talker: init, build the node,
-    spin, and tear down on Ctrl-C or SIGTERM without a traceback, exit status 0. A bad
-    parameter at start-up prints what was wrong and exits with status 2.
+    spin, and tear down on Ctrl-C or SIGTERM without a traceback, exit status 0 (or the
+    node's ``exit_status`` after its ``destroy_node``: 1 when a learner's save at shutdown
+    failed). A bad parameter at start-up prints what was wrong and exits with status 2.
 
     rclpy's own signal handlers are off: they shut the context down in the middle of a
     callback (then a publish fails) or raise KeyboardInterrupt inside native code. Ours only
     note the signal; the callback running finishes, the spin loop ends, the node is torn
-    down in order.
+    down in order. While the node is still being built (a large model takes a while),
+    nothing would look at that note: the first signal then raises ``StartupInterrupted``
+    out of the construction, the start-up stops with one line, exit status 0 as for a stop
+    later on.
+
+    Before the spin: a ROS argument rcl cannot parse, or an override that names no
+    declared parameter (``parameters.check_overrides``), stops the start-up with one line,
+    exit status 2.
 
     ``waiter_class``: what serves the node's lock-step subscriptions (see ``spin``); a
     profiler passes a subclass of ``StepWaiter`` that times them."""
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     stop = []
+    starting = [True]  # until the node is built, a signal stops the start-up at once
+
+    def on_signal(number, frame):
+        stop.append(number)
+        if starting[0]:  # nothing looks at ``stop`` before the spin loop: stop here
+            starting[0] = False
+            raise StartupInterrupted(number)
+
     for signum in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(signum, lambda number, frame: stop.append(number))
+        signal.signal(signum, on_signal)
     node = None
     try:
+        _init(args)
         node = make_node()
+        starting[0] = False
+        parameters.check_overrides(node, args)
         spin(node, node.executor_name, lambda: bool(stop), getattr(node, "busy_wait", 0.0),
              waiter_class)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except StartupInterrupted as err:
+        starting[0] = False
+        print(f"[{_program(args)}] stopped while starting ({signal.Signals(err.signum).name})",
+              file=sys.stderr, flush=True)
     except StartupError as err:
+        starting[0] = False
         print(f"[{err.node}] cannot start: {err}", file=sys.stderr, flush=True)
         return 2
     finally:
+        starting[0] = False
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
-    return 0
+    # a node whose teardown failed (a learner's last checkpoint) says so with its exit status
+    return getattr(node, "exit_status", 0)

@@ -5,6 +5,9 @@ descriptions), validated as a batch; a bad value at start-up stops the node with
 from __future__ import annotations
 
 import dataclasses
+import difflib
+import sys
+import weakref
 from collections.abc import Callable
 
 from rcl_interfaces.msg import (
@@ -127,3 +130,66 @@ def declare_busy_wait(node: Node, default: float = BUSY_WAIT_DEFAULT) -> float:
         "seconds to poll for the next lock-step message before blocking, with the single "
         "executor (a blocked process wakes up late on a small machine); 0: never poll",
         BUSY_WAIT, read_only=True), "0 .. 0.01")
+
+
+def _command_line_names(node: Node, args) -> list[str]:
+    """The names of the ``-p`` rules of the command line that reach this node."""
+    argv = list(sys.argv if args is None else args)
+    names = []
+    for flag, rule in zip(argv, argv[1:]):
+        if flag in ("-p", "--param") and ":=" in rule:
+            name = rule.split(":=", 1)[0]
+            target, _, name = name.rpartition(":")
+            if not target or target.lstrip("/") == node.get_name():
+                names.append(name)
+    return names
+
+
+def _override_names(node: Node, cli: list[str]) -> list[str]:
+    """The names of every parameter override the node got (``-p``, ``--params-file``): from
+    rclpy's record of them on the node; an rclpy without it: the command line's."""
+    overrides = getattr(node, "_parameter_overrides", None)
+    return list(overrides) if isinstance(overrides, dict) else list(cli)
+
+
+_checked: weakref.WeakSet = weakref.WeakSet()  # the nodes check_overrides has seen
+
+
+def _unknown(node: Node, names, own: list[str]) -> list[str]:
+    """``names`` the node did not declare, each with its nearest declared names."""
+    parts = []
+    for name in names:
+        if node.has_parameter(name) or name.startswith("qos_overrides."):
+            continue
+        near = difflib.get_close_matches(name, own, n=3)
+        parts.append(f"{name} (nearest: {', '.join(near)})" if near else name)
+    return parts
+
+
+def check_overrides(node: Node, args=None) -> None:
+    """Refuse a ``-p`` override of the command line that names no parameter the node
+    declared (a misspelled name would otherwise be ignored in silence): one line naming it
+    and the nearest declared names. An unknown name that comes only from a parameter file
+    is warned about, not refused: a file's ``/**`` entries reach every node it is given to.
+    rclpy's own parameters (``use_sim_time``, ...) are declared ones too; QoS overrides
+    (``qos_overrides.*``) are left to rclpy. ``node_main.run`` calls it once the node is
+    built; a node that logs while it is being built calls it before, once all its
+    parameters are declared, so that a refusal is the only line. Checks a node once."""
+    if node in _checked:
+        return
+    _checked.add(node)
+    own = [name for name in sorted(node.list_parameters([], 0).names)
+           if not name.startswith("qos_overrides.")]
+    cli = _command_line_names(node, args)
+    from_files = [n for n in _override_names(node, cli) if n not in cli]
+    ignored = _unknown(node, from_files, own)
+    if ignored:
+        node.get_logger().warning(
+            f"parameter file entries that name no parameter of {node.get_name()}, ignored: "
+            f"{'; '.join(ignored)}")
+    parts = _unknown(node, cli, own)
+    if not parts:
+        return
+    listed = "" if len(parts) == 1 and "nearest" in parts[0] else \
+        f"; the parameters of {node.get_name()}: {', '.join(own)}"
+    raise StartupError(node.get_name(), f"no such parameter: {'; '.join(parts)}{listed}")

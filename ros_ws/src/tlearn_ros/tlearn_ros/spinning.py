@@ -10,12 +10,14 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import inspect
 import os
 import time
 import weakref
 from collections.abc import Callable
 
 import rclpy
+from rclpy.clock import Clock, ClockType
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 
@@ -39,6 +41,16 @@ def step_subscription(node: Node, sub):
 def step_subscriptions(node: Node) -> list:
     """The lock-step subscriptions of ``node`` that still exist, in the order marked."""
     return [sub for sub in (ref() for ref in _step_subscriptions.get(node, ())) if sub]
+
+
+def wants_message_info(callback) -> bool:
+    """Whether a subscription ``callback`` takes the message and its MessageInfo (two
+    arguments) rather than the message alone: the test rclpy's own subscriptions make."""
+    try:
+        inspect.signature(callback).bind(object())
+    except TypeError:
+        return True
+    return False
 
 
 class FastPathUnavailable(RuntimeError):
@@ -123,17 +135,22 @@ class StepWaiter:
         self.period = period
         self.busy_wait = busy_wait
         self.wait_set = StepWaitSet(self.context, self.subscriptions)
-        self._steps = list(zip(self.subscriptions, self.wait_set.takes))
+        self._steps = [(sub, take, wants_message_info(sub.callback))
+                       for sub, take in zip(self.subscriptions, self.wait_set.takes)]
 
     def _take(self) -> int:
         """Take the next message of each step subscription that has one, and run its
-        callback; returns how many."""
+        callback: with the message, and its MessageInfo too if the callback takes two
+        arguments (as rclpy's executor does); returns how many."""
         taken = 0
-        for sub, take in self._steps:
+        for sub, take, with_info in self._steps:
             msg_info = take()
             if msg_info is not None:
                 taken += 1
-                sub.callback(msg_info[0])
+                if with_info:
+                    sub.callback(*msg_info)
+                else:
+                    sub.callback(msg_info[0])
         return taken
 
     def _poll(self) -> int:
@@ -215,6 +232,17 @@ class LockStepExecutor(SingleThreadedExecutor):
         while self._waiters:
             self._waiters.popitem()[1].close()
         return done
+
+
+def steady_timer(node: Node, period: float, callback: Callable[[], None]):
+    """A timer of ``node`` on steady time, not on the node's ROS clock: with
+    ``use_sim_time`` and nobody on ``/clock`` ROS time stands still, and so would a timer on
+    it. The loop's own timing (re-sends, reports, the silence watch, the goal timeout) uses
+    these; message stamps keep following ROS time."""
+    return node.create_timer(period, callback, clock=_STEADY)
+
+
+_STEADY = Clock(clock_type=ClockType.STEADY_TIME)
 
 
 def make_executor(name: str, context=None, *, stopping: Callable[[], bool] | None = None,
