@@ -26,13 +26,13 @@ from tlearn_core import (
     run_trial,
 )
 from tlearn_core.batch import END_OF_EPISODE, BatchLearner
+from tlearn_core.kernels import Tables
 from tlearn_core.lockstep import NO_ACTION, NO_STATE, BatchLockStepEnv
 from tlearn_core.models import TabularMDP, balance_beam, solve
-from tlearn_core.trial import Tables
 
 FIELDS = ("episode", "step", "state", "reward", "terminal", "previous_state", "action")
 
-#: The tables each algorithm's learner object keeps (names as in ``trial.Tables``).
+#: The tables each algorithm's learner object keeps (names as in ``kernels.Tables``).
 TABLES = {"t": ("t_values", "seen", "c_sas", "c_sa"),
           "q": ("q_values",),
           "dyna": ("q_values", "c_sas", "c_sa", "r_sas", "terminal_seen", "pairs", "n_pairs"),

@@ -19,7 +19,6 @@ from tlearn_core import (
     TConfig,
     TD0Learner,
     TLearner,
-    trial,
 )
 from tlearn_core import kernels as k
 from tlearn_core.models import balance_beam, solve, two_path
@@ -457,9 +456,10 @@ def test_learner_rejects_config_of_another_learner():
 
 
 def act(learner, s, epsilon):
-    """The compiled loop's epsilon-greedy choice (``trial.act``) on ``learner``'s tables."""
-    return int(trial.act(ALGORITHMS[learner.algorithm], *learner._compiled_arrays(), s,
-                         epsilon, 0.0, 0.9, learner._values, learner.rng))
+    """The compiled loop's epsilon-greedy choice (``kernels.epsilon_greedy``, with the
+    generator as the trial loop passes it) on ``learner``'s tables."""
+    return int(k.epsilon_greedy(ALGORITHMS[learner.algorithm], *learner._compiled_arrays(), s,
+                                epsilon, 0.0, 0.9, learner._values, learner.rng))
 
 
 def test_a_tie_is_broken_uniformly_over_the_tied_best():

@@ -25,8 +25,6 @@ import numpy as np
 from .config import DynaQConfig, QConfig, TConfig, TD0Config
 from .kernels import (
     ALGORITHMS,
-    Params,
-    Tables,
     converged,
     epsilon_greedy,
     learn,
@@ -36,13 +34,9 @@ from .kernels import (
 )
 from .models import Solution, TabularMDP, sample_outcome
 
-__all__ = ["ALGORITHMS", "CONFIGS", "Params", "Tables", "TrialResult", "act", "converged",
-           "learn", "new_tables", "prefers", "run_trial"]
+__all__ = ["ALGORITHMS", "CONFIGS", "TrialResult", "run_trial"]
 
 CONFIGS = {"t": TConfig, "q": QConfig, "dyna": DynaQConfig, "td0": TD0Config}
-
-#: The epsilon-greedy choice of the loop, by its old name (``kernels.epsilon_greedy``).
-act = epsilon_greedy
 
 
 @numba.njit(cache=True, nogil=True)
