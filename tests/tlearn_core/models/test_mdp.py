@@ -212,3 +212,75 @@ def test_the_env_draws_from_its_generator_of_the_moment():
             assert s2 == mdp.P[s][a][k][1]
             if mdp.is_terminal(s2):
                 mdp.reset()
+
+
+# -- start distributions, time limits, successor bounds -------------------------------------
+
+def _two_starts(start):
+    P = {1: {0: [(1.0, 3, 1.0, True)]}, 2: {0: [(1.0, 3, 0.0, True)]},
+         3: {0: [(1.0, 3, 0.0, True)]}}
+    return TabularMDP("two_starts", P, start, (3,))
+
+
+def test_a_certain_start_is_described_as_one_state_and_draws_nothing():
+    mdp = balance_beam(2)
+    assert (mdp.start_state, mdp.start_certain) == (1, True)
+    assert mdp.start_states.tolist() == [1] and mdp.start_cdf.tolist() == [1.0]
+    mdp.reset(seed=3)
+    before = mdp.rng.bit_generator.state
+    mdp.reset()
+    assert mdp.rng.bit_generator.state == before
+
+
+def test_a_start_distribution_is_drawn_with_one_double_per_reset():
+    mdp = _two_starts({2: 0.75, 1: 0.25})
+    assert (mdp.start_state, mdp.start_certain) == (-1, False)
+    assert mdp.start_states.tolist() == [1, 2] and mdp.start_cdf.tolist() == [0.25, 1.0]
+    mdp.reset(seed=7)
+    starts = [mdp.reset()[0] for _ in range(4000)]
+    assert abs(np.mean(np.array(starts) == 2) - 0.75) < 0.03
+    twin = np.random.default_rng(7)
+    twin.random()  # the draw of reset(seed=7)
+    mdp.reset(seed=7)
+    assert [mdp.reset()[0] for _ in range(50)] == [
+        1 if twin.random() < 0.25 else 2 for _ in range(50)]
+
+
+def test_compiled_and_python_start_draws_agree():
+    import numba
+    from tlearn_core.models import draw_start
+
+    @numba.njit
+    def starts(states, cdf, rng, k):
+        out = np.empty(k, dtype=np.int64)
+        for i in range(k):
+            out[i] = draw_start(states, cdf, rng)
+        return out
+
+    mdp = _two_starts({1: 0.4, 2: 0.6})
+    mdp.rng = np.random.default_rng(11)
+    compiled = starts(mdp.start_states, mdp.start_cdf, np.random.default_rng(11), 30)
+    assert compiled.tolist() == [mdp.reset()[0] for _ in range(30)]
+
+
+@pytest.mark.parametrize("start, words", [
+    ({1: 0.5}, "sum to 0.5"), ({1: 0.5, 2: 0.5, 4: 0.0}, "probability 0.0"),
+    ({3: 1.0}, "start state 3 is terminal"), ({}, "empty"), ("1", "state number"),
+    ({1: 0.5, 7: 0.5}, "state 7 is not in 1..3")])
+def test_a_bad_start_distribution_is_refused_by_name(start, words):
+    with pytest.raises(ValueError, match=words):
+        _two_starts(start)
+
+
+def test_max_episode_steps_must_be_a_positive_whole_number():
+    P = _two_starts(1).P
+    assert TabularMDP("t", P, 1, (3,), max_episode_steps=5).max_episode_steps == 5
+    for bad in (0, -1, 2.5, True):
+        with pytest.raises(ValueError, match="max_episode_steps"):
+            TabularMDP("t", P, 1, (3,), max_episode_steps=bad)
+
+
+def test_max_successors_counts_distinct_next_states():
+    assert balance_beam(3).max_successors == 2
+    assert two_path(3).max_successors == 2
+    assert _two_starts(1).max_successors == 1

@@ -3,8 +3,9 @@
 No ROS in here: the env node, the experiments and the benchmarks all use this module.
 
 States are numbered ``1 .. n_states`` as the T-learning report numbers them (state 1 is the
-start of every episode in its examples); actions are ``0 .. n_actions - 1``. Arrays indexed by
-state therefore have ``n_states + 1`` rows and row 0 is never used.
+start of every episode in its examples; other models may start from a distribution); actions
+are ``0 .. n_actions - 1``. Arrays indexed by state therefore have ``n_states + 1`` rows and
+row 0 is never used.
 """
 
 from __future__ import annotations
@@ -48,6 +49,26 @@ def sample_outcome(out_prob, n_out, s, a, rng):
     return outcome_at(out_prob, n_out, s, a, rng.random())
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def start_at(start_states, start_cdf, u):
+    """The start state that the uniform draw ``u`` in [0, 1) selects from the start
+    distribution (``start_states`` ascending, ``start_cdf`` their cumulative probabilities)."""
+    m = start_states.shape[0]
+    for k in range(m - 1):
+        if u < start_cdf[k]:
+            return start_states[k]
+    return start_states[m - 1]
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def draw_start(start_states, start_cdf, rng):
+    """A start state drawn from ``rng``: no draw when the start is certain, else one
+    ``rng.random()`` (as ``TabularMDP.reset`` draws it)."""
+    if start_states.shape[0] == 1:
+        return start_states[0]
+    return start_at(start_states, start_cdf, rng.random())
+
+
 @numba.njit(cache=True, nogil=True)
 def outcome_drawn(out_prob, n_out, s, a, fn_address, state_address):
     """``outcome_at`` with its draw made here, from the generator of ``draw_addresses``."""
@@ -74,11 +95,16 @@ class TabularMDP:
         P: the transition table, with a row for every state ``1 .. n_states`` (terminal states
             included, as self-loops, as in Gymnasium's toy_text) and the same number of actions
             in every row.
-        start_state: where every episode begins.
+        start_state: where every episode begins, or a start distribution ``{state:
+            probability}`` (Taxi's). Afterwards ``start_states`` (ascending), ``start_cdf``
+            (their cumulative probabilities) and ``start_certain`` describe it, and
+            ``start_state`` is the one start state, or -1 if the start is not certain.
         terminal_states: states that end an episode.
         state_labels: one text label per state (default: the state numbers).
         a_star: the skilled action of the report's examples, or ``None``.
-        n: the size parameter the model was built with (2n + 1 actions), for display.
+        n: the size parameter the model was built with, for display (None: it has none).
+        max_episode_steps: the time limit the model comes with (Gymnasium's spec), or None.
+        source: the model reference it was made from (see ``sources.make_model``).
         shift: ``(state, preferred, alternative)``: the transition preference whose change the
             report calls the behaviour shift (``(1, 3, 2)`` in its examples), or ``None``.
 
@@ -88,16 +114,19 @@ class TabularMDP:
 
     name: str
     P: dict[int, dict[int, list[Outcome]]]
-    start_state: int
+    start_state: int | dict[int, float]
     terminal_states: tuple[int, ...]
     state_labels: tuple[str, ...] = ()
     a_star: int | None = None
     n: int | None = None
     shift: tuple[int, int, int] | None = None
     rng: np.random.Generator = field(default_factory=np.random.default_rng, repr=False)
+    max_episode_steps: int | None = None
+    source: str = ""
 
     def __post_init__(self) -> None:
         self.terminal_states = tuple(int(s) for s in self.terminal_states)
+        self._start_distribution()
         self._validate()
         # outcomes as plain Python numbers: step reads them from here (cheaper than
         # indexing the compiled table, and the same values)
@@ -108,7 +137,7 @@ class TabularMDP:
         if not self.state_labels:
             self.state_labels = tuple(str(s) for s in range(1, self.n_states + 1))
         self.table = self._compile()
-        self.probs = self._dense_probs()
+        self._probs: np.ndarray | None = None
         self.state: int | None = None
 
     # -- construction ---------------------------------------------------------------------
@@ -136,9 +165,15 @@ class TabularMDP:
         n_actions = len(self.P[1])
         if n_actions < 1:
             raise ValueError(f"{self.name}: state 1 has no actions")
-        for s in (self.start_state, *self.terminal_states):
+        for s in (*self.start_states.tolist(), *self.terminal_states):
             if not 1 <= s <= n_states:
                 raise ValueError(f"{self.name}: state {s} is not in 1..{n_states}")
+        if self.max_episode_steps is not None and (
+                isinstance(self.max_episode_steps, bool)
+                or not isinstance(self.max_episode_steps, (int, np.integer))
+                or self.max_episode_steps < 1):
+            raise ValueError(f"{self.name}: max_episode_steps must be a whole number >= 1 or "
+                             f"None, got {self.max_episode_steps!r}")
         for s, row in self.P.items():
             if sorted(row) != list(range(n_actions)):
                 raise ValueError(
@@ -167,10 +202,38 @@ class TabularMDP:
                 if abs(total - 1.0) > 1e-9:
                     raise ValueError(
                         f"{self.name}: probabilities of P[{s}][{a}] sum to {total}, not 1")
-        if self.start_state in self.terminal_states:
-            raise ValueError(f"{self.name}: the start state {self.start_state} is terminal")
+        for s in self.start_states.tolist():
+            if s in self.terminal_states:
+                raise ValueError(f"{self.name}: the start state {s} is terminal")
         if self.a_star is not None and not 0 <= self.a_star < n_actions:
             raise ValueError(f"{self.name}: a_star {self.a_star} is not in 0..{n_actions - 1}")
+
+    def _start_distribution(self) -> None:
+        """``start_states``, ``start_cdf`` and ``start_certain`` from ``start_state``."""
+        start = self.start_state
+        if isinstance(start, dict):
+            if not start:
+                raise ValueError(f"{self.name}: the start distribution is empty")
+            items = sorted((int(s), float(p)) for s, p in start.items())
+            for s, p in items:
+                if not (0.0 < p <= 1.0):
+                    raise ValueError(f"{self.name}: start state {s} has probability {p}; "
+                                     "allowed: 0 < p <= 1")
+            total = math.fsum(p for _, p in items)
+            if abs(total - 1.0) > 1e-9:
+                raise ValueError(
+                    f"{self.name}: the start probabilities sum to {total}, not 1")
+        elif isinstance(start, bool) or not isinstance(start, (int, np.integer)):
+            raise ValueError(f"{self.name}: start_state must be a state number or a "
+                             f"{{state: probability}} dict, got {start!r}")
+        else:
+            items = [(int(start), 1.0)]
+        self.start_states = np.array([s for s, _ in items], dtype=np.int64)
+        self.start_cdf = np.cumsum([p for _, p in items])
+        self.start_cdf[-1] = 1.0
+        self.start_certain = len(items) == 1
+        self.start_probabilities = np.array([p for _, p in items])
+        self.start_state = items[0][0] if self.start_certain else -1
 
     def _compile(self) -> CompiledTable:
         width = max(len(outs) for row in self.P.values() for outs in row.values())
@@ -200,6 +263,24 @@ class TabularMDP:
 
     # -- derived facts --------------------------------------------------------------------
 
+    @property
+    def probs(self) -> np.ndarray:
+        """P(s' | s, a), dense, (n_states + 1, n_actions, n_states + 1): made on first use,
+        for small models (it grows with n_states squared)."""
+        if self._probs is None:
+            self._probs = self._dense_probs()
+        return self._probs
+
+    @property
+    def max_successors(self) -> int:
+        """The most distinct next states of any state, over all its actions."""
+        t = self.table
+        most = 1
+        for s in self.states:
+            row = t.out_next[s]
+            most = max(most, len(np.unique(row[t.n_out[s][:, None] > np.arange(row.shape[1])])))
+        return most
+
     def actions_reaching(self, s: int, s2: int) -> np.ndarray:
         """Boolean mask of the actions that take ``s`` to ``s2`` with probability 1."""
         return np.isclose(self.probs[s, :, s2], 1.0)
@@ -213,7 +294,10 @@ class TabularMDP:
         """Start an episode; ``seed`` re-seeds the model's generator. Returns (state, info)."""
         if seed is not None:
             self.rng = np.random.default_rng(seed)
-        self.state = self.start_state
+        if self.start_certain:
+            self.state = int(self.start_states[0])
+        else:
+            self.state = int(start_at(self.start_states, self.start_cdf, self.rng.random()))
         return self.state, {}
 
     def step(self, action: int) -> tuple[int, float, bool, bool, dict]:
