@@ -1,10 +1,35 @@
-"""MDP models of the T-learning report, and their exact solutions. No ROS in here."""
+"""MDP models: the T-learning report's, Gymnasium's toy_text, P tables from files and the
+user's own (``make_model``), and their exact solutions. No ROS in here."""
 
 from .mdp import CompiledTable, Outcome, TabularMDP, draw_start, sample_outcome, start_at
-from .report_mdps import MODELS, balance_beam, make, two_path
-from .solver import Solution, solve, t_sharp, transition_rewards, value_iteration
+from .report_mdps import MODELS, balance_beam, make, two_path, two_path_no_a_star
+from .solver import (
+    DENSE_MAX_STATES,
+    Precision,
+    Reference,
+    Solution,
+    check_precision,
+    reference,
+    solve,
+    sure_actions,
+    t_sharp,
+    transition_rewards,
+    value_iteration,
+)
+from .sources import (
+    MAX_ACTIONS,
+    MAX_OUTCOMES,
+    MAX_STATES,
+    MAX_TABLE_SLOTS,
+    ModelError,
+    make_model,
+    parse_model_kwargs,
+)
 
 __all__ = [
-    "CompiledTable", "MODELS", "Outcome", "Solution", "TabularMDP", "balance_beam", "draw_start", "make",
-    "sample_outcome", "start_at", "solve", "t_sharp", "transition_rewards", "two_path", "value_iteration",
+    "CompiledTable", "DENSE_MAX_STATES", "MAX_ACTIONS", "MAX_OUTCOMES", "MAX_STATES",
+    "MAX_TABLE_SLOTS", "MODELS", "ModelError", "Outcome", "Precision", "Reference", "Solution",
+    "TabularMDP", "balance_beam", "check_precision", "draw_start", "make", "make_model",
+    "parse_model_kwargs", "reference", "sample_outcome", "solve", "start_at", "sure_actions",
+    "t_sharp", "transition_rewards", "two_path", "two_path_no_a_star", "value_iteration",
 ]

@@ -90,19 +90,26 @@ def two_path(n: int = 50, with_a_star: bool = True,
         rng=rng or np.random.default_rng())
 
 
-#: Builders by model name, as the env node's ``model`` parameter names them.
+def two_path_no_a_star(n: int = 50, rng: np.random.Generator | None = None) -> TabularMDP:
+    """``two_path`` without a* (2n actions): the report's case where the precision property
+    fails at state 1."""
+    return two_path(n, with_a_star=False, rng=rng)
+
+
+#: Builders by model name, as ``sources.make_model`` and the env node's ``model`` name them.
 MODELS = {
     "balance_beam": balance_beam,
     "two_path": two_path,
-    "two_path_no_a_star": lambda n=50, rng=None: two_path(n, with_a_star=False, rng=rng),
+    "two_path_no_a_star": two_path_no_a_star,
 }
 
 
 def make(model: str, n: int, rng: np.random.Generator | None = None) -> TabularMDP:
-    """Build a model by name; a clear error lists the names allowed."""
-    try:
-        builder = MODELS[model]
-    except KeyError:
+    """A built-in model by name with size ``n`` (``make_model(model, {"n": n}, rng)``, for old
+    callers); a clear error lists the names allowed."""
+    from .sources import make_model  # sources imports this module
+
+    if model not in MODELS:
         raise ValueError(
-            f"unknown model {model!r}; allowed: {', '.join(sorted(MODELS))}") from None
-    return builder(n, rng=rng)
+            f"unknown model {model!r}; allowed: {', '.join(sorted(MODELS))}")
+    return make_model(model, {"n": n}, rng=rng)
