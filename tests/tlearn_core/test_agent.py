@@ -1,16 +1,17 @@
 """The agent side of the lock-step protocol (``tlearn_core.agent.AgentLoop``), driven by
-``LockStepEnv`` directly or through a lossy link: a terminal observation is answered with
-END_OF_EPISODE or with the first action of the next episode, and nothing is lost or doubled.
+``LockStepEnv`` directly or through a lossy link: a terminal or truncated observation is
+answered with END_OF_EPISODE or with the first action of the next episode, observations are
+known by (incarnation, episode, step) and never by stamp, and nothing is lost or doubled.
 """
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
-from core_helpers import run_to_terminal
+from core_helpers import drive, run_to_terminal
 from tlearn_core import AgentLoop, QLearner, TLearner
-from tlearn_core.lockstep import END_OF_EPISODE, LockStepEnv
-from tlearn_core.models import balance_beam
+from tlearn_core.lockstep import END_OF_EPISODE, LockStepEnv, Obs
+from tlearn_core.models import balance_beam, solve
 
 
 def loop_for(learner_class, mdp, start_state, **kwargs) -> AgentLoop:
@@ -45,19 +46,21 @@ def test_agent_answers_end_of_episode_without_a_start_state_or_when_deferring(kw
     assert agent.started is None
 
 
+@pytest.mark.parametrize("limit", [0, 4])
 @pytest.mark.parametrize("first_action", [True, False])
 @pytest.mark.parametrize("learner_class", [TLearner, QLearner])
-def test_a_lossy_link_loses_and_doubles_no_step(learner_class, first_action):
+def test_a_lossy_link_loses_and_doubles_no_step(learner_class, first_action, limit):
     """Every 5th observation and every 7th answer is dropped; the env re-sends its current
-    observation when an answer does not come (as the node's timer does). Every applied step
-    is learned once."""
-    env = LockStepEnv(balance_beam(3, rng=np.random.default_rng(2)))
+    observation when an answer does not come (as the node's timer does), with a fresh stamp.
+    Every applied step is learned once; with a step limit, episodes are cut too."""
+    env = LockStepEnv(balance_beam(3, rng=np.random.default_rng(2)), max_episode_steps=limit,
+                      incarnation=5)
     agent = loop_for(learner_class, env.mdp, env.mdp.start_state if first_action else None)
     to_agent = to_env = 0
     pending = env.current
-    for _ in range(6000):
+    for i in range(6000):
         to_agent += 1
-        obs = pending
+        obs = pending._replace(stamp=i + 1)  # each sending stamped anew
         if to_agent % 5 == 0:
             pending = env.current  # lost on the way to the agent: the env re-sends
             continue
@@ -72,6 +75,7 @@ def test_a_lossy_link_loses_and_doubles_no_step(learner_class, first_action):
     assert env.counts["applied"] > 1000
     assert agent.total_steps == env.counts["applied"]  # each applied step learned once
     assert agent.counts["duplicate"] > 0
+    assert agent.counts.get("stale", 0) == agent.counts.get("invalid", 0) == 0
     if first_action:
         assert env.counts["first_action"] == env.counts["episodes"] - 1
     else:
@@ -148,7 +152,8 @@ def test_the_short_path_of_the_common_case_changes_nothing(learner_class, kwargs
     general = []  # the observations the short path handed on
     every_case = loops["short"]._on_any_observation
     loops["short"]._on_any_observation = lambda obs: general.append(obs) or every_case(obs)
-    env, stray_rng = LockStepEnv(mdp), np.random.default_rng(9)
+    env, stray_rng = LockStepEnv(mdp, max_episode_steps=5, incarnation=1), \
+        np.random.default_rng(9)
     seen, outputs, stray = [], {name: [] for name in loops}, None
     for i in range(8000):
         obs = env.current
@@ -161,11 +166,17 @@ def test_the_short_path_of_the_common_case_changes_nothing(learner_class, kwargs
             obs = obs._replace(state=mdp.n_states + 1)
         elif draw < 0.08:
             obs = obs._replace(reward=float("nan"))
-        if i == 4000:  # the env restarts: episodes count from 1 again
-            env = LockStepEnv(mdp)
+        elif draw < 0.10 and seen:  # an earlier identity with other content
+            obs = seen[int(stray_rng.integers(0, len(seen)))]
+            obs = obs._replace(reward=obs.reward + 0.5)
+        elif draw < 0.15:  # a re-send with a fresh stamp
+            obs = obs._replace(stamp=i)
+        if i in (3000, 6000):  # the env restarts: episodes count from 1 again
+            env = LockStepEnv(mdp, max_episode_steps=5, incarnation=i)
             obs = env.current
-            for loop in loops.values():
-                loop.env_restarted()
+            if i == 3000:  # told (a new env_spec); the second time known by the incarnation
+                for loop in loops.values():
+                    loop.env_restarted()
         seen.append(obs)
         replies = {}
         for name, loop in loops.items():
@@ -178,7 +189,7 @@ def test_the_short_path_of_the_common_case_changes_nothing(learner_class, kwargs
         if reply is None:
             if not kwargs.get("answers", True):  # nobody answers: the env moves on by itself
                 env.answer(env.current.episode, env.current.step,
-                           END_OF_EPISODE if env.current.terminal else 0, "other")
+                           END_OF_EPISODE if env.current.ended else 0, "other")
             continue
         if stray_rng.random() > 0.1:  # else lost: the env re-sends
             env.answer(reply.episode, reply.step, reply.action, "agent")
@@ -187,7 +198,8 @@ def test_the_short_path_of_the_common_case_changes_nothing(learner_class, kwargs
     short, every = loops["short"], loops["every"]
     assert short.counts == every.counts and short.total_steps == every.total_steps
     assert short.counts["taken"] > 3000 and short.counts["stale"] > 50
-    assert short.counts["invalid"] > 50
+    assert short.counts["invalid"] > 100
+    assert sum(o.truncated for o in seen) > 100
     if kwargs.get("answers", True):
         assert short.counts["duplicate"] > 50
         assert len(general) < 8000 - 2500  # the short path took most steps
@@ -234,3 +246,127 @@ def test_an_episode_is_summed_up_only_when_wanted_and_nothing_else_changes(start
     assert summaries["asked"][0::2] == [None] * len(summaries["asked"][0::2])
     for name, table in loops["always"].learner.tables.items():
         assert np.array_equal(table, loops["asked"].learner.tables[name]), name
+
+
+def test_a_resend_with_a_fresh_stamp_is_a_duplicate_and_other_content_is_invalid():
+    env = LockStepEnv(balance_beam(2, rng=np.random.default_rng(0)), incarnation=3)
+    agent = loop_for(TLearner, env.mdp, None)
+    first = env.current._replace(stamp=10)
+    verdict, reply, _ = agent.on_observation(first)
+    env.answer(*reply, "a")
+    obs = env.current._replace(stamp=20)
+    assert agent.on_observation(obs)[0] == "new"
+    tables = {k: v.copy() for k, v in agent.learner.tables.items()}
+    steps = agent.total_steps
+    # the same observation stamped anew (or with the stamp of another one): a re-send
+    for stamp in (21, 10, 0):
+        assert agent.on_observation(obs._replace(stamp=stamp))[:2] == \
+            ("duplicate", agent.last_reply)
+    # other content under the same identity: invalid, named, never learned
+    other = obs._replace(reward=obs.reward + 1.0, stamp=22)
+    assert agent.on_observation(other) == ("invalid", None, None)
+    assert "other content" in agent.problem(other) and "\n" not in agent.problem(other)
+    assert agent.counts["duplicate"] == 3 and agent.counts["invalid"] == 1
+    assert agent.total_steps == steps
+    for name, table in agent.learner.tables.items():
+        assert np.array_equal(table, tables[name]), name
+    # two different observations that carry one stamp are both taken
+    env.answer(*agent.last_reply, "a")
+    assert agent.on_observation(env.current._replace(stamp=20))[0] == "new"
+
+
+def test_a_new_incarnation_is_a_restarted_env_and_the_old_one_is_stale():
+    mdp = balance_beam(2, rng=np.random.default_rng(0))
+    old = LockStepEnv(mdp, incarnation=11)
+    agent = loop_for(QLearner, mdp, None)
+    for _ in range(30):  # some episodes of the old run
+        _, reply, _ = agent.on_observation(old.current)
+        old.answer(*reply, "a")
+    stale_obs = old.current
+    assert stale_obs.episode > 1
+    new = LockStepEnv(mdp, incarnation=12)  # episodes from 1 again, without env_restarted
+    assert agent.on_observation(new.current)[0] == "new"
+    _, reply, _ = agent.on_observation(new.current)
+    new.answer(*reply, "a")
+    assert agent.on_observation(new.current)[0] == "new"
+    # the restarted env's old run, heard again (a late message): stale
+    assert agent.on_observation(stale_obs)[0] == "stale"
+    assert agent.on_observation(stale_obs._replace(step=stale_obs.step + 1))[0] == "stale"
+
+
+@pytest.mark.parametrize("start_state", [None, 1])
+@pytest.mark.parametrize("learner_class", [TLearner, QLearner])
+def test_a_truncated_observation_is_learned_as_non_terminal_and_ends_the_episode(
+        learner_class, start_state):
+    """The cut transition is learned as ``step(..., terminal=False, choose=False)`` then
+    ``end_episode()``: the tables of a learner fed that way by hand, and not those of one
+    that learns it as terminal; answered as a terminal one, summed up as truncated."""
+    mdp = balance_beam(2, rng=np.random.default_rng(0))
+    env = LockStepEnv(mdp, max_episode_steps=2, incarnation=4)
+    agent = loop_for(learner_class, mdp, start_state)
+    by_hand = {t: learner_class(mdp.n_states, mdp.n_actions, rng=np.random.default_rng(1))
+               for t in (False, True)}
+    trained = learner_class(mdp.n_states, mdp.n_actions, rng=np.random.default_rng(5))
+    drive(trained, balance_beam(2, rng=np.random.default_rng(6)), 3000)  # values to bootstrap
+    for learner in (agent.learner, *by_hand.values()):
+        learner.load_tables(trained.tables)
+    obs = env.current
+    _, reply, _ = agent.on_observation(obs)
+    for t, learner in by_hand.items():
+        assert learner.select_action(obs.state) == reply.action
+    env.answer(*reply, "a")
+    obs = env.current
+    _, reply, _ = agent.on_observation(obs)
+    for t, learner in by_hand.items():
+        assert learner.step(obs.previous_state, obs.action, obs.state, obs.reward, False) == \
+            reply.action
+    env.answer(*reply, "a")
+    cut = env.current
+    assert cut.truncated and not cut.terminal and cut.step == 2
+    verdict, reply, summary = agent.on_observation(cut)
+    for t, learner in by_hand.items():
+        learner.step(cut.previous_state, cut.action, cut.state, cut.reward, t, False)
+        learner.end_episode()
+    for name, table in agent.learner.tables.items():
+        assert np.array_equal(table, by_hand[False].tables[name]), name
+    assert any(not np.array_equal(table, by_hand[True].tables[name])
+               for name, table in agent.learner.tables.items())
+    assert verdict == "new"
+    assert summary.truncated and summary.steps == 2 and summary.final_state == cut.state
+    assert summary.policy_converged is None  # no reference
+    if start_state is None:
+        assert reply == (cut.episode, cut.step, END_OF_EPISODE)
+        assert env.answer(*reply, "a")[0] == "next_episode"
+    else:
+        assert (reply.episode, reply.step) == (cut.episode + 1, 0)
+        assert agent.started == Obs(cut.episode + 1, 0, start_state, incarnation=4)
+        assert env.answer(*reply, "a")[0] == "first_action"
+    assert agent.on_observation(cut)[:2] == ("duplicate", reply)  # a re-send: alike
+
+
+def test_convergence_is_unknown_until_a_reference_comes():
+    mdp = balance_beam(2, rng=np.random.default_rng(0))
+    env = LockStepEnv(mdp)
+    agent = loop_for(TLearner, mdp, mdp.start_state)
+    summaries = []
+    for i in range(60000):
+        if i == 2000:  # the reference comes after the spec, any time
+            sol = solve(mdp, gamma=0.85)
+            agent.set_reference(sol)  # (anything with optimal and check_states)
+        obs = env.current
+        _, reply, summary = agent.on_observation(obs)
+        if summary is not None:
+            summaries.append((i, summary.policy_converged))
+        env.answer(*reply, "a")
+    before = {c for i, c in summaries if i < 2000}
+    after = [c for i, c in summaries if i >= 2000]
+    assert before == {None}
+    assert set(after) == {True, False} and after[-1] is True  # (after some 25,000 steps)
+    agent.set_reference(None)
+    assert agent.converged() is None
+    agent.set_reference(sol.optimal, sol.check_states)
+    assert agent.converged() is True
+    with pytest.raises(ValueError, match="shape"):
+        agent.set_reference(sol.optimal[1:], sol.check_states)
+    with pytest.raises(ValueError, match="check states"):
+        agent.set_reference(sol.optimal, [0])

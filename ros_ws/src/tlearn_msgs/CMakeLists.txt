@@ -11,6 +11,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/BatchAction.msg"
   "msg/BatchEpisodeStats.msg"
   "msg/BatchObservation.msg"
+  "msg/ConvergenceReference.msg"
   "msg/EnvSpec.msg"
   "msg/EnvStats.msg"
   "msg/EpisodeStats.msg"

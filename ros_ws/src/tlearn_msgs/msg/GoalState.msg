@@ -1,7 +1,9 @@
 # The T-learner's current goal state for one state, from its T-table.
 #
-# goal_state is argmax over observed successors s' of T(state, s'). Before any successor
-# of state has been observed, goal_state is NO_STATE and successors is empty.
+# goal_state is argmax over observed successors s' of T(state, s'), the lowest-numbered one
+# on a tie: before any reward (all T values 0) it is the lowest seen successor, value 0.
+# Before any successor of state has been observed, goal_state is NO_STATE, t_value 0 and
+# successors is empty.
 # States are numbered 1..n_states (see EnvSpec).
 
 int32 NO_STATE = -1         # goal_state when no successor of state was observed yet

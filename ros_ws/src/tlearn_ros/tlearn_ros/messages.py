@@ -1,5 +1,6 @@
-"""Messages <-> the core's types: observations, actions, goals, the env's spec, statistics
-(single and batch). Every header is stamped with the node's clock (``Stamper``)."""
+"""Messages <-> the core's types: observations, actions, goals, the env's spec and its
+convergence reference, statistics (single and batch). Every header is stamped with the
+node's clock (``Stamper``). docs/protocol.md says what the fields mean."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ import array
 import operator
 import time
 import weakref
+from typing import NamedTuple
 
 import numpy as np
 from rclpy.clock import JumpThreshold
@@ -16,6 +18,7 @@ from tlearn_core.models import TabularMDP
 from tlearn_msgs.msg import (
     Action,
     BatchObservation,
+    ConvergenceReference,
     EnvSpec,
     EnvStats,
     EpisodeStats,
@@ -78,7 +81,8 @@ def slots(msg_class, fields: str) -> tuple[str, ...]:
 
 #: An Observation's fields but the header, in ``Obs``'s order; an Action's, in the order
 #: ``LockStepEnv.answer`` takes them; the header's stamp.
-_OBS_SLOTS = slots(Observation, "episode step state reward terminal previous_state action")
+_OBS_SLOTS = slots(Observation, "episode step state reward terminal previous_state action "
+                                "truncated incarnation")
 _ACTION_SLOTS = slots(Action, "episode step action agent")
 slots(Observation, "header")
 slots(type(Observation().header), "stamp")
@@ -92,8 +96,9 @@ def obs_to_msg(obs: Obs, node: Node, msg: Observation | None = None) -> Observat
     msg = Observation() if msg is None else msg
     stamp_now(msg, node)
     (msg._episode, msg._step, msg._state, msg._reward, msg._terminal, msg._previous_state,
-     msg._action) = (obs.episode, obs.step, obs.state, float(obs.reward), bool(obs.terminal),
-                     obs.previous_state, obs.action)
+     msg._action, msg._truncated, msg._incarnation) = (
+        obs.episode, obs.step, obs.state, float(obs.reward), bool(obs.terminal),
+        obs.previous_state, obs.action, bool(obs.truncated), obs.incarnation)
     return msg
 
 
@@ -108,15 +113,113 @@ def spec_key(model: str, n: int) -> str:
     return f"{model} n={n}"
 
 
-def spec_to_msg(mdp: TabularMDP, model: str) -> EnvSpec:
+def spec_to_msg(mdp: TabularMDP, model: str, incarnation: int = 0,
+                max_episode_steps: int | None = None) -> EnvSpec:
+    """The EnvSpec of ``mdp`` named ``model``: its start distribution (``start_state`` the
+    state if certain, else -1; ``accepts_first_action`` only then), ``max_episode_steps``
+    (None: the model's own; 0: none), ``max_successors`` and ``incarnation``."""
     msg = EnvSpec()
+    msg.incarnation = int(incarnation)
     msg.model, msg.n = model, int(mdp.n or 0)
     msg.n_states, msg.n_actions = mdp.n_states, mdp.n_actions
     msg.state_labels = list(mdp.state_labels)
-    msg.start_state = mdp.start_state
+    msg.start_state = int(mdp.start_state)
+    msg.start_states = as_field("i", mdp.start_states)
+    probabilities = getattr(mdp, "start_probabilities", None)
+    if probabilities is None:
+        probabilities = np.diff(mdp.start_cdf, prepend=0.0)
+    msg.start_probabilities = as_field("d", probabilities)
     msg.terminal_states = list(mdp.terminal_states)
     msg.a_star = EnvSpec.NO_ACTION if mdp.a_star is None else mdp.a_star
+    if max_episode_steps is None:
+        max_episode_steps = mdp.max_episode_steps or 0
+    msg.max_episode_steps = int(max_episode_steps)
+    msg.max_successors = int(mdp.max_successors)
+    msg.accepts_first_action = bool(mdp.start_certain)
     return msg
+
+
+def convergence_reference(ref, incarnation: int, node: Node) -> ConvergenceReference:
+    """``ref`` (a ``tlearn_core.models.reference(mdp, gamma)``: ``gamma``, ``check_states``,
+    ``optimal``, ``shift``, ``to_actions``, ``alt_actions``) as the message an env latches on
+    ``convergence_reference``, stamped now."""
+    msg = ConvergenceReference()
+    stamp_now(msg, node)
+    optimal = np.asarray(ref.optimal, dtype=bool)
+    check = np.asarray(ref.check_states, dtype=np.int64)
+    msg.incarnation = int(incarnation)
+    msg.gamma = float(ref.gamma)
+    msg.n_actions = int(optimal.shape[1])
+    msg.check_states = as_field("i", check)
+    msg.optimal_actions = optimal[check].ravel().tolist()
+    if ref.shift is None:
+        msg.shift_state = msg.shift_to = msg.shift_alternative = -1
+    else:
+        msg.shift_state, msg.shift_to, msg.shift_alternative = (int(x) for x in ref.shift)
+        msg.shift_to_actions = np.asarray(ref.to_actions, dtype=bool).tolist()
+        msg.shift_alternative_actions = np.asarray(ref.alt_actions, dtype=bool).tolist()
+    return msg
+
+
+class ReceivedReference(NamedTuple):
+    """A ConvergenceReference as the core takes it (``AgentLoop.set_reference``)."""
+
+    optimal: np.ndarray  # (n_states + 1, n_actions) bool; rows not checked all True
+    check_states: np.ndarray  # int64
+    shift: tuple[int, int, int] | None  # (state, to, alternative)
+    to_actions: np.ndarray  # (n_actions,) bool: all False without a shift
+    alt_actions: np.ndarray  # (n_actions,) bool
+    gamma: float
+
+
+def reference_from_msg(msg: ConvergenceReference, n_states: int | None = None,
+                       n_actions: int | None = None) -> ReceivedReference:
+    """The reference ``msg`` carries, checked against the env's sizes (from its EnvSpec; if
+    not given, the sizes the message implies). Raises ValueError, one line naming what is
+    wrong, if it does not fit: lengths, states out of range, a gamma outside [0, 1]."""
+    n_a = int(msg.n_actions)
+    if n_actions is not None and n_a != n_actions:
+        raise ValueError(f"n_actions {n_a}, but the env has {n_actions} actions")
+    if n_a < 1:
+        raise ValueError(f"n_actions {n_a}; at least 1 is needed")
+    if not 0.0 <= msg.gamma <= 1.0:
+        raise ValueError(f"gamma {msg.gamma}; allowed: 0 <= gamma <= 1")
+    check = np.asarray(msg.check_states, dtype=np.int64)
+    shift = (int(msg.shift_state), int(msg.shift_to), int(msg.shift_alternative))
+    states = [*check.tolist(), *(x for x in shift if x != -1)]
+    top = n_states if n_states is not None else max(states, default=0)
+    bad = [s for s in states if not 1 <= s <= top]
+    if bad:
+        raise ValueError(f"state {bad[0]} is not one of the states 1..{top}")
+    if len(set(check.tolist())) != check.size:
+        raise ValueError("check_states lists a state twice")
+    flags = np.asarray(msg.optimal_actions, dtype=bool)
+    if flags.size != check.size * n_a:
+        raise ValueError(f"{flags.size} optimal_actions for {check.size} check states x "
+                         f"{n_a} actions (row-major: len(check_states) * n_actions)")
+    optimal = np.ones((top + 1, n_a), dtype=bool)
+    optimal[check] = flags.reshape(check.size, n_a)
+    empty = [int(s) for s, row in zip(check, optimal[check]) if not row.any()]
+    if empty:
+        raise ValueError(f"no optimal action in check state {empty[0]}")
+    if shift[0] == -1:
+        if shift[1:] != (-1, -1):
+            raise ValueError(f"shift_to {shift[1]} and shift_alternative {shift[2]} without a "
+                             "shift_state (-1: none; then both -1 too)")
+        to = np.zeros(n_a, dtype=bool)
+        alt = to.copy()
+        if any(msg.shift_to_actions) or any(msg.shift_alternative_actions):
+            raise ValueError("shift actions without a shift_state")
+        return ReceivedReference(optimal, check, None, to, alt, float(msg.gamma))
+    if -1 in shift[1:]:
+        raise ValueError(f"shift_state {shift[0]} needs shift_to and shift_alternative "
+                         f"(got {shift[1]} and {shift[2]})")
+    to = np.asarray(msg.shift_to_actions, dtype=bool)
+    alt = np.asarray(msg.shift_alternative_actions, dtype=bool)
+    if to.size != n_a or alt.size != n_a:
+        raise ValueError(f"{to.size} shift_to_actions and {alt.size} "
+                         f"shift_alternative_actions; {n_a} each (one per action) needed")
+    return ReceivedReference(optimal, check, shift, to, alt, float(msg.gamma))
 
 
 def as_field(typecode: str, values: np.ndarray) -> array.array:
@@ -165,22 +268,32 @@ def summary_to_msg(summary, agent: str, counts, node: Node,
     msg.episode, msg.steps, msg.total_steps = summary.episode, summary.steps, summary.total_steps
     msg.episode_return = float(summary.episode_return)
     msg.final_state = summary.final_state
-    msg.policy_converged = bool(summary.policy_converged)
+    msg.policy_converged = converged_text(summary.policy_converged)
+    msg.truncated = bool(summary.truncated)
     msg.ignored_observations = sum(counts.get(k, 0) for k in ("stale", "invalid", "no_spec",
                                                               "other_publisher"))
     msg.resent_observations = counts.get("duplicate", 0)
     return msg
 
 
+def converged_text(converged: bool | None) -> str:
+    """EpisodeStats.policy_converged: CONVERGED, NOT_CONVERGED or UNKNOWN (None)."""
+    if converged is None:
+        return EpisodeStats.UNKNOWN
+    return EpisodeStats.CONVERGED if converged else EpisodeStats.NOT_CONVERGED
+
+
 def batch_obs_to_msg(env: BatchLockStepEnv, node: Node) -> BatchObservation:
     msg = BatchObservation()
     stamp_now(msg, node)
+    msg.incarnation = env.incarnation
     msg.round = env.round
     msg.episode = as_field("I", env.episode)
     msg.step = as_field("I", env.step)
     msg.state = as_field("i", env.state)
     msg.reward = as_field("d", env.reward)
     msg.terminal = env.terminal.tolist()
+    msg.truncated = env.truncated.tolist()
     msg.previous_state = as_field("i", env.previous_state)
     msg.action = as_field("i", env.action)
     return msg
@@ -193,5 +306,6 @@ def batch_msg_fields(msg: BatchObservation) -> dict[str, np.ndarray]:
             "state": np.asarray(msg.state, dtype=np.int64),
             "reward": np.asarray(msg.reward, dtype=np.float64),
             "terminal": np.asarray(msg.terminal, dtype=bool),
+            "truncated": np.asarray(msg.truncated, dtype=bool),
             "step": np.asarray(msg.step, dtype=np.int64),
             "episode": np.asarray(msg.episode, dtype=np.int64)}
