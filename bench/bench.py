@@ -9,8 +9,9 @@
   in a process of its own (T's speed with it, as a share of T's speed without);
 - the batched loop (env and T-learner with batch:=50, 101 actions), transitions a second;
 - our own code per step: the env's and the learners' callbacks in one process, no transport;
-- the in-process core: steps a second of the compiled trial loop per learner, and the wall
-  time of ``scripts/reproduce --actions 101 --trials 50``.
+- the in-process core: steps a second of the compiled trial loop per learner on the beam
+  (101 actions), and T's on Taxi and on the tests' 100 x 100 gridworld (10,000 states), and
+  the wall time of ``scripts/reproduce --actions 101 --trials 50``.
 
 The ping-pongs and the loops are measured interleaved: all of their processes start at once,
 each pair in its own namespace, and in each round every pair runs in turn while the others
@@ -200,7 +201,7 @@ def measure(args: argparse.Namespace) -> dict:
     r["batched_transitions_per_s"] = batched(ex, ALONE_SECONDS, logs, cpus)
     print(f"  batched, K={BATCH}, 101 actions {r['batched_transitions_per_s']:8,.0f} "
           "transitions/s", flush=True)
-    core = in_process.core_speed(ALONE_SECONDS)
+    core = in_process.core_speed(ALONE_SECONDS * 1.5)  # (six loops: four on the beam, two T)
     for algorithm, rate in core.items():
         r[f"core_{algorithm}_steps_per_s"] = rate
         print(f"  core {algorithm:<19} {rate:10,.0f} steps/s (compiled trial loop)", flush=True)

@@ -3,8 +3,10 @@ no transport), the compiled trial loop, and the 101-action reproduction."""
 
 from __future__ import annotations
 
+import sys
 import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 import rclpy
@@ -13,7 +15,7 @@ from tlearn_agent.q_learner_node import QLearnerNode
 from tlearn_agent.t_learner_node import TLearnerNode
 from tlearn_core import run_trial
 from tlearn_core.experiment import reproduce
-from tlearn_core.models import balance_beam, solve
+from tlearn_core.models import balance_beam, make_model, reference, solve
 from tlearn_env.env_node import EnvNode
 
 
@@ -59,18 +61,35 @@ def callback_costs(n: int, steps: int = 20_000) -> dict[str, float]:
     return out
 
 
+#: The models T's compiled loop is also timed on (beside the beam's 101 actions), by the key
+#: of the figure: Gymnasium's Taxi (500 states, a start distribution, a 200-step limit) and
+#: the tests' 100 x 100 gridworld (10,000 states; tests/support/gridworld.py).
+CORE_MODELS = {"t_taxi": "gymnasium:Taxi-v4", "t_gridworld": "gridworld:gridworld"}
+_SUPPORT = str(Path(__file__).resolve().parents[1] / "tests" / "support")
+
+
+def _rate(algorithm: str, mdp, solution, seconds: float) -> float:
+    run_trial(algorithm, mdp, solution, seed=0, max_steps=10)  # compile
+    steps, spent, seed = 0, 0.0, 0
+    while spent < seconds:
+        r = run_trial(algorithm, mdp, solution, seed=seed, max_steps=200_000)
+        steps, spent, seed = steps + r.steps, spent + r.seconds, seed + 1
+    return steps / spent
+
+
 def core_speed(seconds: float) -> dict[str, float]:
-    """Steps a second of the compiled trial loop, per learner, on 101 actions."""
+    """Steps a second of the compiled trial loop, per learner, on 101 actions of the beam;
+    and T's on each model of ``CORE_MODELS`` (keys ``t_taxi``, ``t_gridworld``)."""
     mdp = balance_beam(50)
     solution = solve(mdp)
-    out = {}
-    for algorithm in ("t", "q", "dyna", "td0"):
-        run_trial(algorithm, mdp, solution, seed=0, max_steps=10)  # compile
-        steps, spent, seed = 0, 0.0, 0
-        while spent < seconds / 4:
-            r = run_trial(algorithm, mdp, solution, seed=seed, max_steps=200_000)
-            steps, spent, seed = steps + r.steps, spent + r.seconds, seed + 1
-        out[algorithm] = steps / spent
+    share = seconds / (4 + len(CORE_MODELS))
+    out = {algorithm: _rate(algorithm, mdp, solution, share)
+           for algorithm in ("t", "q", "dyna", "td0")}
+    if _SUPPORT not in sys.path:
+        sys.path.append(_SUPPORT)  # the gridworld's entry point lives with the tests
+    for key, model in CORE_MODELS.items():
+        mdp = make_model(model)
+        out[key] = _rate("t", mdp, reference(mdp), share)
     return out
 
 

@@ -17,6 +17,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from tlearn_core import (
+    ALGORITHMS,
     LEARNERS,
     DynaQConfig,
     QConfig,
@@ -26,17 +27,15 @@ from tlearn_core import (
     run_trial,
 )
 from tlearn_core.batch import END_OF_EPISODE, BatchLearner
-from tlearn_core.kernels import Tables
+from tlearn_core.kernels import TABLES_OF, Tables
+from tlearn_core.learners import compact
 from tlearn_core.lockstep import NO_ACTION, NO_STATE, BatchLockStepEnv
 from tlearn_core.models import TabularMDP, balance_beam, solve
 
 FIELDS = ("episode", "step", "state", "reward", "terminal", "previous_state", "action")
 
 #: The tables each algorithm's learner object keeps (names as in ``kernels.Tables``).
-TABLES = {"t": ("t_values", "seen", "c_sas", "c_sa"),
-          "q": ("q_values",),
-          "dyna": ("q_values", "c_sas", "c_sa", "r_sas", "terminal_seen", "pairs", "n_pairs"),
-          "td0": ("v_values", "c_sas", "c_sa", "r_sas", "terminal_seen", "pairs", "n_pairs")}
+TABLES = {name: TABLES_OF[code] for name, code in ALGORITHMS.items()}
 CONFIGS = {"t": TConfig(), "q": QConfig(), "dyna": DynaQConfig(planning_steps=3),
            "td0": TD0Config()}
 
@@ -77,14 +76,16 @@ def observe(env: BatchLockStepEnv) -> dict:
     return {f: getattr(env, f).copy() for f in FIELDS}
 
 
-def batch_step(learner: BatchLearner, obs: dict):
+def batch_step(learner: BatchLearner, obs: dict, truncated=None):
     return learner.step(obs["previous_state"], obs["action"], obs["state"], obs["reward"],
-                        obs["terminal"], obs["step"])
+                        obs["terminal"], obs["step"], truncated)
 
 
-def reference_round(learners, obs, solution=None):
+def reference_round(learners, obs, solution=None, truncated=None):
     """One round through K single learners that share one generator, in copy order, as
-    ``_round`` does. Returns (actions, converged flags at terminal copies)."""
+    ``_round`` does (a truncated copy: its transition learned as non-terminal, then ended and
+    answered as a terminal one). Returns (actions, converged flags at the copies whose
+    episode ended)."""
     actions = np.zeros(len(learners), dtype=np.int64)
     flags = {}
     for k, L in enumerate(learners):
@@ -92,7 +93,7 @@ def reference_round(learners, obs, solution=None):
         if obs["step"][k] > 0:
             L.observe(int(obs["previous_state"][k]), int(obs["action"][k]), s,
                       float(obs["reward"][k]), terminal)
-        if terminal:
+        if terminal or (truncated is not None and truncated[k]):
             L.end_episode()
             actions[k] = END_OF_EPISODE
             if solution is not None:
@@ -105,8 +106,10 @@ def reference_round(learners, obs, solution=None):
 
 
 def tables_of(learner: BatchLearner, k: int) -> dict[str, np.ndarray]:
-    """Copy k's tables of a BatchLearner, by name."""
-    return {name: table[k] for name, table in zip(Tables._fields, learner.tables)}
+    """Copy k's tables of a BatchLearner that its algorithm's learner object keeps, by name,
+    the rows cut to the successors seen (``learners.compact``)."""
+    return compact({name: getattr(learner.tables, name)[k]
+                    for name in TABLES[learner.algorithm]})
 
 
 def run_until_converged(env: BatchLockStepEnv, learner: BatchLearner, max_rounds: int):
@@ -253,9 +256,9 @@ def test_batch_learner_equals_single_learners_sharing_one_generator_in_copy_orde
     assert ended >= 40 * copies  # the run crossed many episode ends
     assert batch.rng.bit_generator.state == g.bit_generator.state, "different numbers of draws"
     for k, single in enumerate(singles):
-        mine = tables_of(batch, k)
+        mine, theirs = tables_of(batch, k), compact(single.tables)
         for name in TABLES[algorithm]:
-            assert np.array_equal(mine[name], single.tables[name]), (
+            assert np.array_equal(mine[name], theirs[name]), (
                 f"copy {k}: table {name} differs from the single learner's")
 
 
@@ -274,8 +277,9 @@ def test_one_batch_copy_with_the_env_on_the_same_generator_reproduces_run_trial(
     env = BatchLockStepEnv(mdp, 1)
     at_convergence, _ = run_until_converged(env, batch, max_rounds=10 * reference.steps)
     assert at_convergence[0] == reference.steps
-    name = "t_values" if algorithm == "t" else "q_values"
-    assert np.array_equal(tables_of(batch, 0)[name], getattr(reference, name))
+    mine = tables_of(batch, 0)
+    for name, table in reference.tables.items():
+        assert np.array_equal(mine[name], table), name
 
 
 # -- a whole batched run against run_trial ----------------------------------------------------
@@ -357,3 +361,79 @@ def test_batch_learner_rejects_an_unknown_algorithm_and_zero_copies():
         BatchLearner("sarsa", 16, 5, 2)
     with pytest.raises(ValueError, match="copies"):
         BatchLearner("t", 16, 5, 0)
+
+
+# -- time limits, and rows that grow --------------------------------------------------------
+
+
+@pytest.mark.parametrize("algorithm", ["t", "q", "dyna", "td0"])
+def test_a_truncated_copy_learns_as_non_terminal_and_is_answered_as_a_terminal_one(algorithm):
+    """Copies cut by a time limit (every 3rd step of the env, here) learn their transition as
+    a non-terminal one (bootstrapping), get ``END_OF_EPISODE`` and the flags, and start a
+    new episode: the batch learner equals single learners driven so, draw for draw."""
+    copies, limit = 4, 3
+    mdp = balance_beam(2, rng=np.random.default_rng(11))
+    solution = solve(mdp)
+    config = CONFIGS[algorithm]
+    batch = BatchLearner(algorithm, mdp.n_states, mdp.n_actions, copies, config,
+                         rng=np.random.default_rng(5), optimal=solution.optimal,
+                         check_states=solution.check_states)
+    g = np.random.default_rng(5)
+    singles = [LEARNERS[algorithm](mdp.n_states, mdp.n_actions, config, rng=g)
+               for _ in range(copies)]
+    # K copies of the env, each cut after ``limit`` steps (BatchLockStepEnv has no limit)
+    obs = {"episode": np.ones(copies, dtype=np.int64),
+           "step": np.zeros(copies, dtype=np.int64),
+           "state": np.full(copies, mdp.start_state, dtype=np.int64),
+           "reward": np.zeros(copies), "terminal": np.zeros(copies, dtype=bool),
+           "previous_state": np.full(copies, NO_STATE, dtype=np.int64),
+           "action": np.full(copies, NO_ACTION, dtype=np.int64)}
+    cut = 0
+    for r in range(300):
+        truncated = (obs["step"] == limit) & ~obs["terminal"]
+        actions, conv, _ = batch_step(batch, obs, truncated)
+        want, flags = reference_round(singles, obs, solution, truncated)
+        assert np.array_equal(actions, want), f"round {r + 1}: {actions} != {want}"
+        for k, flag in flags.items():
+            assert conv[k] == flag
+        cut += int(truncated.sum())
+        for k, a in enumerate(actions):
+            if a == END_OF_EPISODE:
+                obs["episode"][k] += 1
+                obs["step"][k], obs["state"][k], obs["reward"][k] = 0, mdp.start_state, 0.0
+                obs["terminal"][k] = False
+                obs["previous_state"][k], obs["action"][k] = NO_STATE, NO_ACTION
+                continue
+            mdp.state = int(obs["state"][k])
+            s2, reward, terminal, _, _ = mdp.step(int(a))
+            obs["previous_state"][k], obs["action"][k] = obs["state"][k], a
+            obs["state"][k], obs["reward"][k], obs["terminal"][k] = s2, reward, terminal
+            obs["step"][k] += 1
+    assert cut > 20
+    for k, single in enumerate(singles):
+        mine, theirs = tables_of(batch, k), compact(single.tables)
+        for name in TABLES[algorithm]:
+            assert np.array_equal(mine[name], theirs[name]), (k, name)
+
+
+@pytest.mark.parametrize("algorithm", ["t", "dyna", "td0"])
+def test_batch_rows_grow_when_full_and_the_round_resumes_where_it_stopped(algorithm):
+    """Copies with room for 1 successor per state widen their rows as they meet more (every
+    copy at once, the round resumed at the copy whose row was full): the same actions and
+    tables as copies with room for every state from the start."""
+    mdp = balance_beam(2, rng=np.random.default_rng(3))
+    narrow, wide = (BatchLearner(algorithm, mdp.n_states, mdp.n_actions, 3,
+                                 CONFIGS[algorithm], rng=np.random.default_rng(8),
+                                 successors=n) for n in (1, mdp.n_states))
+    env = BatchLockStepEnv(mdp, 3)
+    for _ in range(500):
+        obs = observe(env)
+        actions = batch_step(narrow, obs)[0]
+        assert np.array_equal(actions, batch_step(wide, obs)[0])
+        assert env.answer(env.round, actions) == "applied"
+    assert 1 < narrow.slots < mdp.n_states and wide.slots == mdp.n_states
+    assert narrow.rng.bit_generator.state == wide.rng.bit_generator.state
+    for k in range(3):
+        mine, theirs = tables_of(narrow, k), tables_of(wide, k)
+        for name in TABLES[algorithm]:
+            assert np.array_equal(mine[name], theirs[name]), (k, name)

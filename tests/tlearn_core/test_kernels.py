@@ -25,6 +25,8 @@ from tlearn_core import (
     TLearner,
     run_trial,
 )
+from tlearn_core import kernels as k
+from tlearn_core.learners import compact
 from tlearn_core.models import balance_beam, solve
 
 CASES = {
@@ -35,7 +37,14 @@ CASES = {
     "dyna": ("dyna", DynaQLearner, DynaQConfig(planning_steps=5)),
     "td0": ("td0", TD0Learner, TD0Config()),
 }
-TABLE = {"t": "t_values", "q": "q_values", "dyna": "q_values", "td0": "v_values"}
+
+
+def assert_same_tables(learner, result, case=""):
+    """The learner's tables equal the trial's (rows cut to the successors seen in both)."""
+    mine = compact(learner.tables)
+    assert set(mine) == set(result.tables)
+    for name, table in mine.items():
+        assert np.array_equal(table, result.tables[name]), f"{case}: table {name} differs"
 
 
 def replay(cls, config, mdp_builder, seed, steps, on_episode_end=None):
@@ -55,10 +64,7 @@ def test_compiled_trial_equals_learner_driven_step_by_step(case, seed):
     assert result.converged
     L, episodes, _ = replay(cls, config, lambda g: balance_beam(3, rng=g), seed, result.steps)
     assert episodes == result.episodes
-    name = TABLE[algo]
-    learned = getattr(result, name)
-    assert np.array_equal(getattr(L, name), learned), (
-        f"{case}: max difference {np.max(np.abs(getattr(L, name) - learned))}")
+    assert_same_tables(L, result, case)
 
 
 @pytest.mark.parametrize("case", ["t", "t_on_policy", "q", "dyna", "td0"])
@@ -71,7 +77,7 @@ def test_compiled_trial_equals_learner_when_the_budget_ends_mid_episode(case):
     L, episodes, env = replay(cls, config, lambda g: balance_beam(3, rng=g), 11, budget)
     assert env.state != env.start_state  # the budget did end inside an episode
     assert episodes == result.episodes
-    assert np.array_equal(getattr(L, TABLE[algo]), getattr(result, TABLE[algo]))
+    assert_same_tables(L, result, case)
 
 
 def converged_now(L, solution):
@@ -216,3 +222,100 @@ def test_compiled_convergence_check_equals_the_python_one(case):
 
     drive(L, mdp, 100_000 if algo == "q" else 30_000, on_episode_end=check)  # converges
     assert True in seen and False in seen
+
+
+# -- the rules at the kernel level: a cut episode, a full row ---------------------------------
+
+
+def kernel_tables(algo, n_states=6, n_actions=3, successors=4):
+    return k.new_tables(algo, n_states + 1, n_actions, 0.0, successors)
+
+
+def t_of(tables, s, s2):
+    return k.slot_value(tables.succ, tables.n_succ, tables.t_values, s, s2)
+
+
+@pytest.mark.parametrize("on_policy", [False, True])
+def test_a_truncated_transition_bootstraps_where_a_terminal_one_takes_r_alone(on_policy):
+    """The same transition 1 -> 3 (r = 0.5) after T(3, 5) = 1: as a terminal one its target
+    is r; cut by a time limit (learned as non-terminal, then the episode ended) it is
+    r + gamma max_s'' T(3, s'') off-policy, and on-policy it waits for a successor that never
+    comes (the backup is dropped at the episode's end)."""
+    params = k.Params(0.5, 0.85, 0.0, 0.75, on_policy, 0)
+    g = np.random.default_rng(0)
+    ends = {}
+    for how in ("terminal", "truncated"):
+        tables = kernel_tables(k.T_LEARNING)
+        assert k.learn(k.T_LEARNING, tables, params, 3, 0, 5, 2.0, True, g)  # T(3, 5) = 1
+        assert k.learn(k.T_LEARNING, tables, params, 1, 1, 3, 0.5, how == "terminal", g)
+        if how == "truncated":
+            k.end_episode(tables)
+        assert tables.pending[0] == 0
+        # the next episode starts at 3: nothing may be backed up into T(1, 3) any more
+        assert k.learn(k.T_LEARNING, tables, params, 3, 0, 5, 2.0, True, g)
+        ends[how] = t_of(tables, 1, 3)
+    assert ends["terminal"] == 0.5 * 0.5
+    assert ends["truncated"] == (0.0 if on_policy else 0.5 * (0.5 + 0.85 * 1.0))
+
+
+@pytest.mark.parametrize("algo", [k.Q_LEARNING, k.DYNA_Q, k.TD0])
+def test_a_truncated_transition_bootstraps_for_the_baselines_too(algo):
+    params = k.Params(0.5, 0.85, 0.0, 0.75, False, 0)
+    g = np.random.default_rng(0)
+    got = {}
+    for terminal in (True, False):
+        tables = kernel_tables(algo)
+        if algo == k.TD0:
+            tables.v_values[3] = 1.0  # V(3)
+        else:
+            tables.q_values[3, 2] = 1.0  # max_a Q(3, a)
+        assert k.learn(algo, tables, params, 1, 1, 3, 0.5, terminal, g)
+        got[terminal] = tables.v_values[1] if algo == k.TD0 else tables.q_values[1, 1]
+        if algo != k.Q_LEARNING:
+            assert tables.terminal_seen[3] == terminal  # a cut episode's state is not terminal
+    assert got[True] == 0.5 * 0.5
+    assert got[False] == 0.5 * (0.5 + 0.85 * 1.0)
+
+
+@pytest.mark.parametrize("algo", [k.T_LEARNING, k.DYNA_Q, k.TD0, k.SKILL])
+def test_a_new_successor_of_a_full_row_is_refused_before_anything_changes_or_is_drawn(algo):
+    params = k.Params(0.5, 0.85, 0.5, 0.75, True, 3)
+    tables = kernel_tables(algo, successors=2)
+    g = np.random.default_rng(1)
+    draws = g
+    for s2 in (4, 2):
+        assert k.learn(algo, tables, params, 1, 0, s2, 1.0, False, draws)
+    assert list(tables.succ[1]) == [2, 4] and tables.n_succ[1] == 2
+    before = [t.copy() for t in tables]
+    state = g.bit_generator.state
+    assert not k.learn(algo, tables, params, 1, 0, 3, 1.0, False, draws)
+    values = np.zeros(3)
+    assert k.learn_and_choose(algo, tables, params, 1, 0, 3, 1.0, False, 3, values,
+                              draws) == k.ROW_FULL
+    assert all(np.array_equal(a, b) for a, b in zip(before, tables))
+    assert g.bit_generator.state == state
+    # a successor already in the full row is learned as always
+    assert k.learn(algo, tables, params, 1, 2, 4, 1.0, False, draws)
+    assert tables.c_sas[1, 2, 1] == 1
+
+
+def test_a_widened_row_keeps_its_successors_and_takes_new_ones_in_ascending_order():
+    params = k.Params(0.5, 0.85, 0.0, 0.75, False, 0)
+    tables = kernel_tables(k.T_LEARNING, n_states=9, successors=2)
+    g = np.random.default_rng(0)
+    order = [7, 3, 9, 1, 5, 3, 8]
+    done = []
+    for s2 in order:
+        while not k.learn(k.T_LEARNING, tables, params, 2, s2 % 3, s2, float(s2), True, g):
+            own = {name: getattr(tables, name) for name in k.TABLES_OF[k.T_LEARNING]}
+            tables = tables._replace(**k.widen(own, 2 * tables.succ.shape[1]))
+        done.append(s2)
+    row = sorted(set(order))
+    n = tables.n_succ[2]
+    assert tables.succ.shape[1] == 8 and list(tables.succ[2, :n]) == row
+    # each successor's T value and count moved with it: T(2, s2) = s2 / 2 (r = s2, once)
+    # or 3/4 s2 (twice: 3)
+    for i, s2 in enumerate(row):
+        assert tables.t_values[2, i] == (0.75 if s2 == 3 else 0.5) * s2
+        assert tables.c_sas[2, s2 % 3, i] == order.count(s2)
+    assert not tables.t_values[2, n:].any() and not tables.c_sas[2, :, n:].any()

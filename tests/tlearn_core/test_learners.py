@@ -16,9 +16,12 @@ from tlearn_core import (
     DynaQLearner,
     QConfig,
     QLearner,
+    SkillConfig,
+    SkillController,
     TConfig,
     TD0Learner,
     TLearner,
+    sizes,
 )
 from tlearn_core import kernels as k
 from tlearn_core.models import balance_beam, solve, two_path
@@ -31,23 +34,41 @@ def t_learner(n_states=6, n_actions=5, **cfg):
     return TLearner(n_states, n_actions, TConfig(**cfg), rng=np.random.default_rng(0))
 
 
+def slot(L, s, s2):
+    """The slot of s2 in the row of s (ValueError if s -> s2 was not seen)."""
+    return list(L.succ[s, :L.n_succ[s]]).index(s2)
+
+
+def count(L, s, a, s2):
+    """C_sas' of the transition s --a--> s2 (0 if never seen)."""
+    return int(L.c_sas[s, a, slot(L, s, s2)]) if L.seen(s, s2) else 0
+
+
+def seen_matrix(L):
+    """Which transitions s -> s2 were seen, as a dense (n_states + 1)^2 boolean array."""
+    out = np.zeros((L.n_states + 1, L.n_states + 1), dtype=bool)
+    for s in range(1, L.n_states + 1):
+        out[s, L.succ[s, :L.n_succ[s]]] = True
+    return out
+
+
 # -- T-learning, off-policy (section 3.2) --------------------------------------------------
 
 
 def test_t_backup_by_hand_terminal_then_predecessor():
     L = t_learner()
     L.observe(3, 0, 5, 2.0, True)
-    assert L.t_values[3, 5] == pytest.approx(1.0)  # 0 + 0.5 * (2 - 0)
+    assert L.t_value(3, 5) == pytest.approx(1.0)  # 0 + 0.5 * (2 - 0)
     L.observe(1, 2, 3, 0.0, False)
-    assert L.t_values[1, 3] == pytest.approx(0.425)  # 0 + 0.5 * (0 + 0.85 * 1.0 - 0)
+    assert L.t_value(1, 3) == pytest.approx(0.425)  # 0 + 0.5 * (0 + 0.85 * 1.0 - 0)
     L.observe(1, 2, 3, 0.0, False)
-    assert L.t_values[1, 3] == pytest.approx(0.6375)  # 0.425 + 0.5 * (0.85 - 0.425)
+    assert L.t_value(1, 3) == pytest.approx(0.6375)  # 0.425 + 0.5 * (0.85 - 0.425)
     L.observe(3, 1, 5, 2.0, True)
-    assert L.t_values[3, 5] == pytest.approx(1.5)  # 1 + 0.5 * (2 - 1)
-    assert L.seen[3, 5] and L.seen[1, 3] and not L.seen[3, 6]
+    assert L.t_value(3, 5) == pytest.approx(1.5)  # 1 + 0.5 * (2 - 1)
+    assert L.seen(3, 5) and L.seen(1, 3) and not L.seen(3, 6)
     # counts (Algorithm 1, line 2)
-    assert L.c_sas[1, 2, 3] == 2 and L.c_sa[1, 2] == 2
-    assert L.c_sas[3, 0, 5] == 1 and L.c_sas[3, 1, 5] == 1 and L.c_sa[3].sum() == 2
+    assert count(L, 1, 2, 3) == 2 and L.c_sa[1, 2] == 2
+    assert count(L, 3, 0, 5) == 1 and count(L, 3, 1, 5) == 1 and L.c_sa[3].sum() == 2
 
 
 def test_t_terminal_target_is_reward_alone():
@@ -55,7 +76,7 @@ def test_t_terminal_target_is_reward_alone():
     # something "after" 5 with a large value must not leak into a terminal backup
     L.observe(5, 0, 6, 10.0, True)  # T(5, 6) = 5
     L.observe(3, 0, 5, 2.0, True)
-    assert L.t_values[3, 5] == pytest.approx(1.0)  # 0.5 * 2, not 0.5 * (2 + 0.85 * 5)
+    assert L.t_value(3, 5) == pytest.approx(1.0)  # 0.5 * 2, not 0.5 * (2 + 0.85 * 5)
 
 
 def test_t_max_is_over_observed_successors_only():
@@ -64,13 +85,13 @@ def test_t_max_is_over_observed_successors_only():
     L.observe(1, 0, 2, 0.0, False)
     # target = 0 + 0.85 * max over observed {T(2,3) = -0.5} = -0.425; T(1,2) = 0.5 * -0.425
     # (an unobserved T(2, 4) = 0 taken into the max would leave T(1, 2) at 0)
-    assert L.t_values[1, 2] == pytest.approx(-0.2125)
+    assert L.t_value(1, 2) == pytest.approx(-0.2125)
 
 
 def test_t_max_with_no_observed_successor_is_zero():
     L = t_learner()
     L.observe(1, 0, 2, 0.3, False)
-    assert L.t_values[1, 2] == pytest.approx(0.15)  # 0.5 * (0.3 + 0.85 * 0)
+    assert L.t_value(1, 2) == pytest.approx(0.15)  # 0.5 * (0.3 + 0.85 * 0)
 
 
 def test_t_max_takes_the_best_of_several_successors():
@@ -78,7 +99,7 @@ def test_t_max_takes_the_best_of_several_successors():
     L.observe(3, 0, 5, 2.0, True)   # T(3,5) = 1.0
     L.observe(3, 0, 6, 0.0, True)   # T(3,6) = 0.0
     L.observe(1, 3, 3, 0.0, False)  # 0.5 * 0.85 * max(1.0, 0.0)
-    assert L.t_values[1, 3] == pytest.approx(0.425)
+    assert L.t_value(1, 3) == pytest.approx(0.425)
 
 
 def test_report_walkthrough_figure_1a_t_prefers_3_before_a_star_is_tried():
@@ -93,16 +114,16 @@ def test_report_walkthrough_figure_1a_t_prefers_3_before_a_star_is_tried():
         L.observe(1, 0, 2, 0.0, False)
         L.observe(2, 0, 4, 1.1, True)
     # T(2,4): 0.55, then 0.825; T(1,2): 0.5*0.85*0 = 0, then 0.5*(0.85*0.55) = 0.23375
-    assert L.t_values[2, 4] == pytest.approx(0.825)
-    assert L.t_values[1, 2] == pytest.approx(0.23375)
+    assert L.t_value(2, 4) == pytest.approx(0.825)
+    assert L.t_value(1, 2) == pytest.approx(0.23375)
     # one episode 1 -> 3 -> 5 with the unskilled action a_{n+1} = 2 (lucky coin flip)
     L.observe(1, n, 3, 0.0, False)   # 3 has no observed successor yet: T(1,3) = 0
     L.observe(3, n, 5, 2.0, True)    # T(3,5) = 1.0
-    assert L.t_values[1, 3] == 0.0 and L.t_values[1, 3] < L.t_values[1, 2]
+    assert L.t_value(1, 3) == 0.0 and L.t_value(1, 3) < L.t_value(1, 2)
     # the next backup of 1 -> 3 flips the preference
     L.observe(1, n, 3, 0.0, False)   # T(1,3) = 0.5 * 0.85 * 1.0 = 0.425
-    assert L.t_values[1, 3] == pytest.approx(0.425)
-    assert L.t_values[1, 3] > L.t_values[1, 2]
+    assert L.t_value(1, 3) == pytest.approx(0.425)
+    assert L.t_value(1, 3) > L.t_value(1, 2)
     assert L.prefers(1, 3, 2)
     assert L.c_sa[3, a_star] == 0  # a* never taken in state 3
     # and the policy now heads for 3: lookahead values at state 1
@@ -124,17 +145,17 @@ def test_on_policy_backs_up_with_the_next_observed_transition_not_the_max():
     L = t_learner(on_policy=True)
     L.observe(3, 0, 5, 2.0, True)   # terminal: T(3,5) = 0.5 * 2 = 1.0 at once
     L.observe(3, 0, 6, 0.0, True)   # T(3,6) = 0
-    assert L.t_values[3, 5] == pytest.approx(1.0)
+    assert L.t_value(3, 5) == pytest.approx(1.0)
     L.observe(1, 2, 3, 0.0, False)  # waits for the next transition
-    assert L.t_values[1, 3] == 0.0
+    assert L.t_value(1, 3) == 0.0
     L.observe(3, 0, 6, 0.0, True)   # next observed is 3 -> 6: target 0 + 0.85 * T(3,6) = 0
-    assert L.t_values[1, 3] == 0.0  # (T-learning proper would give 0.5 * 0.85 * 1.0 = 0.425)
+    assert L.t_value(1, 3) == 0.0  # (T-learning proper would give 0.5 * 0.85 * 1.0 = 0.425)
     L.end_episode()
     L.observe(1, 2, 3, 0.0, False)
     L.observe(3, 0, 5, 2.0, True)
     # target uses T(3,5) *before* its own update: 0 + 0.85 * 1.0; T(1,3) = 0.5 * 0.85 = 0.425
-    assert L.t_values[1, 3] == pytest.approx(0.425)
-    assert L.t_values[3, 5] == pytest.approx(1.5)  # then 1 + 0.5 * (2 - 1)
+    assert L.t_value(1, 3) == pytest.approx(0.425)
+    assert L.t_value(3, 5) == pytest.approx(1.5)  # then 1 + 0.5 * (2 - 1)
 
 
 def test_on_policy_non_terminal_chain_by_hand():
@@ -142,13 +163,13 @@ def test_on_policy_non_terminal_chain_by_hand():
     L.observe(12, 0, 14, 1.0, True)  # T(12,14) = 0.5
     L.observe(10, 0, 12, 0.0, False)
     L.observe(12, 0, 14, 1.0, True)  # T(10,12) = 0.5 * 0.85 * 0.5 = 0.2125; T(12,14) = 0.75
-    assert L.t_values[10, 12] == pytest.approx(0.2125)
-    assert L.t_values[12, 14] == pytest.approx(0.75)
+    assert L.t_value(10, 12) == pytest.approx(0.2125)
+    assert L.t_value(12, 14) == pytest.approx(0.75)
     # a pending backup is done with the reward of *its own* transition
     L.observe(8, 0, 10, 0.4, False)
     L.observe(10, 0, 12, 0.0, False)  # T(8,10) = 0.5 * (0.4 + 0.85 * 0.2125) = 0.2903125
-    assert L.t_values[8, 10] == pytest.approx(0.2903125)
-    assert L.t_values[10, 12] == pytest.approx(0.2125)  # still waiting for its successor
+    assert L.t_value(8, 10) == pytest.approx(0.2903125)
+    assert L.t_value(10, 12) == pytest.approx(0.2125)  # still waiting for its successor
 
 
 def test_on_policy_pending_backup_is_dropped_at_end_episode():
@@ -157,7 +178,7 @@ def test_on_policy_pending_backup_is_dropped_at_end_episode():
     L.observe(1, 2, 3, 0.0, False)
     L.end_episode()                # e.g. the episode was cut short
     L.observe(3, 0, 5, 2.0, True)
-    assert L.t_values[1, 3] == 0.0
+    assert L.t_value(1, 3) == 0.0
 
 
 def test_on_policy_pending_backup_needs_a_connected_transition():
@@ -165,8 +186,8 @@ def test_on_policy_pending_backup_needs_a_connected_transition():
     L.observe(3, 0, 5, 2.0, True)  # T(3,5) = 1
     L.observe(1, 2, 3, 0.0, False)
     L.observe(2, 0, 4, 1.1, True)  # does not start at 3: 1 -> 3's backup is dropped
-    assert L.t_values[1, 3] == 0.0
-    assert L.t_values[2, 4] == pytest.approx(0.55)
+    assert L.t_value(1, 3) == 0.0
+    assert L.t_value(2, 4) == pytest.approx(0.55)
 
 
 # -- Algorithm 1: the one-step lookahead ----------------------------------------------------
@@ -174,15 +195,24 @@ def test_on_policy_pending_backup_needs_a_connected_transition():
 
 def loaded_t_learner(t_entries, counts, n_states=6, n_actions=5, kappa=KAPPA):
     """A TLearner whose tables are set by load_tables: ``t_entries`` {(s, s2): T} (all seen),
-    ``counts`` {(s, a, s2): C}."""
+    ``counts`` {(s, a, s2): C}, written into the rows of successors seen as a learner keeps
+    them (``kernels.Tables``)."""
     L = TLearner(n_states, n_actions, TConfig(kappa=kappa), rng=np.random.default_rng(0))
-    tables = {name: v.copy() for name, v in L.tables.items()}
+    rows = {}
+    for s, s2 in list(t_entries) + [(s, s2) for s, _, s2 in counts]:
+        rows.setdefault(s, set()).add(s2)
+    slots = max([1] + [len(row) for row in rows.values()])
+    s1 = n_states + 1
+    tables = {"succ": np.zeros((s1, slots), dtype=np.int64),
+              "n_succ": np.zeros(s1, dtype=np.int64), "t_values": np.zeros((s1, slots)),
+              "c_sas": np.zeros((s1, n_actions, slots), dtype=np.int64)}
+    for s, row in rows.items():
+        tables["succ"][s, :len(row)] = sorted(row)
+        tables["n_succ"][s] = len(row)
     for (s, s2), value in t_entries.items():
-        tables["t_values"][s, s2] = value
-        tables["seen"][s, s2] = True
+        tables["t_values"][s, sorted(rows[s]).index(s2)] = value
     for (s, a, s2), c in counts.items():
-        tables["c_sas"][s, a, s2] = c
-        tables["seen"][s, s2] = True
+        tables["c_sas"][s, a, sorted(rows[s]).index(s2)] = c
     tables["c_sa"] = tables["c_sas"].sum(axis=2)
     L.load_tables(tables)
     return L
@@ -293,8 +323,8 @@ def test_t_learning_matches_a_python_reference(transitions, alpha, gamma):
     want = np.zeros((5, 5))
     for key, value in T.items():
         want[key] = value
-    assert np.allclose(L.t_values, want, rtol=1e-12, atol=1e-12)
-    assert {tuple(x) for x in np.argwhere(L.seen)} == seen
+    assert np.allclose(L.dense_t_values(), want, rtol=1e-12, atol=1e-12)
+    assert {tuple(x) for x in np.argwhere(seen_matrix(L))} == seen
 
 
 def reference_algorithm_1(T, seen, counts, s, n_actions, kappa):
@@ -374,7 +404,7 @@ def test_dyna_planning_backups_by_hand():
     # 1.5, 1.75, 1.875
     assert L.q_values[3, 4] == pytest.approx(1.875)
     assert L.n_pairs[0] == 1 and list(L.pairs[0]) == [3, 4]
-    assert L.terminal_seen[5] and L.r_sas[3, 4, 5] == 2.0
+    assert L.terminal_seen[5] and L.r_sas[3, 4, slot(L, 3, 5)] == 2.0
 
 
 def test_dyna_with_zero_planning_steps_equals_q_learning_exactly():
@@ -558,12 +588,12 @@ def test_t_values_converge_to_t_sharp_on_two_path():
     mdp, L = random_policy_t(lambda g: two_path(2, rng=g), seed=0, episodes=3000)
     T_sharp = solve(mdp).t_sharp
     possible = ~np.isnan(T_sharp)
-    assert np.array_equal(L.seen, possible)  # every possible transition, nothing else
+    assert np.array_equal(seen_matrix(L), possible)  # every possible transition, nothing else
     # T#(1,2) = 0.935, T#(1,3) = 1.7, T#(2,4) = 1.1, T#(3,5) = 2, T#(3,6) = 0
-    assert L.t_values[1, 3] == pytest.approx(0.85 * 2, abs=1e-9)
-    assert L.t_values[1, 2] == pytest.approx(0.85 * 1.1, abs=1e-9)
-    assert np.allclose(L.t_values[possible], T_sharp[possible], rtol=0, atol=1e-9)
-    assert np.all(L.t_values[~possible] == 0.0)
+    assert L.t_value(1, 3) == pytest.approx(0.85 * 2, abs=1e-9)
+    assert L.t_value(1, 2) == pytest.approx(0.85 * 1.1, abs=1e-9)
+    assert np.allclose(L.dense_t_values()[possible], T_sharp[possible], rtol=0, atol=1e-9)
+    assert np.all(L.dense_t_values()[~possible] == 0.0)
     # the lookahead at state 1 now prefers the actions that reach 3 for sure
     assert L.goal_state(1) == 3 and L.goal_state(3) == 5
 
@@ -572,10 +602,10 @@ def test_t_values_converge_to_t_sharp_on_the_balance_beam():
     mdp, L = random_policy_t(lambda g: balance_beam(2, rng=g), seed=1, episodes=6000)
     T_sharp = solve(mdp).t_sharp
     possible = ~np.isnan(T_sharp)
-    assert np.array_equal(L.seen, possible)
-    assert L.t_values[1, 3] == pytest.approx(0.85 ** 6 * 2, abs=1e-9)
-    assert L.t_values[1, 2] == pytest.approx(0.85 ** 6, abs=1e-9)
-    assert np.allclose(L.t_values[possible], T_sharp[possible], rtol=0, atol=1e-9)
+    assert np.array_equal(seen_matrix(L), possible)
+    assert L.t_value(1, 3) == pytest.approx(0.85 ** 6 * 2, abs=1e-9)
+    assert L.t_value(1, 2) == pytest.approx(0.85 ** 6, abs=1e-9)
+    assert np.allclose(L.dense_t_values()[possible], T_sharp[possible], rtol=0, atol=1e-9)
 
 
 def test_t_values_without_a_star_still_prefer_3_the_reports_failure_case():
@@ -583,8 +613,8 @@ def test_t_values_without_a_star_still_prefer_3_the_reports_failure_case():
     # although Q*(1, ->3) = 0.85 < Q*(1, ->2) = 0.935
     mdp, L = random_policy_t(lambda g: two_path(2, with_a_star=False, rng=g), seed=2,
                              episodes=2000)
-    assert L.t_values[1, 3] == pytest.approx(1.7, abs=1e-9)
-    assert L.t_values[1, 2] == pytest.approx(0.935, abs=1e-9)
+    assert L.t_value(1, 3) == pytest.approx(1.7, abs=1e-9)
+    assert L.t_value(1, 2) == pytest.approx(0.935, abs=1e-9)
     assert L.prefers(1, 3, 2)
 
 
@@ -599,3 +629,147 @@ def test_the_learners_compiled_step_is_looked_up_again_after_a_load():
     learner.step(2, 1, 3, 1.0, False)
     assert learner._code.step is not None and learner._compiled_for is learner.config
     assert before is learner._code.step  # the same types: the same compiled code
+
+
+# -- the rows of successors seen: growth, its limit, the goals of the skill controller ------
+
+
+def random_transitions(seed, n, n_states=9, n_actions=3):
+    g = np.random.default_rng(seed)
+    return [(int(g.integers(1, n_states + 1)), int(g.integers(n_actions)),
+             int(g.integers(1, n_states + 1)), float(g.normal()), bool(g.random() < 0.1))
+            for _ in range(n)]
+
+
+@pytest.mark.parametrize("cls", [TLearner, DynaQLearner, TD0Learner, SkillController])
+def test_rows_grow_past_their_slots_and_learn_what_rows_of_every_state_learn(cls):
+    """A learner that starts with room for 1 successor per state widens its rows (1, 2, 4,
+    8, then 9 = n_states slots) and picks the same actions, with the same draws, and learns
+    the same tables as one with room for every state from the start."""
+    config = DynaQConfig(planning_steps=3) if cls is DynaQLearner else None
+    small, wide = (cls(9, 3, config, rng=np.random.default_rng(4), successors=n)
+                   for n in (1, 9))
+    assert (small.slots, wide.slots) == (1, 9)
+    widths = set()
+    for s, a, s2, r, terminal in random_transitions(1, 2000):
+        if cls is SkillController and s2 % 4 == 0:
+            for learner in (small, wide):
+                learner.set_goal(s, s2)
+        assert small.step(s, a, s2, r, terminal) == wide.step(s, a, s2, r, terminal)
+        widths.add(small.slots)
+    assert widths == {1, 2, 4, 8, 9} and small.n_succ.max() == 9
+    assert small.rng.bit_generator.state == wide.rng.bit_generator.state
+    for name, table in wide.tables.items():
+        assert np.array_equal(small.tables[name], table), name
+        assert getattr(small, name) is small.tables[name]  # rebound after each widening
+
+
+def test_observe_and_end_and_start_grow_a_full_row_too():
+    L = TLearner(5, 2, rng=np.random.default_rng(0), successors=1)
+    L.observe(1, 0, 2, 1.0, False)
+    L.observe(1, 0, 4, 1.0, False)
+    assert L.slots == 2 and L.t_value(1, 4) == 0.5 and L.t_value(1, 2) == pytest.approx(0.5)
+    assert L.end_and_start(1, 1, 3, 2.0, 1) in (0, 1)
+    assert L.slots == 4 and list(L.successors(1)[0]) == [2, 3, 4]
+    assert L.t_value(1, 3) == 1.0
+
+
+def test_rows_do_not_grow_past_max_bytes_and_the_step_changes_nothing():
+    limit = sizes.table_bytes(40, 3, "t", 2)
+    L = TLearner(40, 3, rng=np.random.default_rng(0), successors=2, max_bytes=limit)
+    L.step(1, 0, 2, 0.0, False)
+    L.step(1, 0, 3, 0.0, False)
+    before = {name: t.copy() for name, t in L.tables.items()}
+    state = L.rng.bit_generator.state
+    with pytest.raises(ValueError, match=r"room for 4 successors per state would grow to "
+                                         r".* more than max_bytes .*\(" + f"{limit:,}"):
+        L.step(1, 0, 4, 0.0, False)
+    assert L.slots == 2 and L.rng.bit_generator.state == state
+    for name, table in before.items():
+        assert np.array_equal(L.tables[name], table), name
+    with pytest.raises(ValueError, match="more than max_bytes"):
+        TLearner(40, 3, successors=3, max_bytes=limit)
+
+
+def test_learners_take_the_successors_they_are_told_and_refuse_nonsense():
+    assert TLearner(100, 4).slots == sizes.INITIAL_SUCCESSORS
+    assert TLearner(100, 4, successors=7).slots == 7
+    assert TLearner(3, 4, successors=7).slots == 3  # a row holds n_states at most
+    for bad, name in ((0, "successors"), (True, "successors"), (2.5, "successors")):
+        with pytest.raises(ValueError, match=f"{name} must be a whole number >= 1"):
+            TLearner(5, 2, successors=bad)
+    with pytest.raises(ValueError, match="max_bytes must be a whole number >= 1"):
+        TLearner(5, 2, max_bytes=0)
+
+
+def test_t_value_and_dense_t_values():
+    L = t_learner()
+    L.observe(3, 0, 5, 2.0, True)
+    L.observe(3, 1, 4, -2.0, True)
+    assert L.t_value(3, 5) == 1.0 and L.t_value(3, 4) == -1.0 and L.t_value(3, 6) == 0.0
+    dense = L.dense_t_values()
+    want = np.zeros((7, 7))
+    want[3, 5], want[3, 4] = 1.0, -1.0
+    assert np.array_equal(dense, want)
+    with pytest.raises(ValueError, match="state 7 is out of range"):
+        L.t_value(3, 7)
+
+
+def test_a_goal_given_to_the_skill_controller_takes_no_slot_and_is_not_seen():
+    """The goal of a state is kept apart from the successors seen: a goal that has not been
+    seen from the state gives every action 0 (as before any goal), and takes no slot."""
+    L = SkillController(6, 3, SkillConfig(kappa=0.75), rng=np.random.default_rng(0))
+    L.set_goal(1, 5)
+    assert L.goal_of(1) == 5 and L.n_succ[1] == 0
+    assert np.array_equal(L.action_values(1), np.zeros(3))
+    L.observe(1, 0, 2, 0.0, False)  # seen: 1 -> 2, not the goal
+    assert L.n_succ[1] == 1 and np.array_equal(L.action_values(1), np.zeros(3))
+    L.observe(1, 1, 5, 0.0, False)  # the goal seen: a tried action by its share, untried kappa
+    assert list(L.action_values(1)) == [0.0, 1.0, 0.75]
+    L.set_goal(1, -1)
+    assert L.goal_of(1) == -1 and np.array_equal(L.action_values(1), np.zeros(3))
+
+
+MEMORY_SCRIPT = """
+import sys, numpy as np, psutil
+from gridworld import gridworld
+from tlearn_core import TLearner, run_trial
+from tlearn_core.models import reference
+mdp = gridworld(100, 100)
+result = run_trial("t", mdp, reference(mdp), seed=0, max_steps=300_000)
+learner = TLearner(mdp.n_states, mdp.n_actions, rng=np.random.default_rng(0))
+s, _ = mdp.reset(seed=0)
+a = learner.select_action(s)
+for _ in range(50_000):
+    s2, r, terminal, truncated, _ = mdp.step(a)
+    a = learner.step(s, a, s2, r, terminal, choose=not truncated)
+    if terminal or truncated:
+        learner.end_episode()
+        s, _ = mdp.reset()
+        a = learner.select_action(s)
+    else:
+        s = s2
+print(result.steps, result.episodes, int(learner.n_succ.sum()),
+      psutil.Process().memory_info().rss)
+"""
+
+
+def test_t_learning_on_a_10000_state_gridworld_stays_under_300_mb():
+    """The issue's large model in-process: a 300,000-step trial and a one-at-a-time learner
+    on the 100 x 100 gridworld, in a fresh interpreter, whose resident memory stays under
+    300 MB (dense T-tables of 10,001^2 entries alone would take 800 MB)."""
+    import os
+    import pathlib
+    import subprocess
+    import sys
+
+    support = str(pathlib.Path(__file__).parents[1] / "support")
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(
+        [support] + [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p]))
+    done = subprocess.run([sys.executable, "-c", MEMORY_SCRIPT], env=env, capture_output=True,
+                          text=True, timeout=600)
+    assert done.returncode == 0, done.stderr
+    steps, episodes, seen, rss = (int(x) for x in done.stdout.split())
+    assert steps == 300_000 and episodes >= 100  # cut at the model's 2000 steps an episode
+    assert seen > 1000  # the learner did spread over the grid
+    assert rss < 300 * 10**6, f"resident memory {rss:,} bytes"

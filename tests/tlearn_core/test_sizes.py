@@ -33,7 +33,7 @@ def test_every_model_has_a_shape():
 @pytest.mark.parametrize("model", sorted(MODELS))
 def test_the_estimate_covers_the_measured_peak_of_building_the_model(model):
     make(model, 2)  # compiled code and caches out of the way
-    n = 5000
+    n = 4000  # (8001 actions: under make's limit of 10,000)
     tracemalloc.start()
     try:
         make(model, n)
@@ -41,7 +41,9 @@ def test_the_estimate_covers_the_measured_peak_of_building_the_model(model):
     finally:
         tracemalloc.stop()
     estimate = sizes.model_bytes(model, n)
-    assert 0.85 * estimate <= peak <= estimate, (peak, estimate)
+    # (the estimate includes the dense probabilities, made on first use only since they
+    # became lazy: the beam's peak is about 0.77 of it, two_path's 0.86)
+    assert 0.7 * estimate <= peak <= estimate, (peak, estimate)
 
 
 def test_the_estimate_needs_no_model_built():
@@ -53,12 +55,21 @@ def test_the_estimate_needs_no_model_built():
     (TLearner, "t"), (QLearner, "q"), (DynaQLearner, "dyna"), (TD0Learner, "td0"),
     (SkillController, "skill")])
 def test_table_bytes_are_those_of_the_learner_tables(learner_class, algorithm):
-    learner = learner_class(16, 9, rng=np.random.default_rng(0))
-    real = sum(a.nbytes for a in learner.tables.values())
-    estimate = sizes.table_bytes(16, 9, algorithm)
-    # the vectors indexed by state alone are left out of the estimate
-    assert estimate <= real <= estimate + 17 * 8 + 64
-    assert sizes.table_bytes(16, 9) >= estimate
+    for successors in (None, 1, 7, 16, 40):
+        learner = learner_class(16, 9, rng=np.random.default_rng(0), successors=successors)
+        real = sum(a.nbytes for a in learner.tables.values())
+        assert sizes.table_bytes(16, 9, algorithm, successors) == real, successors
+        assert sizes.table_bytes(16, 9, None, successors) >= real
+    assert sizes.table_bytes(16, 9, algorithm) == sizes.table_bytes(
+        16, 9, algorithm, sizes.INITIAL_SUCCESSORS)
+
+
+def test_table_bytes_grow_with_the_successors_not_with_the_states_squared():
+    """The issue's 100 x 100 gridworld (4 actions, at most 4 successors a state): a few MB
+    where the dense tables took 4.1 GB."""
+    assert sizes.table_bytes(10_000, 4, "t", 4) < 3 * 10**6
+    assert sizes.table_bytes(10_000, 4, "td0", 4) < 5 * 10**6
+    assert sizes.table_bytes(10_000, 4, "t", 10_000) > 4 * 10**9  # rows of every state
 
 
 def test_largest_n_is_the_largest_that_fits():

@@ -23,19 +23,22 @@ from tlearn_core import (
     DynaQConfig,
     DynaQLearner,
     QLearner,
+    SkillController,
     TConfig,
     TD0Learner,
     TLearner,
+    sizes,
     storage,
 )
+from tlearn_core.learners import compact
 from tlearn_core.models import two_path
 
 CLASSES = [TLearner, QLearner, DynaQLearner, TD0Learner]
-SHORTCUTS = {TLearner: ["t_values", "seen", "c_sas", "c_sa"], QLearner: ["q_values"],
-             DynaQLearner: ["q_values", "c_sas", "c_sa", "r_sas", "terminal_seen", "pairs",
-                            "n_pairs"],
-             TD0Learner: ["v_values", "c_sas", "c_sa", "r_sas", "terminal_seen", "pairs",
-                          "n_pairs"]}
+SHORTCUTS = {TLearner: ["succ", "n_succ", "t_values", "c_sas", "c_sa"], QLearner: ["q_values"],
+             DynaQLearner: ["q_values", "succ", "n_succ", "c_sas", "c_sa", "r_sas",
+                            "terminal_seen", "pairs", "n_pairs"],
+             TD0Learner: ["v_values", "succ", "n_succ", "c_sas", "c_sa", "r_sas",
+                          "terminal_seen", "pairs", "n_pairs"]}
 
 
 def trained(cls, seed=0, steps=300, config=None):
@@ -154,15 +157,88 @@ def test_load_tables_rejects_c_sa_inconsistent_with_c_sas(cls):
     assert_unchanged(L, before)
 
 
-def test_t_load_tables_rejects_seen_missing_a_counted_transition():
-    L = trained(TLearner)
-    assert L.seen[1, 2] and L.c_sas[1, :, 2].sum() > 0
+def _succ_out_of_range(t):
+    t["succ"][1, 0] = 7
+    return "table succ names successors outside 1..6"
+
+
+def _succ_not_ascending(t):
+    t["succ"][1, :2] = t["succ"][1, 1::-1]
+    return "table succ is not in ascending order within a row"
+
+
+def _succ_repeated(t):
+    t["succ"][1, 1] = t["succ"][1, 0]
+    return "table succ is not in ascending order within a row"
+
+
+def _count_beyond_slots(t):
+    t["n_succ"][1] = t["succ"].shape[1] + 1
+    return "table n_succ holds counts outside 0..4"
+
+
+def _row_for_state_0(t):
+    t["n_succ"][0] = 1
+    t["succ"][0, 0] = 1
+    return "or a row for state 0"
+
+
+def _entry_beyond_count(t):
+    t["c_sas"][1, 0, t["n_succ"][1]] = 1
+    t["c_sa"][1, 0] += 1
+    return "table c_sas holds entries in slots beyond n_succ"
+
+
+def _successor_beyond_count(t):
+    t["succ"][1, t["n_succ"][1]] = 6
+    return "table succ holds entries in slots beyond n_succ"
+
+
+def _rows_of_two_widths(t):
+    t["c_sas"] = t["c_sas"][..., :2].copy()
+    return r"table c_sas has shape \(7, 5, 2\); expected \(7, 5, 4\)"
+
+
+def _more_slots_than_states(t):
+    for name in ("succ", "t_values", "c_sas", "r_sas"):
+        if name in t:
+            t[name] = np.concatenate([t[name]] + [np.zeros_like(t[name])], axis=-1)
+    return "the rows have 8 slots; allowed: 1..6"
+
+
+ROWS = {"succ_out_of_range": _succ_out_of_range, "succ_not_ascending": _succ_not_ascending,
+        "succ_repeated": _succ_repeated, "count_beyond_slots": _count_beyond_slots,
+        "row_for_state_0": _row_for_state_0, "entry_beyond_count": _entry_beyond_count,
+        "successor_beyond_count": _successor_beyond_count,
+        "rows_of_two_widths": _rows_of_two_widths,
+        "more_slots_than_states": _more_slots_than_states}
+
+
+@pytest.mark.parametrize("case", sorted(ROWS))
+@pytest.mark.parametrize("cls", [TLearner, DynaQLearner, TD0Learner])
+def test_load_tables_rejects_rows_that_are_not_rows_of_successors_seen(cls, case):
+    L = trained(cls)
+    assert L.n_succ[1] == 2 and L.slots == 4  # two_path: 1 -> 2 and 1 -> 3
     before = copy_tables(L)
     bad = copy_tables(L)
-    bad["seen"][1, 2] = False
-    with pytest.raises(ValueError, match="seen misses transitions that c_sas counts"):
+    match = ROWS[case](bad)
+    with pytest.raises(ValueError, match=match):
         L.load_tables(bad)
     assert_unchanged(L, before)
+
+
+def test_load_tables_takes_rows_of_any_width_and_grows_from_there():
+    A = trained(TLearner)
+    narrow = compact(A.tables)
+    assert narrow["succ"].shape[1] == 2
+    B = TLearner(A.n_states, A.n_actions, rng=np.random.default_rng(0))
+    B.load_tables(narrow)
+    assert B.slots == 2
+    B.observe(1, 0, 4, 0.0, False)  # a third successor of 1: the rows widen
+    assert B.slots == 4 and list(B.successors(1)[0]) == [2, 3, 4]
+    with pytest.raises(ValueError, match="more than max_bytes"):
+        TLearner(A.n_states, A.n_actions, max_bytes=sizes.table_bytes(6, 5, "t", 1)
+                 ).load_tables(narrow)
 
 
 @pytest.mark.parametrize("cls", [DynaQLearner, TD0Learner])
@@ -228,7 +304,7 @@ def test_load_tables_ends_a_pending_on_policy_backup():
     L.observe(1, 2, 3, 0.0, False)  # pending 1 -> 3
     L.load_tables(copy_tables(L))
     L.observe(3, 0, 5, 2.0, True)
-    assert L.t_values[1, 3] == 0.0  # the pending backup did not survive the load
+    assert L.t_value(1, 3) == 0.0  # the pending backup did not survive the load
 
 
 # -- table files on disk (storage): headers checked before data, issue 17 cases 4 and 9 -------
@@ -262,7 +338,8 @@ def table_file(path, learner, spec_text=SPEC, **replaced) -> None:
     members = {**{name: npy(t) for name, t in learner.tables.items()},
                "algorithm": npy(learner.algorithm), "n_states": npy(learner.n_states),
                "n_actions": npy(learner.n_actions),
-               "spec": None if spec_text is None else npy(spec_text)}
+               "spec": None if spec_text is None else npy(spec_text),
+               "format": npy(storage.FORMAT)}
     members.update(replaced)
     with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as archive:
         for name, data in members.items():
@@ -275,9 +352,141 @@ def test_a_saved_table_reads_back_writable_and_equal(tmp_path):
     storage.save_tables(tmp_path / "t.npz", learner, SPEC)
     tables = storage.read_tables(tmp_path / "t.npz", learner, SPEC)
     assert set(tables) == set(learner.tables)
+    saved = compact(learner.tables)  # the rows cut to the successors seen
+    assert saved["succ"].shape[1] == 2 < learner.slots
     for name, table in tables.items():
         assert table.flags.writeable and table.dtype == learner.tables[name].dtype
-        assert np.array_equal(table, learner.tables[name]), name
+        assert np.array_equal(table, saved[name]), name
+
+
+# -- files of the dense layout (format 1, before the rows of successors seen) ----------------
+
+
+def dense_tables(L) -> dict[str, np.ndarray]:
+    """``L``'s tables as format 1 held them: indexed by (state, next state)."""
+    s1, n_actions = L.n_states + 1, L.n_actions
+    if isinstance(L, QLearner):
+        return {"q_values": L.q_values.copy()}
+    seen = np.zeros((s1, s1), dtype=bool)
+    c_sas = np.zeros((s1, n_actions, s1), dtype=np.int64)
+    r_sas = np.zeros((s1, n_actions, s1))
+    t_values = np.zeros((s1, s1))
+    for s in range(s1):
+        row = L.succ[s, :L.n_succ[s]]
+        seen[s, row] = True
+        c_sas[s][:, row] = L.c_sas[s, :, :len(row)]
+        if "r_sas" in L.tables:
+            r_sas[s][:, row] = L.r_sas[s, :, :len(row)]
+        if "t_values" in L.tables:
+            t_values[s, row] = L.t_values[s, :len(row)]
+    if isinstance(L, TLearner):
+        return {"t_values": t_values, "seen": seen, "c_sas": c_sas, "c_sa": L.c_sa.copy()}
+    if isinstance(L, SkillController):
+        targets = np.zeros((s1, s1))
+        for s in range(1, s1):
+            if L.goals[s] > 0:
+                targets[s, L.goals[s]] = 1.0
+        return {"targets": targets, "seen": seen, "c_sas": c_sas, "c_sa": L.c_sa.copy()}
+    values = {"q_values": L.q_values.copy()} if isinstance(L, DynaQLearner) else {
+        "v_values": L.v_values.copy()}
+    return {**values, "c_sas": c_sas, "c_sa": L.c_sa.copy(), "r_sas": r_sas,
+            "terminal_seen": L.terminal_seen.copy(), "pairs": L.pairs.copy(),
+            "n_pairs": L.n_pairs.copy()}
+
+
+def format_1_file(path, learner, dense) -> None:
+    """A table file as versions before format 2 wrote it: dense tables, no format entry."""
+    with open(path, "wb") as handle:
+        np.savez(handle, **dense, algorithm=np.array(learner.algorithm),
+                 n_states=np.array(learner.n_states), n_actions=np.array(learner.n_actions),
+                 spec=np.array(SPEC))
+
+
+@pytest.mark.parametrize("cls", CLASSES + [SkillController])
+def test_a_dense_format_1_file_is_converted_on_load_with_nothing_lost(tmp_path, cls):
+    if cls is SkillController:
+        A = SkillController(6, 5, rng=np.random.default_rng(0))
+        for s in (1, 2, 3):
+            A.set_goal(s, s + 2)
+        drive(A, two_path(2, rng=np.random.default_rng(0)), 300)
+    else:
+        A = trained(cls)
+    format_1_file(tmp_path / "old.npz", A, dense_tables(A))
+    B = cls(A.n_states, A.n_actions, A.config, rng=np.random.default_rng(9))
+    storage.load_tables(tmp_path / "old.npz", B, SPEC)
+    mine, theirs = compact(B.tables), compact(A.tables)
+    assert set(mine) == set(theirs)
+    for name, table in theirs.items():
+        assert np.array_equal(mine[name], table), name
+    for s in range(1, 7):
+        assert np.array_equal(A.action_values(s), B.action_values(s))
+
+
+def _seen_misses_a_count(d):
+    d["seen"][1, 2] = False
+    return "table seen misses transitions that c_sas counts"
+
+
+def _t_of_an_unseen_pair(d):
+    d["t_values"][1, 5] = 0.5
+    return "table t_values holds entries of transitions never seen"
+
+
+def _from_state_0(d):
+    d["seen"][0, 1] = True
+    return "has transitions from or to state 0"
+
+
+def _old_seen_shape(d):
+    d["seen"] = d["seen"][:, :5]
+    return r"table seen has shape \(7, 5\); expected \(7, 7\) for 6 states and 5 actions " \
+           r"\(format 1\)"
+
+
+def _new_tables_in_an_old_file(d):
+    d["succ"] = np.zeros((7, 2), dtype=np.int64)
+    return "is a dense \\(format 1\\) 't' table file with"
+
+
+OLD = {"seen_misses_a_count": _seen_misses_a_count, "t_of_an_unseen_pair": _t_of_an_unseen_pair,
+       "from_state_0": _from_state_0, "old_seen_shape": _old_seen_shape,
+       "new_tables_in_an_old_file": _new_tables_in_an_old_file}
+
+
+@pytest.mark.parametrize("case", sorted(OLD))
+def test_a_format_1_file_that_cannot_be_converted_faithfully_is_refused(tmp_path, case):
+    L = trained(TLearner)
+    dense = dense_tables(L)
+    match = OLD[case](dense)
+    format_1_file(tmp_path / "old.npz", L, dense)
+    before = copy_tables(L)
+    with pytest.raises(ValueError, match=match):
+        storage.load_tables(tmp_path / "old.npz", L, SPEC)
+    assert_unchanged(L, before)
+
+
+@pytest.mark.parametrize("case", ["reward_of_an_unseen_pair", "goal_rows"])
+def test_a_format_1_model_or_goal_file_that_cannot_be_converted_is_refused(tmp_path, case):
+    L = trained(DynaQLearner) if case == "reward_of_an_unseen_pair" else SkillController(
+        6, 5, rng=np.random.default_rng(0))
+    dense = dense_tables(L)
+    if case == "reward_of_an_unseen_pair":
+        dense["r_sas"][1, 0, 6] = 1.0
+        match = "table r_sas holds entries of transitions never seen"
+    else:
+        dense["targets"][1, 2:4] = 1.0
+        match = "table targets is not one goal"
+    format_1_file(tmp_path / "old.npz", L, dense)
+    with pytest.raises(ValueError, match=match):
+        storage.load_tables(tmp_path / "old.npz", L, SPEC)
+
+
+def test_a_format_1_file_larger_than_max_bytes_is_refused(tmp_path):
+    L = trained(TLearner)
+    format_1_file(tmp_path / "old.npz", L, dense_tables(L))
+    small = TLearner(6, 5, rng=np.random.default_rng(0), max_bytes=sizes.table_bytes(6, 5, "t"))
+    with pytest.raises(ValueError, match="to convert, more than max_bytes"):
+        storage.load_tables(tmp_path / "old.npz", small, SPEC)
 
 
 def test_a_spec_claiming_millions_of_characters_is_refused_before_it_is_read(tmp_path):
@@ -306,7 +515,8 @@ def test_a_spec_claiming_millions_of_characters_is_refused_before_it_is_read(tmp
 
 HEADER_CASES = {
     # a right-shaped table of 3,500,000-byte strings: its dtype refuses it
-    "table_dtype": (dict(t_values=npy_header("|S3500000", (17, 17))), "dtype |S3500000"),
+    "table_dtype": (dict(t_values=npy_header("|S3500000", (17, 4))), "dtype |S3500000"),
+    "rows_too_wide": (dict(succ=npy_header("<i8", (17, 10**9))), "rows of 1000000000 slots"),
     "table_shape": (dict(c_sas=npy_header("<i8", (10**6, 10**6, 9))), "table c_sas has shape"),
     "algorithm_long": (dict(algorithm=npy_header("<U100000000", ())), "claims 100000000"),
     "algorithm_array": (dict(algorithm=npy(["t", "t"])), "a text expected"),
@@ -316,8 +526,9 @@ HEADER_CASES = {
                       "claims a header of 4294967295 bytes"),
     "format_3": (dict(spec=b"\x93NUMPY\x03\x00" + npy_header("<U16", (), (2, 0))[8:]),
                  "format (3, 0)"),
-    "truncated": (dict(t_values=npy_header("<f8", (17, 17)) + bytes(100)), "truncated"),
-    "pickled": (dict(seen=npy_header("|O", (17, 17))), "pickled"),
+    "truncated": (dict(t_values=npy_header("<f8", (17, 4)) + bytes(100)), "truncated"),
+    "pickled": (dict(succ=npy_header("|O", (17, 4))), "pickled"),
+    "format_9": (dict(format=npy(9)), "table format 9; this version reads 2 and 1"),
     "empty_spec": (dict(spec=npy("")), "names no env"),
     "no_spec": (dict(spec=None), "lacks the entries ['spec']"),
     "other_spec": (dict(spec=npy("two_path n=4")), "two_path n=4"),
@@ -338,10 +549,10 @@ def test_a_file_with_more_entries_or_bytes_than_the_tables_take_is_refused(tmp_p
     learner = t_learner()
     many = tmp_path / "many.npz"
     table_file(many, learner, **{f"x{i}": npy(0) for i in range(20)})
-    with pytest.raises(ValueError, match="has more than 24 entries"):
+    with pytest.raises(ValueError, match="has more than 26 entries"):
         storage.read_tables(many, learner, SPEC)
     big = tmp_path / "big.npz"
-    storage.save_tables(big, TLearner(200, 9, None, rng=np.random.default_rng(0)), SPEC)
+    table_file(big, learner, junk=npy(np.random.default_rng(0).random(200_000)))  # 1.6 MB
     with pytest.raises(ValueError, match="bytes; a 't' table file for 16 states"):
         storage.read_tables(big, learner, SPEC)
 

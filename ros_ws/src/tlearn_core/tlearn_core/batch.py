@@ -15,14 +15,18 @@ import numpy as np
 
 from .kernels import (
     ALGORITHMS,
+    TABLES_OF,
     Tables,
     converged,
+    end_episode,
     epsilon_greedy,
     learn,
     new_tables,
     params_of,
     prefers,
+    widen,
 )
+from .sizes import INITIAL_SUCCESSORS
 from .trial import CONFIGS
 
 END_OF_EPISODE = -1
@@ -31,20 +35,29 @@ END_OF_EPISODE = -1
 @numba.njit(cache=True, nogil=True, inline="always")
 def _copy(tables, c):
     """Copy c's tables (views into the stacked ones)."""
-    return Tables(tables.t_values[c], tables.seen[c], tables.c_sas[c], tables.c_sa[c],
-                  tables.pending[c], tables.pending_reward[c], tables.q_values[c],
-                  tables.v_values[c], tables.r_sas[c], tables.terminal_seen[c], tables.pairs[c],
-                  tables.n_pairs[c])
+    return Tables(tables.succ[c], tables.n_succ[c], tables.t_values[c], tables.c_sas[c],
+                  tables.c_sa[c], tables.pending[c], tables.pending_reward[c],
+                  tables.q_values[c], tables.v_values[c], tables.r_sas[c],
+                  tables.terminal_seen[c], tables.pairs[c], tables.n_pairs[c],
+                  tables.goals[c])
+
+
+#: What ``_round`` returns when a copy's row is full: nothing of that copy (nor of the copies
+#: after it) was learned or drawn; ``resume[0]`` says which copy. Widen and call again from it.
+ROW_FULL = -1
 
 
 @numba.njit(cache=True, nogil=True)
-def _round(algo, tables, params, step, previous_state, action, state, reward, terminal, rng,
-           values, check_states, optimal, shift_s, shift_to, shift_alt, to_actions,
-           alt_actions, out_action, out_converged, out_prefers):
+def _round(algo, n_states, tables, params, step, previous_state, action, state, reward, terminal,
+           truncated, rng, values, check_states, optimal, shift_s, shift_to, shift_alt,
+           to_actions, alt_actions, out_action, out_converged, out_prefers, resume):
     """The round: every copy checked first (a code > 0 names the first kind of fault, in
-    the order of ``_FAULTS``, and nothing is learned or drawn), then learned and answered.
-    Returns 0 or that code."""
-    n_states, n_actions = tables.c_sa.shape[1] - 1, tables.c_sa.shape[2]
+    the order of ``_FAULTS``, and nothing is learned or drawn), then learned and answered,
+    from copy ``resume[0]`` on. A truncated copy (its episode cut by a time limit) learns
+    its transition as a non-terminal one, then is answered and ended as a terminal one.
+    Returns 0, a fault code, or ``ROW_FULL`` (with ``resume[0]`` the copy whose row of its
+    previous state was full)."""
+    n_actions = values.shape[0]
     epsilon, kappa, gamma = params.epsilon, params.kappa, params.gamma
     k = state.shape[0]
     for c in range(k):
@@ -57,13 +70,15 @@ def _round(algo, tables, params, step, previous_state, action, state, reward, te
     for c in range(k):
         if not np.isfinite(reward[c]):
             return 3
-    for c in range(k):
+    for c in range(resume[0], k):
         one = _copy(tables, c)
         has_transition = step[c] > 0
-        if has_transition:
-            learn(algo, one, params, previous_state[c], action[c], state[c], reward[c],
-                  terminal[c], rng)
-        if terminal[c]:
+        if has_transition and not learn(algo, one, params, previous_state[c], action[c],
+                                        state[c], reward[c], terminal[c], rng):
+            resume[0] = c
+            return ROW_FULL
+        if terminal[c] or truncated[c]:
+            end_episode(one)  # (truncated: learned as non-terminal, the waiting backup dropped)
             out_action[c] = END_OF_EPISODE
             out_converged[c] = check_states.shape[0] > 0 and converged(
                 algo, one, check_states, optimal, kappa, gamma, values)
@@ -72,9 +87,10 @@ def _round(algo, tables, params, step, previous_state, action, state, reward, te
                 values)
         else:
             if not has_transition:
-                one.pending[0] = 0  # a fresh episode: nothing waits for a backup
+                end_episode(one)  # a fresh episode: nothing waits for a backup
             out_action[c] = epsilon_greedy(algo, one, state[c], epsilon, kappa, gamma, values,
                                            rng)
+    resume[0] = 0
     return 0
 
 
@@ -89,12 +105,15 @@ class BatchLearner:
 
     ``optimal`` / ``check_states`` (from ``solve``) enable the convergence flag; ``shift``
     ``(s, to, alt)`` with the masks of the actions reaching ``to`` and ``alt`` enables the
-    behaviour-shift flag.
+    behaviour-shift flag. ``successors``: room for this many successors per state (the
+    model's ``max_successors`` if known; default ``sizes.INITIAL_SUCCESSORS``); the rows of
+    every copy are widened (twice the slots, at most ``n_states``) when one is full.
     """
 
     def __init__(self, algorithm: str, n_states: int, n_actions: int, copies: int,
                  config=None, rng: np.random.Generator | None = None,
-                 optimal: np.ndarray | None = None, check_states=None, shift=None):
+                 optimal: np.ndarray | None = None, check_states=None, shift=None,
+                 successors: int | None = None):
         if algorithm not in ALGORITHMS:
             raise ValueError(f"unknown algorithm {algorithm!r}; allowed: {', '.join(ALGORITHMS)}")
         if copies < 1:
@@ -104,8 +123,13 @@ class BatchLearner:
         self.n_states, self.n_actions, self.copies = n_states, n_actions, copies
         self.config = config if config is not None else CONFIGS[algorithm]()
         self.rng = rng if rng is not None else np.random.default_rng()
-        one = new_tables(n_states + 1, n_actions, float(getattr(self.config, "q_init", 0.0)))
+        if successors is not None and (isinstance(successors, bool) or successors < 1):
+            raise ValueError(f"successors must be >= 1, got {successors!r}")
+        self.slots = min(n_states, successors or INITIAL_SUCCESSORS)
+        one = new_tables(self.code, n_states + 1, n_actions,
+                         float(getattr(self.config, "q_init", 0.0)), self.slots)
         self.tables = Tables(*(np.stack([t] * copies) for t in one))
+        self._resume = np.zeros(1, dtype=np.int64)
         self.values = np.zeros(n_actions)
         self.optimal = optimal if optimal is not None else np.zeros((n_states + 1, n_actions),
                                                                     dtype=bool)
@@ -128,14 +152,19 @@ class BatchLearner:
             raise TypeError(f"config must be a {CONFIGS[self.algorithm].__name__}")
         self.config = config
 
-    def step(self, previous_state, action, state, reward, terminal, step):
+    def step(self, previous_state, action, state, reward, terminal, step, truncated=None):
         """One round: learn from each copy's transition (where ``step > 0``) and answer
         each copy. Returns (actions, converged, prefers) arrays of length K; the flags are
-        set for copies at a terminal state. Inputs are validated first."""
+        set for copies at a terminal state. ``truncated`` (default: none) marks the copies
+        whose episode the env cut by a time limit at this state: their transition is learned
+        as non-terminal (bootstrapping), then they are answered ``END_OF_EPISODE`` with the
+        flags, as a terminal copy is. Inputs are validated first."""
         k, n_states = self.copies, self.n_states
         ints = [np.asarray(x) for x in (previous_state, action, state, step)]
         reward, terminal = np.asarray(reward), np.asarray(terminal)
-        if any(x.shape != (k,) for x in (*ints, reward, terminal)):
+        truncated = (np.zeros(k, dtype=np.bool_) if truncated is None
+                     else np.asarray(truncated))
+        if any(x.shape != (k,) for x in (*ints, reward, terminal, truncated)):
             raise ValueError(f"every field must have {k} entries (one per copy)")
         # as the compiled round takes them (no copy where they are so already)
         previous_state, action, state, step = (np.asarray(x, dtype=np.int64) for x in ints)
@@ -143,12 +172,24 @@ class BatchLearner:
         out_action, out_conv, out_pref = self._out
         if self._params_for is not c:
             self._params, self._params_for = params_of(c), c
-        fault = _round(self.code, self.tables, self._params, step, previous_state, action,
-                       state, np.asarray(reward, dtype=np.float64),
-                       np.asarray(terminal, dtype=np.bool_), self.rng, self.values,
-                       self.check_states, self.optimal, self.shift_s, self.shift_to,
-                       self.shift_alt, self.to_actions, self.alt_actions, out_action, out_conv,
-                       out_pref)
+        reward = np.asarray(reward, dtype=np.float64)
+        terminal = np.asarray(terminal, dtype=np.bool_)
+        truncated = np.asarray(truncated, dtype=np.bool_)
+        while True:
+            fault = _round(self.code, self.n_states, self.tables, self._params, step,
+                           previous_state, action, state, reward, terminal, truncated, self.rng, self.values,
+                           self.check_states, self.optimal, self.shift_s, self.shift_to,
+                           self.shift_alt, self.to_actions, self.alt_actions, out_action,
+                           out_conv, out_pref, self._resume)
+            if fault != ROW_FULL:
+                break
+            self._grow()  # and on from the copy whose row was full
         if fault:
             raise ValueError(_FAULTS[fault].format(n_states=n_states))
         return out_action.copy(), out_conv.copy(), out_pref.copy()
+
+    def _grow(self) -> None:
+        """Widen the rows of every copy to twice the slots (at most ``n_states``)."""
+        self.slots = min(2 * self.slots, self.n_states)
+        own = {name: getattr(self.tables, name) for name in TABLES_OF[self.code]}
+        self.tables = self.tables._replace(**widen(own, self.slots))

@@ -9,6 +9,14 @@ compiled trial loop of ``trial.py`` calls, on the learner's tables as one ``kern
 too (``kernels.learn_and_choose``). Every random draw is made in compiled code, from the
 learner's generator through its ``draws.Draws``, in the order of the trial loop, so a learner
 driven step by step reproduces a compiled trial exactly (a test checks it).
+
+The tables of transitions s -> s' keep, per state, only the successors seen (``kernels.Tables``
+says how): memory and a step's cost grow with the transitions seen, not with the number of
+states squared. Rows start with room for ``sizes.INITIAL_SUCCESSORS`` successors (or the
+``successors`` a caller that knows the bound gives) and every row is widened to twice that
+when one is full (at most ``n_states``; within ``max_bytes`` if given): the compiled step
+reports a full row before it changes or draws anything, and is called again on the wider
+tables.
 """
 
 from __future__ import annotations
@@ -18,12 +26,40 @@ import math
 import numpy as np
 
 from . import kernels as k
+from . import sizes
 from .config import DynaQConfig, QConfig, SkillConfig, TConfig, TD0Config
 from .draws import compiled_for, draws_of
 
-#: Stand-ins for the tables a learner does not have, in its ``kernels.Tables`` (the tables of
-#: one state and one action: the same types as the real ones).
-_ABSENT = k.new_tables(1, 1, 0.0)._asdict()
+#: Stand-ins for the tables a learner does not have, in its ``kernels.Tables`` (one entry per
+#: axis: the same types as the real ones).
+_ABSENT = k.new_tables(k.Q_LEARNING, 1, 1, 0.0, 1)._asdict()
+
+
+def _whole(value, name: str, low: int = 1) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
+        raise ValueError(f"{name} must be a whole number >= {low}, got {value!r}")
+    return int(value)
+
+
+def compact(tables: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """``tables`` (a learner's) with its rows cut to the most successors any row holds (at
+    least one slot): copies, the same values; tables without rows as they are."""
+    if "n_succ" not in tables:
+        return dict(tables)
+    used = max(1, int(tables["n_succ"].max()))
+    return {name: (np.ascontiguousarray(table[..., :used]) if name in k.SLOT_TABLES
+                   else table.copy()) for name, table in tables.items()}
+
+
+def dense_t_values(tables: dict[str, np.ndarray], n_states: int) -> np.ndarray:
+    """The T-table of a T-learner's ``tables`` as a dense (n_states + 1) x (n_states + 1)
+    array, 0 where s -> s' was not seen (for small models: tests, printing)."""
+    dense = np.zeros((n_states + 1, n_states + 1))
+    succ, n_succ = tables["succ"], tables["n_succ"]
+    for s in np.flatnonzero(n_succ):
+        n = n_succ[s]
+        dense[s, succ[s, :n]] = tables["t_values"][s, :n]
+    return dense
 
 
 class Learner:
@@ -34,21 +70,27 @@ class Learner:
     #: The algorithm code of the compiled functions (``kernels.T_LEARNING``, ...).
     code = -1
     config_class: type = object
-    #: Tables saved under another name than their ``kernels.Tables`` field.
-    table_fields: dict[str, str] = {}
 
     def __init__(self, n_states: int, n_actions: int, config=None,
-                 rng: np.random.Generator | None = None):
-        for name, value in (("n_states", n_states), ("n_actions", n_actions)):
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-                raise ValueError(f"{name} must be a whole number >= 1, got {value!r}")
-        self.n_states = int(n_states)
-        self.n_actions = int(n_actions)
+                 rng: np.random.Generator | None = None, successors: int | None = None,
+                 max_bytes: int | None = None):
+        """``successors``: room for this many successors per state at the start (the most
+        any state has, if the caller knows it; default ``sizes.INITIAL_SUCCESSORS``; at most
+        ``n_states``); rows are widened as needed either way. ``max_bytes``: the tables may
+        not grow past this many bytes (``sizes.table_bytes``; None: no limit): the step that
+        would widen them past it raises ``ValueError``."""
+        self.n_states = _whole(n_states, "n_states")
+        self.n_actions = _whole(n_actions, "n_actions")
         self.config = config if config is not None else self.config_class()
         if not isinstance(self.config, self.config_class):
             raise TypeError(f"config must be a {self.config_class.__name__}, "
                             f"got {type(self.config).__name__}")
         self.rng = rng if rng is not None else np.random.default_rng()
+        self.max_bytes = None if max_bytes is None else _whole(max_bytes, "max_bytes")
+        #: Slots per row (the successors a row has room for).
+        self.slots = min(self.n_states, sizes.INITIAL_SUCCESSORS if successors is None
+                         else _whole(successors, "successors"))
+        self._check_bytes(self.slots, "would take")
         self._values = np.zeros(self.n_actions)
         # the on-policy T backup waiting for its successor (not saved: an episode's state)
         self._pending = np.zeros(3, dtype=np.int64)
@@ -56,10 +98,32 @@ class Learner:
         self.tables: dict[str, np.ndarray] = self._new_tables()
         self._bind()
 
-    # -- to be provided by each learner ----------------------------------------------------
+    def _new_tables(self, slots: int | None = None) -> dict[str, np.ndarray]:
+        """Fresh tables (``kernels.new_tables``) with rows of ``slots`` (default: the
+        learner's)."""
+        tables = k.new_tables(self.code, self.n_states + 1, self.n_actions,
+                              float(getattr(self.config, "q_init", 0.0)),
+                              self.slots if slots is None else slots)
+        return {name: getattr(tables, name) for name in k.TABLES_OF[self.code]}
 
-    def _new_tables(self) -> dict[str, np.ndarray]:
-        raise NotImplementedError
+    def _check_bytes(self, slots: int, verb: str) -> None:
+        if self.max_bytes is None:
+            return
+        need = sizes.table_bytes(self.n_states, self.n_actions, self.algorithm, slots)
+        if need > self.max_bytes:
+            raise ValueError(
+                f"the {self.algorithm!r} tables for {self.n_states} states and "
+                f"{self.n_actions} actions with room for {slots} successors per state "
+                f"{verb} {sizes.describe(need)}, more than max_bytes "
+                f"{sizes.describe(self.max_bytes)}")
+
+    def _grow(self) -> None:
+        """Widen every row to twice its slots (at most ``n_states``): a row was full."""
+        slots = min(2 * self.slots, self.n_states)
+        self._check_bytes(slots, "would grow to")
+        self.tables = k.widen(self.tables, slots)
+        self.slots = slots
+        self._bind()
 
     # -- the interface ---------------------------------------------------------------------
 
@@ -96,8 +160,10 @@ class Learner:
         ``kernels.learn``."""
         s, a, s2, r = self.check_transition(s, a, s2, r)
         compiled = self._compiled()
-        compiled.learn(self.code, self._tables, self._params, s, a, s2, r, bool(terminal),
-                       self._draws)
+        while not compiled.learn(self.code, self._tables, self._params, s, a, s2, r,
+                                 bool(terminal), self._draws):
+            self._grow()  # the row of s was full: nothing learned yet
+            compiled = self._compiled()
 
     def step(self, s: int, a: int, s2: int, r: float, terminal: bool,
              choose: bool = True) -> int:
@@ -109,8 +175,13 @@ class Learner:
         s, a, s2, r = self.check_transition(s, a, s2, r)
         compiled = self._compiled()
         terminal = bool(terminal)
-        return compiled.step(self.code, self._tables, self._params, s, a, s2, r, terminal,
-                             s2 if choose and not terminal else -1, self._values, self._draws)
+        action = compiled.step(self.code, self._tables, self._params, s, a, s2, r, terminal,
+                               s2 if choose and not terminal else -1, self._values,
+                               self._draws)
+        if action < -1:  # k.ROW_FULL: nothing learned or drawn yet
+            self._grow()
+            return self.step(s, a, s2, r, terminal, choose)
+        return action
 
     def end_and_start(self, s: int, a: int, s2: int, r: float, start: int) -> int:
         """Learn from the transition s --a--> s2 that ended the episode, end it and choose
@@ -123,6 +194,10 @@ class Learner:
         compiled = self._compiled()
         action = compiled.step(self.code, self._tables, self._params, s, a, s2, r, True, start,
                                self._values, self._draws)
+        while action < -1:  # k.ROW_FULL: nothing learned or drawn yet
+            self._grow()
+            action = self._compiled().step(self.code, self._tables, self._params, s, a, s2, r,
+                                           True, start, self._values, self._draws)
         self.end_episode()  # (the compiled learn has ended it already)
         return action
 
@@ -171,27 +246,64 @@ class Learner:
 
     def load_tables(self, tables: dict[str, np.ndarray]) -> None:
         """Replace the tables, all or nothing: every array is checked first (names, shape,
-        dtype, finite values) and nothing changes if one is wrong."""
-        expected = self._new_tables()
+        dtype, finite values, the rows: successors in range and ascending, nothing beyond a
+        row's count, counts consistent) and nothing changes if one is wrong. The rows may
+        have any number of slots from 1 to ``n_states`` (within ``max_bytes``); the learner
+        then grows from there."""
+        expected = self._new_tables(1)
         if set(tables) != set(expected):
             raise ValueError(f"tables must be {sorted(expected)}, got {sorted(tables)}")
+        got = {name: np.asarray(tables[name]) for name in expected}
+        slots = {got[name].shape[-1] for name in k.SLOT_TABLES
+                 if name in got and got[name].ndim == expected[name].ndim}
+        slots = slots.pop() if len(slots) == 1 else self.slots
+        if not 1 <= slots <= self.n_states:
+            raise ValueError(f"the rows have {slots} slots; allowed: 1..{self.n_states} "
+                             f"(one per state at most)")
         checked = {}
         for name, want in expected.items():
-            got = np.asarray(tables[name])
-            if got.shape != want.shape:
-                raise ValueError(f"table {name} has shape {got.shape}; expected {want.shape} "
+            table = got[name]
+            shape = want.shape[:-1] + (slots,) if name in k.SLOT_TABLES else want.shape
+            if table.shape != shape:
+                raise ValueError(f"table {name} has shape {table.shape}; expected {shape} "
                                  f"for {self.n_states} states and {self.n_actions} actions")
-            if got.dtype != want.dtype:
-                raise ValueError(f"table {name} has dtype {got.dtype}; expected {want.dtype}")
-            if got.dtype.kind == "f" and not np.all(np.isfinite(got)):
+            if table.dtype != want.dtype:
+                raise ValueError(f"table {name} has dtype {table.dtype}; expected "
+                                 f"{want.dtype}")
+            if table.dtype.kind == "f" and not np.all(np.isfinite(table)):
                 raise ValueError(f"table {name} holds NaN or infinite values")
-            if got.dtype.kind == "i" and np.any(got < 0):
+            if table.dtype.kind == "i" and name not in ("succ", "goals") and np.any(table < 0):
                 raise ValueError(f"table {name} holds negative counts")
-            checked[name] = np.array(got, copy=True)
+            checked[name] = np.array(table, copy=True)
+        self._check_bytes(slots, "would take")
+        if "n_succ" in checked:
+            self._check_rows(checked)
         self._check_loaded(checked)
         self.tables = checked
+        self.slots = slots
         self._bind()
         self.end_episode()
+
+    def _check_rows(self, tables: dict[str, np.ndarray]) -> None:
+        """The rows: each state's count of successors, its successors in range and in
+        ascending order, nothing in the slots beyond the count, C_sa the sums of C_sas'."""
+        succ, n_succ = tables["succ"], tables["n_succ"]
+        if n_succ[0] != 0 or np.any(n_succ > succ.shape[1]):
+            raise ValueError(f"table n_succ holds counts outside 0..{succ.shape[1]} (the "
+                             "slots of a row) or a row for state 0")
+        used = np.arange(succ.shape[1])[None, :] < n_succ[:, None]
+        if np.any((succ < 1) & used) or np.any((succ > self.n_states) & used):
+            raise ValueError(f"table succ names successors outside 1..{self.n_states}")
+        if np.any((succ[:, 1:] <= succ[:, :-1]) & used[:, 1:]):
+            raise ValueError("table succ is not in ascending order within a row")
+        for name in k.SLOT_TABLES:
+            if name in tables:
+                table = tables[name]
+                beyond = ~used if table.ndim == 2 else ~used[:, None, :]
+                if np.any((table != 0) & beyond):
+                    raise ValueError(f"table {name} holds entries in slots beyond n_succ")
+        if np.any(tables["c_sa"] != tables["c_sas"].sum(axis=2)):
+            raise ValueError("table c_sa does not match the sums of c_sas")
 
     def _check_loaded(self, tables: dict[str, np.ndarray]) -> None:
         """Consistency checks between tables (subclasses add theirs)."""
@@ -201,8 +313,7 @@ class Learner:
         as one ``kernels.Tables`` (``self._tables``), again after a load."""
         for name, table in self.tables.items():
             setattr(self, name, table)
-        own = {self.table_fields.get(name, name): table for name, table in self.tables.items()}
-        own.update(pending=self._pending, pending_reward=self._pending_reward)
+        own = dict(self.tables, pending=self._pending, pending_reward=self._pending_reward)
         self._tables = k.Tables(**{name: own.get(name, absent)
                                    for name, absent in _ABSENT.items()})
         self._compiled_for = None  # the compiled code is looked up again for these tables
@@ -257,24 +368,13 @@ class TLearner(Learner):
     """T-learning (section 3.2; the on-policy rule of 3.1 with ``on_policy=True``) with the
     action selection of Algorithm 1.
 
-    Tables: ``t_values`` T(s, s'), ``seen`` (s -> s' observed), ``c_sas`` C_sas', ``c_sa``.
+    Tables (see ``kernels.Tables``): the rows ``succ`` / ``n_succ`` (the successors seen from
+    each state), ``t_values`` T(s, s') and ``c_sas`` C_sas' by slot, ``c_sa``.
     """
 
     algorithm = "t"
     code = k.T_LEARNING
     config_class = TConfig
-
-    def _new_tables(self):
-        s1 = self.n_states + 1
-        c_sas, c_sa = k.empty_counts(self.n_states, self.n_actions)
-        return {"t_values": np.zeros((s1, s1)), "seen": np.zeros((s1, s1), dtype=np.bool_),
-                "c_sas": c_sas, "c_sa": c_sa}
-
-    def _check_loaded(self, tables):
-        if np.any(tables["c_sa"] != tables["c_sas"].sum(axis=2)):
-            raise ValueError("table c_sa does not match the sums of c_sas")
-        if np.any((tables["c_sas"].sum(axis=1) > 0) & ~tables["seen"]):
-            raise ValueError("table seen misses transitions that c_sas counts")
 
     def goal_state(self, s: int) -> int:
         """argmax_{s'} T(s, s') over the observed successors of s (lowest on a tie), -1 if
@@ -289,8 +389,23 @@ class TLearner(Learner):
         """``goal_state(s)``, its T value (0 if none) and ``successors(s)``, from one
         compiled call (what the T-learner node publishes for every step)."""
         if self._goal_row is None:
-            self._goal_row = compiled_for(k.goal_row, self.t_values, self.seen, 1)
-        return self._goal_row(self.t_values, self.seen, self.check_state(s))
+            self._goal_row = compiled_for(k.goal_row, self.t_values, self.succ, self.n_succ, 1)
+        return self._goal_row(self.t_values, self.succ, self.n_succ, self.check_state(s))
+
+    def t_value(self, s: int, s2: int) -> float:
+        """T(s, s2); 0 if s -> s2 has not been seen."""
+        s, s2 = self.check_state(s), self.check_state(s2)
+        return float(k.slot_value(self.succ, self.n_succ, self.t_values, s, s2))
+
+    def seen(self, s: int, s2: int) -> bool:
+        """Whether s -> s2 has been observed."""
+        s, s2 = self.check_state(s), self.check_state(s2)
+        return bool(s2 in self.succ[s, :self.n_succ[s]])
+
+    def dense_t_values(self) -> np.ndarray:
+        """T as a dense (n_states + 1) x (n_states + 1) array, 0 where not seen: for small
+        models (tests, printing)."""
+        return dense_t_values(self.tables, self.n_states)
 
     def _bind(self) -> None:
         super()._bind()
@@ -298,7 +413,7 @@ class TLearner(Learner):
 
     def prefers(self, s: int, preferred: int, alternative: int) -> bool:
         """T(s, preferred) > T(s, alternative): the report's behaviour shift when (1, 3, 2)."""
-        return bool(self.t_values[s, preferred] > self.t_values[s, alternative])
+        return self.t_value(s, preferred) > self.t_value(s, alternative)
 
 
 class QLearner(Learner):
@@ -311,9 +426,6 @@ class QLearner(Learner):
     code = k.Q_LEARNING
     config_class = QConfig
 
-    def _new_tables(self):
-        return {"q_values": np.full((self.n_states + 1, self.n_actions), self.config.q_init)}
-
     def prefers(self, s: int, preferred_actions: np.ndarray, alternative_actions: np.ndarray):
         """max Q over ``preferred_actions`` > max Q over ``alternative_actions`` (masks)."""
         return bool(self.q_values[s, preferred_actions].max()
@@ -321,20 +433,11 @@ class QLearner(Learner):
 
 
 class _ModelTables:
-    """The learned model shared by Dyna-Q and TD(0): counts, rewards, terminal states, and
-    the (s, a) pairs tried in the order first tried."""
-
-    def _model_tables(self) -> dict[str, np.ndarray]:
-        s1 = self.n_states + 1
-        c_sas, c_sa = k.empty_counts(self.n_states, self.n_actions)
-        return {"c_sas": c_sas, "c_sa": c_sa, "r_sas": np.zeros((s1, self.n_actions, s1)),
-                "terminal_seen": np.zeros(s1, dtype=np.bool_),
-                "pairs": np.zeros((s1 * self.n_actions, 2), dtype=np.int64),
-                "n_pairs": np.zeros(1, dtype=np.int64)}
+    """The learned model shared by Dyna-Q and TD(0): the rows (``succ`` / ``n_succ``), counts
+    and rewards by slot, terminal states, and the (s, a) pairs tried in the order first
+    tried."""
 
     def _check_loaded(self, tables):
-        if np.any(tables["c_sa"] != tables["c_sas"].sum(axis=2)):
-            raise ValueError("table c_sa does not match the sums of c_sas")
         n = int(tables["n_pairs"][0])
         pairs = tables["pairs"]
         if n != np.count_nonzero(tables["c_sa"]):
@@ -353,10 +456,6 @@ class DynaQLearner(_ModelTables, Learner):
     code = k.DYNA_Q
     config_class = DynaQConfig
 
-    def _new_tables(self):
-        return {"q_values": np.full((self.n_states + 1, self.n_actions), self.config.q_init),
-                **self._model_tables()}
-
 
 class TD0Learner(_ModelTables, Learner):
     """TD(0) state values V(s); actions by a one-step lookahead over the learned model,
@@ -365,9 +464,6 @@ class TD0Learner(_ModelTables, Learner):
     algorithm = "td0"
     code = k.TD0
     config_class = TD0Config
-
-    def _new_tables(self):
-        return {"v_values": np.zeros(self.n_states + 1), **self._model_tables()}
 
 
 #: Learner classes by algorithm name.
@@ -385,32 +481,27 @@ class SkillController(Learner):
     goal has been seen from s). So it searches untried actions first and settles on one that
     makes the goal transition reliably; with no goal known it acts uniformly at random.
 
-    Tables: ``seen``, ``c_sas``, ``c_sa``, and ``targets`` (row s: 1 at the goal of s).
+    Tables: the rows ``succ`` / ``n_succ``, ``c_sas``, ``c_sa``, and ``goals`` (the goal of
+    each state, -1: none; a goal is not a successor seen: it takes no slot of a row).
     """
 
     algorithm = "skill"
     code = k.SKILL
     config_class = SkillConfig
-    table_fields = {"targets": "t_values"}  # in Algorithm 1's lookahead in place of T
-
-    def _new_tables(self):
-        s1 = self.n_states + 1
-        c_sas, c_sa = k.empty_counts(self.n_states, self.n_actions)
-        return {"targets": np.zeros((s1, s1)), "seen": np.zeros((s1, s1), dtype=np.bool_),
-                "c_sas": c_sas, "c_sa": c_sa}
 
     def set_goal(self, s: int, goal: int) -> None:
         """The goal state for s (-1: none known, act at random)."""
         s = self.check_state(s)
-        if goal != -1:
-            goal = self.check_state(goal)
-        self.targets[s] = 0.0
-        if goal != -1:
-            self.targets[s, goal] = 1.0
+        self.goals[s] = -1 if goal == -1 else self.check_state(goal)
 
     def goal_of(self, s: int) -> int:
-        row = self.targets[self.check_state(s)]
-        return int(row.argmax()) if row.max() > 0 else -1
+        return int(self.goals[self.check_state(s)])
+
+    def _check_loaded(self, tables):
+        goals = tables["goals"]
+        if np.any((goals < -1) | (goals == 0) | (goals > self.n_states)):
+            raise ValueError(f"table goals holds states outside 1..{self.n_states} (or -1: "
+                             "none)")
 
 
 LEARNERS[SkillController.algorithm] = SkillController

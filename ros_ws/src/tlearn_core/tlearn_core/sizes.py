@@ -1,5 +1,6 @@
 """What a size costs, in bytes, worked out from table shapes without building anything: a
-report model of size ``n`` (``model_bytes``), a learner's tables (``table_bytes``), and the
+report model of size ``n`` (``model_bytes``), a learner's tables (``table_bytes``, which grow
+with the successors seen per state: see ``learners``), and the
 largest ``n`` that stays under a limit (``largest_n``). No ROS in here: the env and learner
 nodes call it to refuse at start what would not fit.
 
@@ -82,25 +83,36 @@ def model_bytes(model: str, n: int) -> int:
     return mdp_bytes(model_shape(model, n))
 
 
-#: Bytes per element of each learner's tables, by algorithm: (per state+1 squared, per
-#: (state+1, action) pair, per (state+1, action, state+1) triple).
+#: Successors per state a learner's rows have room for at the start (``learners``), unless
+#: the caller gives another number.
+INITIAL_SUCCESSORS = 4
+
+#: Bytes of each learner's tables, by algorithm (the layout of ``kernels.Tables``): (per
+#: state + 1, per (state + 1, action) pair, per row slot, per (state + 1, action, slot), and
+#: once).
 _TABLES = {
-    "t": (8 + 1, 8, 8),  # t_values, seen; c_sa; c_sas
-    "skill": (8 + 1, 8, 8),  # targets, seen; c_sa; c_sas
-    "q": (0, 8, 0),  # q_values
-    "dyna": (0, 8 + 8 + 16, 8 + 8),  # q_values, c_sa, pairs; c_sas, r_sas
-    "td0": (0, 8 + 16, 8 + 8),  # c_sa, pairs; c_sas, r_sas
+    "t": (8, 8, 8 + 8, 8, 0),  # n_succ; c_sa; succ, t_values; c_sas
+    "skill": (8 + 8, 8, 8, 8, 0),  # n_succ, goals; c_sa; succ; c_sas
+    "q": (0, 8, 0, 0, 0),  # q_values
+    # n_succ, terminal_seen; q_values, c_sa, pairs; succ; c_sas, r_sas; n_pairs
+    "dyna": (8 + 1, 8 + 8 + 16, 8, 8 + 8, 8),
+    # n_succ, v_values, terminal_seen; c_sa, pairs; succ; c_sas, r_sas; n_pairs
+    "td0": (8 + 8 + 1, 8 + 16, 8, 8 + 8, 8),
 }
 
 
-def table_bytes(n_states: int, n_actions: int, algorithm: str | None = None) -> int:
-    """Bytes of a learner's tables for ``n_states`` states and ``n_actions`` actions, for
-    ``algorithm`` (t, q, dyna, td0, skill), or the most any of them takes (None). The
-    vectors indexed by state alone are left out: they are small beside the rest."""
+def table_bytes(n_states: int, n_actions: int, algorithm: str | None = None,
+                successors: int | None = None) -> int:
+    """Bytes of a learner's tables for ``n_states`` states and ``n_actions`` actions with
+    rows of ``successors`` slots (default: ``INITIAL_SUCCESSORS``, what a learner starts with;
+    at most ``n_states``), for ``algorithm`` (t, q, dyna, td0, skill), or the most any of
+    them takes (None)."""
     rows = n_states + 1
+    slots = min(n_states, INITIAL_SUCCESSORS if successors is None else successors)
     kinds = _TABLES.values() if algorithm is None else [_TABLES[algorithm]]
-    return max(square * rows * rows + pair * rows * n_actions + triple * rows * n_actions * rows
-               for square, pair, triple in kinds)
+    return max(state * rows + pair * rows * n_actions + slot * rows * slots
+               + triple * rows * n_actions * slots + once
+               for state, pair, slot, triple, once in kinds)
 
 
 def largest_n(model: str, limit: int, high: int) -> int:

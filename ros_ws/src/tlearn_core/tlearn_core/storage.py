@@ -1,10 +1,15 @@
 """Atomic writes, and learner tables as ``.npz`` files that load without pickle. No ROS here.
 
-A table file holds the learner's arrays plus four text entries: ``algorithm``, ``n_states``,
-``n_actions`` and ``spec`` (a short text identifying the environment, e.g. ``balance_beam
-n=4``). Loading validates everything before anything is replaced: each entry's declared dtype
-and shape is read from its header and checked against what the learner holds before its data
-is read, so a file cannot make a load allocate more than the learner's own tables.
+A table file holds the learner's arrays (``learner.tables``, the rows cut to the most
+successors seen: ``learners.compact``) plus the entries ``algorithm``, ``n_states``,
+``n_actions``, ``spec`` (a short text identifying the environment, e.g. ``balance_beam n=4``)
+and ``format`` (``FORMAT``). Loading validates everything before anything is replaced: each
+entry's declared dtype and shape is read from its header and checked against what the
+learner takes before its data is read (rows of at most ``n_states`` slots, within the
+learner's ``max_bytes``), so a file cannot make a load allocate more than the learner could
+grow to. A file of format 1 (no ``format`` entry: the dense n_states x n_states tables of
+earlier versions) is converted on load, nothing lost; one it cannot convert faithfully is
+refused, saying why.
 
 ``table_path`` confines the paths a peer may name (the table services) to one folder.
 """
@@ -27,7 +32,15 @@ from pathlib import Path
 
 import numpy as np
 
+from . import sizes
+from .kernels import SLOT_TABLES as _SLOT_TABLES
+from .learners import compact
+
 _META = ("algorithm", "n_states", "n_actions", "spec")
+#: The layout of the tables in a file this version writes: 2, the rows of successors seen
+#: (``kernels.Tables``); 1 (files without a ``format`` entry): dense tables indexed by
+#: (state, next state).
+FORMAT = 2
 #: Longest ``spec`` / ``algorithm`` entry read (characters): they are short texts. A longer
 #: spec of the learner's own env is allowed up to its own length.
 MAX_SPEC_CHARS = 1024
@@ -186,9 +199,10 @@ def save_tables(path: str | os.PathLike, learner, spec: str) -> None:
     if not str(path) or Path(path).is_dir():
         raise IsADirectoryError(f"{str(path)!r} is empty or a directory; give a file path")
     meta = {"algorithm": np.array(learner.algorithm), "n_states": np.array(learner.n_states),
-            "n_actions": np.array(learner.n_actions), "spec": np.array(spec)}
+            "n_actions": np.array(learner.n_actions), "spec": np.array(spec),
+            "format": np.array(FORMAT)}
     with atomic_write(path) as handle:
-        np.savez(handle, **learner.tables, **meta)
+        np.savez(handle, **compact(learner.tables), **meta)
 
 
 def read_tables(path: str | os.PathLike, learner, spec: str | None = None) -> dict:
@@ -198,12 +212,13 @@ def read_tables(path: str | os.PathLike, learner, spec: str | None = None) -> di
     not an npz, truncated, pickled objects, another algorithm, other sizes, another env (or
     none: a file without a spec is refused), an entry larger than the learner's tables. Each
     entry's header is checked before its data is read (a corrupt or hostile header could
-    otherwise ask for terabytes). ``spec`` None: any env (the file must still name one)."""
+    otherwise ask for terabytes). ``spec`` None: any env (the file must still name one).
+    The tables returned are in the learner's layout (a format 1 file converted)."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"no table file at {str(path)!r}")
     # a table file is its arrays plus small headers (stored; less when compressed)
-    limit = 2 * sum(table.nbytes for table in learner.tables.values()) + 2**20
+    limit = 2 * max(_most_bytes(learner), _dense_bytes(learner)) + 2**20
     try:
         size = path.stat().st_size
         if size > limit:
@@ -228,9 +243,37 @@ class _Refused(Exception):
     """A readable file that does not fit (the message says why)."""
 
 
+def _most_bytes(learner) -> int:
+    """The most bytes the learner's tables may take: its ``max_bytes``, else the size of rows
+    of ``n_states`` slots (no row can hold more)."""
+    if getattr(learner, "max_bytes", None) is not None:
+        return learner.max_bytes
+    return sizes.table_bytes(learner.n_states, learner.n_actions, learner.algorithm,
+                             learner.n_states)
+
+
+def _dense_shapes(learner) -> dict[str, tuple[tuple, np.dtype]]:
+    """The tables of a format 1 file for this learner: name -> (shape, dtype)."""
+    s1, a = learner.n_states + 1, learner.n_actions
+    f8, i8, b1 = np.dtype(np.float64), np.dtype(np.int64), np.dtype(np.bool_)
+    counts = {"c_sas": ((s1, a, s1), i8), "c_sa": ((s1, a), i8)}
+    model = {**counts, "r_sas": ((s1, a, s1), f8), "terminal_seen": ((s1,), b1),
+             "pairs": ((s1 * a, 2), i8), "n_pairs": ((1,), i8)}
+    return {"t": {"t_values": ((s1, s1), f8), "seen": ((s1, s1), b1), **counts},
+            "skill": {"targets": ((s1, s1), f8), "seen": ((s1, s1), b1), **counts},
+            "q": {"q_values": ((s1, a), f8)},
+            "dyna": {"q_values": ((s1, a), f8), **model},
+            "td0": {"v_values": ((s1,), f8), **model}}[learner.algorithm]
+
+
+def _dense_bytes(learner) -> int:
+    return sum(math.prod(shape) * dtype.itemsize
+               for shape, dtype in _dense_shapes(learner).values())
+
+
 def _read_archive(archive: zipfile.ZipFile, learner, spec: str | None) -> dict:
     members = {}
-    most = len(_META) + len(learner.tables) + _MORE_ENTRIES
+    most = len(_META) + 1 + len(learner.tables) + _MORE_ENTRIES
     for info in archive.infolist():
         name = info.filename.removesuffix(".npy")
         if name in members:
@@ -249,16 +292,114 @@ def _read_archive(archive: zipfile.ZipFile, learner, spec: str | None) -> dict:
             "n_actions": _read_count(archive, members["n_actions"], "n_actions"),
             "spec": _read_text(archive, members["spec"], "spec", spec_chars)}
     _check_meta(meta, learner, spec)
-    unknown = sorted(set(members) - set(_META) - set(learner.tables))
+    version = (_read_count(archive, members["format"], "format") if "format" in members
+               else 1)
+    if version not in (1, FORMAT):
+        raise _Refused(f"is in table format {version}; this version reads {FORMAT} and 1 "
+                       "(the dense tables of earlier versions)")
+    if version == 1:
+        return _read_dense(archive, members, learner)
+    unknown = sorted(set(members) - set(_META) - {"format"} - set(learner.tables))
     if unknown:
         raise _Refused(f"tables must be {sorted(learner.tables)}; it also has {unknown}")
-    tables = {}
-    for name, table in learner.tables.items():
+    tables, slots = {}, []
+    # the rows' width comes from the first table with rows; every other must have it too
+    order = sorted(learner.tables, key=lambda n: n != "succ")
+    for name in order:
         if name not in members:
             continue  # the learner's own check names what is missing
-        tables[name] = _read_entry(archive, members[name], name, lambda shape, dtype, t=table,
-                                   n=name: _fits_table(n, shape, dtype, t, learner))
+        tables[name] = _read_entry(archive, members[name], name, lambda shape, dtype,
+                                   n=name: _fits_table(n, shape, dtype, learner, slots))
     return tables
+
+
+def _read_dense(archive: zipfile.ZipFile, members: dict, learner) -> dict:
+    """The tables of a format 1 file (dense), checked and converted to the learner's
+    layout."""
+    shapes = _dense_shapes(learner)
+    unknown = sorted(set(members) - set(_META) - set(shapes))
+    missing = sorted(set(shapes) - set(members))
+    if unknown or missing:
+        raise _Refused(f"is a dense (format 1) {learner.algorithm!r} table file with "
+                       f"{sorted(set(members) - set(_META))}; that format has "
+                       f"{sorted(shapes)}")
+    need = _dense_bytes(learner)
+    if getattr(learner, "max_bytes", None) is not None and need > learner.max_bytes:
+        raise _Refused(f"is a dense (format 1) table file whose tables take "
+                       f"{sizes.describe(need)} to convert, more than max_bytes "
+                       f"{sizes.describe(learner.max_bytes)}")
+
+    def fits(name, shape, dtype):
+        want_shape, want_dtype = shapes[name]
+        if shape != want_shape:
+            raise _Refused(f"table {name} has shape {shape}; expected {want_shape} for "
+                           f"{learner.n_states} states and {learner.n_actions} actions "
+                           "(format 1)")
+        if dtype != want_dtype:
+            raise _Refused(f"table {name} has dtype {dtype}; expected {want_dtype}")
+
+    dense = {name: _read_entry(archive, members[name], name,
+                               lambda shape, dtype, n=name: fits(n, shape, dtype))
+             for name in shapes}
+    return _from_dense(learner.algorithm, dense)
+
+
+def _from_dense(algorithm: str, dense: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """The tables of a format 1 file (dense: indexed by (state, next state); shapes checked)
+    in the layout of ``kernels.Tables``, or ``_Refused`` if they hold what that layout
+    cannot (a T value or reward of a transition never seen, a count missing from ``seen``,
+    a goal row that is not one goal): nothing is lost in a conversion that succeeds."""
+    if algorithm == "q":
+        return dict(dense)
+    c_sas = dense["c_sas"]
+    counted = c_sas.sum(axis=1) > 0
+    if algorithm in ("t", "skill"):
+        seen = dense["seen"]
+        if np.any(counted & ~seen):
+            raise _Refused("table seen misses transitions that c_sas counts")
+    else:
+        seen = counted
+    if np.any(seen[0]) or np.any(seen[:, 0]):
+        raise _Refused("has transitions from or to state 0 in its dense tables")
+    # the tables by (state, next state) that go into rows: (s, s') on the last two axes
+    by_pair = {"c_sas": np.moveaxis(c_sas, 1, 0)}
+    if algorithm == "t":
+        by_pair["t_values"] = dense["t_values"][None]
+    elif algorithm in ("dyna", "td0"):
+        by_pair["r_sas"] = np.moveaxis(dense["r_sas"], 1, 0)
+    for name, table in by_pair.items():
+        if np.any((table != 0) & ~seen):
+            raise _Refused(f"table {name} holds entries of transitions never seen")
+    n_succ = seen.sum(axis=1).astype(np.int64)
+    slots = max(1, int(n_succ.max()))
+    succ = np.zeros((seen.shape[0], slots), dtype=np.int64)
+    rows = {name: np.zeros(table.shape[:2] + (slots,), dtype=table.dtype)
+            for name, table in by_pair.items()}
+    for s in np.flatnonzero(n_succ):
+        row = np.flatnonzero(seen[s])
+        succ[s, :row.shape[0]] = row
+        for name, table in by_pair.items():
+            rows[name][:, s, :row.shape[0]] = table[:, s, row]
+    out = {"succ": succ, "n_succ": n_succ, "c_sa": dense["c_sa"],
+           "c_sas": np.ascontiguousarray(np.moveaxis(rows.pop("c_sas"), 0, 1))}
+    if algorithm == "t":
+        out["t_values"] = rows["t_values"][0]
+    elif algorithm == "skill":
+        targets = dense["targets"]
+        goals = np.where(targets.max(axis=1) > 0, targets.argmax(axis=1), -1).astype(np.int64)
+        marked = np.zeros_like(targets)
+        has = np.flatnonzero(goals > 0)
+        marked[has, goals[has]] = 1.0
+        if not np.array_equal(targets, marked):
+            raise _Refused("table targets is not one goal (1.0) per state at most, zeros "
+                           "elsewhere")
+        out["goals"] = goals
+    else:
+        values = "q_values" if algorithm == "dyna" else "v_values"
+        out.update({name: dense[name] for name in (values, "terminal_seen", "pairs",
+                                                    "n_pairs")},
+                   r_sas=np.ascontiguousarray(np.moveaxis(rows["r_sas"], 0, 1)))
+    return out
 
 
 def _read_entry(archive: zipfile.ZipFile, info: zipfile.ZipInfo, name: str,
@@ -314,11 +455,31 @@ def _read_count(archive, info, name: str) -> int:
     return int(_read_entry(archive, info, name, check).item())
 
 
-def _fits_table(name: str, shape: tuple, dtype: np.dtype, table: np.ndarray, learner) -> None:
-    if shape != table.shape:
+def _fits_table(name: str, shape: tuple, dtype: np.dtype, learner, slots: list) -> None:
+    """The header of table ``name`` against the learner's: the same shape, but for the rows'
+    width (the last axis of the tables with rows), which must be 1 .. n_states, the same in
+    every table (``slots`` holds the first one seen) and within the learner's byte limit."""
+    table = learner.tables[name]
+    want = table.shape
+    if name in _SLOT_TABLES and len(shape) == table.ndim and all(
+            isinstance(n, int) for n in shape):
+        width = shape[-1]
+        if not slots:
+            if not 1 <= width <= learner.n_states:
+                raise _Refused(f"table {name} has rows of {width} slots; allowed: "
+                               f"1..{learner.n_states} (one per state at most)")
+            need = sizes.table_bytes(learner.n_states, learner.n_actions, learner.algorithm,
+                                     width)
+            if need > _most_bytes(learner):
+                raise _Refused(f"has rows of {width} slots: its tables would take "
+                               f"{sizes.describe(need)}, more than "
+                               f"{sizes.describe(_most_bytes(learner))}")
+            slots.append(width)
+        want = want[:-1] + (slots[0],)
+    if shape != want:
         size = math.prod(shape) if all(isinstance(n, int) for n in shape) else "?"
         raise _Refused(f"table {name} has shape {shape} ({size} elements); expected "
-                       f"{table.shape} for {learner.n_states} states and {learner.n_actions} "
+                       f"{want} for {learner.n_states} states and {learner.n_actions} "
                        "actions")
     if dtype != table.dtype:
         raise _Refused(f"table {name} has dtype {dtype}; expected {table.dtype}")

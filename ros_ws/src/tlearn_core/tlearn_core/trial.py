@@ -16,8 +16,9 @@ that episode.
 
 from __future__ import annotations
 
+import math
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 
 import numba
 import numpy as np
@@ -25,14 +26,18 @@ import numpy as np
 from .config import DynaQConfig, QConfig, TConfig, TD0Config
 from .kernels import (
     ALGORITHMS,
+    TABLES_OF,
+    action_values,
     converged,
+    end_episode,
     epsilon_greedy,
     learn,
     new_tables,
     params_of,
     prefers,
 )
-from .models import Solution, TabularMDP, sample_outcome
+from .learners import compact
+from .models import TabularMDP, draw_start, sample_outcome
 
 __all__ = ["ALGORITHMS", "CONFIGS", "TrialResult", "run_trial"]
 
@@ -40,11 +45,11 @@ CONFIGS = {"t": TConfig, "q": QConfig, "dyna": DynaQConfig, "td0": TD0Config}
 
 
 @numba.njit(cache=True, nogil=True)
-def _run(algo, out_prob, out_next, out_reward, out_terminal, n_out, start, params, q_init,
-         rng, max_steps, check_states, optimal, shift_s, shift_to, shift_alt,
-         to_actions, alt_actions, window, visit_states):
+def _run(algo, out_prob, out_next, out_reward, out_terminal, n_out, start_states, start_cdf,
+         params, q_init, successors, rng, max_steps, max_episode_steps, check_states, optimal,
+         shift_s, shift_to, shift_alt, to_actions, alt_actions, window, visit_states):
     n_actions = n_out.shape[1]
-    tables = new_tables(n_out.shape[0], n_actions, q_init)
+    tables = new_tables(algo, n_out.shape[0], n_actions, q_init, successors)
     epsilon, kappa, gamma = params.epsilon, params.kappa, params.gamma
     values = np.zeros(n_actions)
     n_visit = visit_states.shape[0]
@@ -55,21 +60,28 @@ def _run(algo, out_prob, out_next, out_reward, out_terminal, n_out, start, param
     episodes = 0
     shift_episode = -1
     is_converged = False
-    s = start
+    row_full = False
+    s = draw_start(start_states, start_cdf, rng)  # the environment: TabularMDP.reset
+    episode_steps = 0
     while steps < max_steps:
         a = epsilon_greedy(algo, tables, s, epsilon, kappa, gamma, values, rng)
         # the environment: TabularMDP.step
         o = sample_outcome(out_prob, n_out, s, a, rng)
         s2 = out_next[s, a, o]
         terminal = out_terminal[s, a, o]
-        learn(algo, tables, params, s, a, s2, out_reward[s, a, o], terminal, rng)
+        if not learn(algo, tables, params, s, a, s2, out_reward[s, a, o], terminal, rng):
+            row_full = True  # more successors than ``successors``: not counted
+            break
         steps += 1
+        episode_steps += 1
         for i in range(n_visit):
             if s2 == visit_states[i]:
                 visited[i] = True
         if not terminal:
-            s = s2
-            continue
+            if episode_steps != max_episode_steps:  # (0: no limit)
+                s = s2
+                continue
+            end_episode(tables)  # cut by the time limit: learned as non-terminal, ended
 
         # the end of an episode: record, then check the behaviour shift and convergence
         w = episodes // window
@@ -89,16 +101,24 @@ def _run(algo, out_prob, out_next, out_reward, out_terminal, n_out, start, param
         is_converged = converged(algo, tables, check_states, optimal, kappa, gamma, values)
         if is_converged:
             break
-        s = start
+        s = draw_start(start_states, start_cdf, rng)
+        episode_steps = 0
+    # the final greedy policy: the tied-best actions of every state
+    greedy = np.zeros((n_out.shape[0], n_actions), dtype=np.bool_)
+    for g in range(1, n_out.shape[0]):
+        action_values(algo, tables, g, kappa, gamma, values)
+        best = values.max()
+        for b in range(n_actions):
+            greedy[g, b] = values[b] == best
     n_windows = (episodes + window - 1) // window
-    return (steps, episodes, shift_episode, is_converged, visits[:n_windows].copy(),
-            tables.t_values, tables.q_values, tables.v_values)
+    return (steps, episodes, shift_episode, is_converged, row_full,
+            visits[:n_windows].copy(), tables, greedy)
 
 
 @dataclass
 class TrialResult:
     """What one trial measured (``steps`` and ``episodes`` up to convergence, or to the
-    budget if ``converged`` is false)."""
+    budget if ``converged`` is false), and the learner's final tables and greedy policy."""
 
     algorithm: str
     n_actions: int
@@ -110,26 +130,41 @@ class TrialResult:
     converged: bool
     seconds: float
     visits: np.ndarray  # (windows, len(visit_states)): episodes per window visiting each
-    t_values: np.ndarray
-    q_values: np.ndarray
-    v_values: np.ndarray
+    #: The learner's tables at the end, as the learner of ``algorithm`` holds them
+    #: (``LEARNERS[algorithm](...).load_tables(tables)`` takes them; rows cut to the most
+    #: successors seen, ``learners.compact``).
+    tables: dict = field(default_factory=dict)
+    #: (n_states + 1, n_actions) bool: the tied-best actions of the final greedy policy in
+    #: each state (row 0 unused; terminal states: every action).
+    greedy: np.ndarray | None = None
+    model: str = ""  # the model: its reference (``mdp.source``), else its name
+    final_return: float = math.nan  # of the greedy policy (set by the experiment runner)
 
     def row(self) -> dict:
         """The scalar fields, for a CSV row."""
         d = asdict(self)
-        for name in ("visits", "t_values", "q_values", "v_values"):
+        for name in ("visits", "tables", "greedy"):
             d.pop(name)
         return d
 
 
-def run_trial(algorithm: str, mdp: TabularMDP, solution: Solution, config=None, seed: int = 0,
+def run_trial(algorithm: str, mdp: TabularMDP, solution, config=None, seed: int = 0,
               max_steps: int = 20_000_000, window: int = 100,
-              visit_states: tuple[int, ...] = (2, 3, 16), trial: int = 0) -> TrialResult:
+              visit_states: tuple[int, ...] = (2, 3, 16), trial: int = 0,
+              max_episode_steps: int | None = None,
+              successors: int | None = None) -> TrialResult:
     """Run one trial of ``algorithm`` ("t", "q", "dyna", "td0") on ``mdp`` from a fresh
     ``np.random.default_rng(seed)`` until its policy converges or ``max_steps`` is spent.
 
-    ``solution`` (from ``tlearn_core.models.solve``) supplies the optimal actions that the
-    convergence check compares against.
+    ``solution`` (``tlearn_core.models.reference`` or ``solve``) supplies the optimal actions
+    that the convergence check compares against. Each episode starts in a state drawn from
+    the model's start distribution (no draw when it is certain) and is cut after
+    ``max_episode_steps`` steps (default: the model's own limit; 0: none): the cut
+    transition is learned as a non-terminal one (the learner bootstraps from it), a backup
+    waiting for its successor is dropped, and the episode ends there as at a terminal state
+    (visits recorded, convergence checked, the next episode started). ``successors``: room
+    for this many successors per state in the tables (default ``mdp.max_successors``,
+    enough for any run).
     """
     if algorithm not in ALGORITHMS:
         raise ValueError(f"unknown algorithm {algorithm!r}; allowed: {', '.join(ALGORITHMS)}")
@@ -138,6 +173,15 @@ def run_trial(algorithm: str, mdp: TabularMDP, solution: Solution, config=None, 
         raise TypeError(f"{algorithm} takes a {CONFIGS[algorithm].__name__}")
     if max_steps < 1 or window < 1:
         raise ValueError("max_steps and window must be >= 1")
+    if max_episode_steps is None:
+        max_episode_steps = mdp.max_episode_steps or 0
+    if max_episode_steps < 0:
+        raise ValueError(f"max_episode_steps must be >= 0 (0: no limit), got "
+                         f"{max_episode_steps}")
+    if successors is None:
+        successors = mdp.max_successors
+    if successors < 1:
+        raise ValueError(f"successors must be >= 1, got {successors}")
     if mdp.shift is not None:
         shift_s, shift_to, shift_alt = mdp.shift
         to_actions = np.flatnonzero(mdp.actions_reaching(shift_s, shift_to))
@@ -147,14 +191,22 @@ def run_trial(algorithm: str, mdp: TabularMDP, solution: Solution, config=None, 
         to_actions = alt_actions = np.zeros(1, dtype=np.int64)
     visit = np.array([s for s in visit_states if 1 <= s <= mdp.n_states], dtype=np.int64)
     t = mdp.table
+    code = ALGORITHMS[algorithm]
     rng = np.random.default_rng(seed)
     started = time.perf_counter()
-    steps, episodes, shift, converged, visits, t_values, q_values, v_values = _run(
-        ALGORITHMS[algorithm], t.out_prob, t.out_next, t.out_reward, t.out_terminal, t.n_out,
-        mdp.start_state, params_of(config), float(getattr(config, "q_init", 0.0)),
-        rng, int(max_steps), solution.check_states, solution.optimal, shift_s, shift_to,
-        shift_alt, to_actions, alt_actions, int(window), visit)
+    steps, episodes, shift, converged, row_full, visits, tables, greedy = _run(
+        code, t.out_prob, t.out_next, t.out_reward, t.out_terminal, t.n_out,
+        mdp.start_states, mdp.start_cdf, params_of(config),
+        float(getattr(config, "q_init", 0.0)), int(min(successors, mdp.n_states)), rng,
+        int(max_steps), int(max_episode_steps), solution.check_states, solution.optimal,
+        shift_s, shift_to, shift_alt, to_actions, alt_actions, int(window), visit)
+    seconds = time.perf_counter() - started
+    if row_full:
+        raise ValueError(f"a state of {mdp.name} had more than successors={successors} "
+                         "distinct successors; give at least mdp.max_successors")
     return TrialResult(algorithm=algorithm, n_actions=mdp.n_actions, trial=trial, seed=seed,
                        steps=int(steps), episodes=int(episodes), shift_episode=int(shift),
-                       converged=bool(converged), seconds=time.perf_counter() - started,
-                       visits=visits, t_values=t_values, q_values=q_values, v_values=v_values)
+                       converged=bool(converged), seconds=seconds, visits=visits,
+                       tables=compact({name: getattr(tables, name)
+                                       for name in TABLES_OF[code]}),
+                       greedy=greedy, model=getattr(mdp, "source", "") or mdp.name)
