@@ -28,7 +28,7 @@ def run_group(algorithm: str, n_actions: int, trials: int, base_seed: int, max_s
     import rclpy
     from rclpy.node import Node
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-    from tlearn_msgs.msg import BatchEpisodeStats
+    from tlearn_msgs.msg import BatchEpisodeStats, EpisodeStats
     from tlearn_ros import processes
 
     keep_all = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)
@@ -54,7 +54,7 @@ def run_group(algorithm: str, n_actions: int, trials: int, base_seed: int, max_s
             return
         ep = np.asarray(msg.episode, dtype=np.int64)
         total = np.asarray(msg.total_steps, dtype=np.int64)
-        conv = np.asarray(msg.policy_converged, dtype=bool)
+        conv = np.array([c == EpisodeStats.CONVERGED for c in msg.policy_converged], dtype=bool)
         pref = np.asarray(msg.prefers_shift, dtype=bool)
         for i in range(c.size):  # in order: the first event of each copy wins
             k = c[i]
@@ -124,5 +124,5 @@ def run_group(algorithm: str, n_actions: int, trials: int, base_seed: int, max_s
             steps=int(steps[k] if converged else latest[k]),
             episodes=int(episodes[k] if converged else last_episode[k]),
             shift_episode=int(shift[k]), converged=bool(converged), seconds=seconds,
-            visits=empty, t_values=np.zeros(0), q_values=np.zeros(0), v_values=np.zeros(0)))
+            visits=empty, model="balance_beam"))
     return results

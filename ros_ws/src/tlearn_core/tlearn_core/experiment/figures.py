@@ -167,3 +167,28 @@ def steps_distribution(results: list[TrialResult], path) -> None:
     ax.set_title(f"{results[0].n_actions} actions: steps per trial")
     ax.legend(fontsize=8)
     _save(fig, path)
+
+
+def steps_and_return(summary: dict, path) -> None:
+    """Per algorithm: steps to convergence and the final greedy return (means, 95% CIs)."""
+    rows = [r for r in summary["groups"] if r["steps"].get("n")]
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(10, 3.8))
+    x = np.arange(len(rows))
+    for axis, key, label in ((ax, "steps", "steps to convergence (mean, 95% CI)"),
+                             (bx, "final_return", "final greedy return (mean, 95% CI)")):
+        for i, r in enumerate(rows):
+            d = r.get(key) or {}
+            if not d.get("n"):
+                continue
+            lo, hi = d["ci95"]
+            axis.bar(i, d["mean"], color=COLORS[r["algorithm"]], alpha=0.8)
+            axis.errorbar(i, d["mean"], yerr=[[d["mean"] - lo], [hi - d["mean"]]],
+                          color="black", capsize=4)
+        axis.set_xticks(x)
+        axis.set_xticklabels([f"{NAMES[r['algorithm']]}\n{r['converged']}/{r['trials']} conv."
+                              for r in rows], fontsize=8)
+        axis.set_ylabel(label)
+    if rows and all(r["steps"].get("n") and r["steps"]["mean"] > 0 for r in rows):
+        ax.set_yscale("log")
+    fig.suptitle(summary.get("model", ""))
+    _save(fig, path)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 from .figures import NAMES
 from .summary import REPORT
 
@@ -15,7 +17,14 @@ def _stat(d: dict, digits: str = ",.0f") -> str:
 
 
 def render(summary: dict, pictures: list[tuple[str, str]]) -> str:
-    lines = ["# T-learning vs Q-learning on the balance beam: our run beside the report", ""]
+    model = summary.get("model", "balance_beam")
+    if model == "balance_beam":
+        lines = ["# T-learning vs Q-learning on the balance beam: our run beside the report", ""]
+    else:
+        kwargs = summary.get("model_kwargs") or {}
+        lines = [f"# T-learning and the baselines on {model}"
+                 + (f" {json.dumps(kwargs, sort_keys=True)}" if kwargs else ""), "",
+                 "The report has no numbers for this model: ours alone.", ""]
     lines += [f"Command: `{summary['command']}`  ",
               f"Wall time: {summary['wall_seconds']:.1f} s with {summary['workers']} worker "
               f"processes on {summary['machine']['processor']} "
@@ -49,13 +58,14 @@ def render(summary: dict, pictures: list[tuple[str, str]]) -> str:
 
     lines += ["## Every group", "",
               "| algorithm | actions | trials | converged | steps | episodes "
-              "| behaviour-shift episode |", "|---|---|---|---|---|---|---|"]
+              "| behaviour-shift episode | final greedy return |",
+              "|---|---|---|---|---|---|---|---|"]
     for r in summary["groups"]:
         lines.append(f"| {NAMES[r['algorithm']]} | {r['n_actions']} | {r['trials']} "
                      f"| {r['converged']} | {_stat(r['steps'])} | {_stat(r['episodes'])} "
-                     f"| {_stat(r['shift_episode'])} |")
+                     f"| {_stat(r['shift_episode'])} | {_stat(r.get('final_return', {}), ',.3f')} |")
     lines.append("")
-    if summary["q_over_t"]:
+    if summary["q_over_t"] and model == "balance_beam":
         lines += ["## Q/T ratio of episodes to convergence (report figure 2)", "",
                   "| actions | Q/T episodes (95% CI) | Q/T steps (95% CI) |", "|---|---|---|"]
         for r in summary["q_over_t"]:
@@ -69,15 +79,19 @@ def render(summary: dict, pictures: list[tuple[str, str]]) -> str:
                           f"of log2 ratio on log2 actions): ours x{g['factor_per_doubling']:.2f}, "
                           f"report x{REPORT['ratio_growth_per_doubling']}."]
         lines.append("")
-    lines += ["## Checks against the report", "", "| check | measured | result |",
+    lines += ["## Checks against the report" if model == "balance_beam" else "## Checks", "", "| check | measured | result |",
               "|---|---|---|"]
     for c in summary["checks"]:
         lines.append(f"| {c['check']} | {c['measured']} | "
                      f"{'pass' if c['passed'] else '**FAIL**'} |")
     lines += ["", "Definitions: a trial ends at the end of the first episode after which the "
-              "greedy policy (no exploration) is optimal in every state where not all actions "
-              "are: at state 1 every tied-best action leads to 3 for sure, at 3, 5, ..., 13 the "
-              "tied-best set is {a*}. `steps` counts the actions executed until then. The "
+              "greedy policy (no exploration) is optimal in every state that matters: the "
+              "states an optimal policy reaches from the start, where not all actions are "
+              "optimal. On the balance beam: at state 1 every tied-best action leads to 3 for "
+              "sure, at 3, 5, ..., 13 the tied-best set is {a*}. `steps` counts the actions "
+              "executed until then. The final greedy return is the expected undiscounted "
+              "return of an episode under the final greedy policy (ties taken uniformly), "
+              "computed on the model, cut at the model's step limit. The "
               "behaviour-shift episode is the first after which T(1,3) > T(1,2) (for Q: the "
               "best 1->3 action value above the best 1->2 one). The report's figure-3a trial "
               f"shifted after about {REPORT['t_shift_episode_typical_101']:,} episodes; its "

@@ -1,4 +1,6 @@
-"""``scripts/reproduce``: the report's balance-beam experiment, trials in parallel.
+"""``scripts/reproduce``: the report's balance-beam experiment, or the same trials on any
+model (``--model``: a built-in, ``gymnasium:<id>``, a P-table file, ``package.module:function``),
+in parallel.
 
 Writes into ``--out``: ``trials.csv`` (one row per trial), ``summary.json``, ``REPORT.md``
 (our numbers beside the report's), ``visits.npz`` (per-window visit counts behind the
@@ -22,17 +24,20 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from ..models import ModelError, parse_model_kwargs
 from ..storage import atomic_write, write_text
 from ..trial import ALGORITHMS, CONFIGS, TrialResult
 from . import figures
 from .report import render
-from .runner import plan, run_all
+from .runner import SIZED_BY_ACTIONS, plan, run_all
+from . import suite
+from .suite import SUITES
 from .summary import summarise
 
 SWEEP = (3, 5, 9, 17, 33, 65, 129, 257)
 VISIT_STATES = (2, 3, 16)
-COLUMNS = ("algorithm", "n_actions", "trial", "seed", "steps", "episodes", "shift_episode",
-           "converged", "seconds")
+COLUMNS = ("model", "algorithm", "n_actions", "trial", "seed", "steps", "episodes",
+           "shift_episode", "converged", "final_return", "seconds")
 
 
 def _int_list(text: str) -> list[int]:
@@ -86,8 +91,19 @@ def parse_args(argv=None) -> argparse.Namespace:
     p = argparse.ArgumentParser(
         prog="scripts/reproduce", description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--actions", type=_int_list, default=[101],
-                   help="numbers of actions 2n+1, comma separated (default 101)")
+    p.add_argument("--model", default="balance_beam",
+                   help="the model: balance_beam (default), two_path, two_path_no_a_star, "
+                        "gymnasium:<id> (e.g. gymnasium:Taxi-v4), a .json/.npz P table, or "
+                        "package.module:function (see docs/models.md)")
+    p.add_argument("--suite", choices=sorted(SUITES),
+                   help="run every model of a suite (toy_text: FrozenLake 4x4 and 8x8, "
+                        "slippery and not, CliffWalking, Taxi), each into a folder of --out, "
+                        "and write TABLE.md of them all")
+    p.add_argument("--model-kwargs", default="{}", metavar="JSON",
+                   help="the model's arguments as JSON, e.g. '{\"map_name\": \"8x8\"}'")
+    p.add_argument("--actions", type=_int_list, default=None,
+                   help="for balance_beam and two_path: numbers of actions 2n+1, comma "
+                        "separated (default 101)")
     p.add_argument("--sweep", action="store_true",
                    help=f"add the sweep {','.join(map(str, SWEEP))} to --actions")
     p.add_argument("--trials", type=int, default=50, help="trials per algorithm and size")
@@ -113,14 +129,33 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--check", action="store_true",
                    help="exit with status 1 if a target of the report is missed")
     args = p.parse_args(argv)
+    if args.suite and (args.model != "balance_beam" or args.over_ros):
+        p.error("--suite names its models: drop --model and --over-ros")
+    try:
+        args.model_kwargs = parse_model_kwargs(args.model_kwargs)
+    except ModelError as err:
+        p.error(f"--model-kwargs: {err}")
+    sized = args.model in SIZED_BY_ACTIONS
+    if not sized and (args.actions is not None or args.sweep):
+        p.error(f"--actions and --sweep size the report's models ({', '.join(SIZED_BY_ACTIONS)});"
+                f" {args.model} has its own size (give it in --model-kwargs)")
+    if sized and "n" in args.model_kwargs:
+        if args.actions is not None:
+            p.error("give the size once: --actions or --model-kwargs '{\"n\": ...}'")
+        n = args.model_kwargs.pop("n")
+        args.actions = [2 * n + 1] if isinstance(n, int) and n >= 1 else [0]
+    if sized and args.actions is None:
+        args.actions = [101]
     if args.sweep:
         args.actions = sorted(set(args.actions) | set(SWEEP))
     for name in ("trials", "workers", "max_steps", "window"):
         if getattr(args, name) < 1:
             p.error(f"--{name.replace('_', '-')} must be >= 1")
-    for n in args.actions:
+    for n in args.actions or ():
         if n < 3 or n % 2 == 0:
-            p.error(f"--actions: the balance beam has 2n + 1 actions (odd, >= 3); got {n}")
+            p.error(f"--actions: {args.model} has 2n + 1 actions (odd, >= 3); got {n}")
+    if args.over_ros and args.model != "balance_beam":
+        p.error("--over-ros runs the balance beam only; run other models in-process")
     if args.over_ros:
         bad = [a for a in args.algorithms if a not in ("t", "q")]
         if bad:
@@ -128,6 +163,23 @@ def parse_args(argv=None) -> argparse.Namespace:
         if args.set:
             p.error("--over-ros runs the nodes with their default parameters; drop --set")
     return args
+
+
+def _without_suite(argv) -> list[str]:
+    """The command line without --suite and --out (a suite run passes the rest on)."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    kept, skip = [], False
+    for item in argv:
+        if skip:
+            skip = False
+            continue
+        if item in ("--suite", "--out"):
+            skip = True
+            continue
+        if item.startswith(("--suite=", "--out=")):
+            continue
+        kept.append(item)
+    return kept
 
 
 def _csv(rows: list[dict]) -> str:
@@ -163,18 +215,25 @@ def main(argv=None, run_group=None) -> int:
     (``tlearn_agent.over_ros.run_group``, which ``python -m tlearn_agent.reproduce`` passes
     in); without it ``--over-ros`` is refused."""
     args = parse_args(argv)
+    if args.suite:
+        return suite.run(args.suite, args.out, _without_suite(argv), main)
     if args.over_ros and run_group is None:
         print("--over-ros needs the ROS nodes: run scripts/reproduce (python -m "
               "tlearn_agent.reproduce), not the ROS-free tlearn_core", file=sys.stderr)
         return 2
     configs = build_configs(args.set)
+    try:
+        specs = plan(args.algorithms, args.actions, args.trials, args.seed, configs,
+                     args.max_steps, args.window, args.model, args.model_kwargs)
+    except (ModelError, ValueError) as err:
+        print(f"scripts/reproduce: --model {args.model}: {err}", file=sys.stderr)
+        return 2
     args.out.mkdir(parents=True, exist_ok=True)
-    specs = plan(args.algorithms, args.actions, args.trials, args.seed, configs,
-                 args.max_steps, args.window)
+    args.actions = sorted({spec.n_actions for spec in specs})
     used = {a: dataclasses.asdict(configs.get(a) or CONFIGS[a]()) for a in args.algorithms}
-    print(f"{len(specs)} trials: algorithms {','.join(args.algorithms)}, actions "
-          f"{','.join(map(str, args.actions))}, {args.trials} each, {args.workers} workers, "
-          f"output {args.out}/", flush=True)
+    print(f"{len(specs)} trials of {args.model}: algorithms {','.join(args.algorithms)}, "
+          f"actions {','.join(map(str, args.actions))}, {args.trials} each, {args.workers} "
+          f"workers, output {args.out}/", flush=True)
     started = time.perf_counter()
     results: list[TrialResult] = []
     partial = args.out / "trials.partial.csv"
@@ -194,8 +253,9 @@ def main(argv=None, run_group=None) -> int:
     write_text(args.out / "trials.csv", _csv([r.row() for r in results]))
     partial.unlink()
 
-    summary = summarise(results, seed=args.seed)
+    summary = summarise(results, seed=args.seed, report_model=args.model == "balance_beam")
     summary.update({
+        "model": args.model, "model_kwargs": args.model_kwargs,
         "over_ros": args.over_ros, "executor": args.executor if args.over_ros else None,
         "command": "scripts/reproduce " + " ".join(sys.argv[1:] if argv is None else argv),
         "wall_seconds": wall, "workers": args.workers, "machine": _machine(),
@@ -205,11 +265,19 @@ def main(argv=None, run_group=None) -> int:
 
     behaviour_actions = 101 if 101 in args.actions else max(args.actions)
     chosen = [r for r in results if r.n_actions == behaviour_actions]
-    with atomic_write(args.out / "visits.npz") as handle:
-        np.savez_compressed(handle, **{f"{r.algorithm}_{r.trial}": r.visits for r in chosen},
-                 visit_states=np.array(VISIT_STATES), window=np.array(args.window))
+    beam = args.model == "balance_beam"
+    if beam:
+        with atomic_write(args.out / "visits.npz") as handle:
+            np.savez_compressed(handle, **{f"{r.algorithm}_{r.trial}": r.visits for r in chosen},
+                                visit_states=np.array(VISIT_STATES), window=np.array(args.window))
     pictures = []
-    if not args.no_figures:
+    if not args.no_figures and not beam:
+        pictures.append((f"Steps to convergence and final greedy return, {args.model}",
+                         "steps_and_return.png"))
+        figures.steps_and_return(summary, args.out / pictures[-1][1])
+        pictures.append((f"Steps per trial, {args.model}", f"steps_{behaviour_actions}.png"))
+        figures.steps_distribution(chosen, args.out / pictures[-1][1])
+    if not args.no_figures and beam:
         pictures.append(("Episodes to convergence and the Q/T ratio (report figure 2)",
                          "episodes_vs_actions.png"))
         figures.episodes_vs_actions(summary, args.out / pictures[-1][1])
@@ -230,7 +298,8 @@ def main(argv=None, run_group=None) -> int:
     for check in summary["checks"]:
         print(f"  [{'pass' if check['passed'] else 'FAIL'}] {check['check']}: "
               f"{check['measured']}")
-    print(f"wrote {args.out}/REPORT.md, summary.json, trials.csv and figures")
+    print(f"wrote {args.out}/REPORT.md, summary.json, trials.csv"
+          f"{'' if args.no_figures else ' and figures'}")
     if args.check and not all(c["passed"] for c in summary["checks"]):
         return 1
     return 0

@@ -1,21 +1,29 @@
-"""Run many trials of the report's balance-beam experiment in parallel. No ROS in here.
+"""Run many trials of an experiment in parallel: the report's balance beam, or any model
+``make_model`` builds. No ROS in here.
 
-Each trial is seeded from (base seed, algorithm, number of actions, trial number) through a
+Each trial is seeded from (base seed, algorithm, number of actions, trial number, and for a
+model other than the balance beam the model and its arguments) through a
 ``np.random.SeedSequence``; the seed is recorded, so any single trial can be re-run alone with
-``run_trial(algorithm, balance_beam(n), solve(...), seed=seed)``.
+``run_trial(algorithm, make_model(model, kwargs), reference(...), seed=seed)``.
 """
 
 from __future__ import annotations
 
+import json
 import os
+import zlib
 from collections.abc import Iterable, Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 
 import numpy as np
 
-from ..models import balance_beam, solve
+from ..models import make_model, reference
 from ..trial import ALGORITHMS, CONFIGS, TrialResult, run_trial
+from .evaluate import greedy_return
+
+#: The models whose size ``--actions`` gives (2n + 1 actions): the report's two.
+SIZED_BY_ACTIONS = ("balance_beam", "two_path")
 
 
 @dataclass(frozen=True)
@@ -29,11 +37,22 @@ class TrialSpec:
     config: object
     max_steps: int
     window: int
+    model: str = "balance_beam"
+    model_kwargs: str = "{}"  # canonical JSON (sorted keys), without the size --actions gives
 
 
-def trial_seed(base_seed: int, algorithm: str, n_actions: int, trial: int) -> int:
-    """A reproducible 63-bit seed for one trial."""
-    seq = np.random.SeedSequence([base_seed, ALGORITHMS[algorithm], n_actions, trial])
+def canonical_kwargs(kwargs: dict | None) -> str:
+    """``kwargs`` as the JSON text a ``TrialSpec`` keeps (sorted keys: one text per value)."""
+    return json.dumps(kwargs or {}, sort_keys=True)
+
+
+def trial_seed(base_seed: int, algorithm: str, n_actions: int, trial: int,
+               model: str = "balance_beam", model_kwargs: str = "{}") -> int:
+    """A reproducible 63-bit seed for one trial (on the balance beam the seed it always had)."""
+    words = [base_seed, ALGORITHMS[algorithm], n_actions, trial]
+    if (model, model_kwargs) != ("balance_beam", "{}"):
+        words.append(zlib.crc32(f"{model} {model_kwargs}".encode()))
+    seq = np.random.SeedSequence(words)
     return int(seq.generate_state(1, dtype=np.uint64)[0] >> np.uint64(1))
 
 
@@ -43,14 +62,29 @@ def n_from_actions(n_actions: int) -> int:
     return (n_actions - 1) // 2
 
 
-def plan(algorithms: Iterable[str], action_counts: Iterable[int], trials: int, base_seed: int,
-         configs: dict[str, object] | None = None, max_steps: int = 20_000_000,
-         window: int = 100) -> list[TrialSpec]:
-    """The trial specs of an experiment, in the order they are listed in ``trials.csv``."""
+def build(model: str, model_kwargs: str, n_actions: int | None):
+    """The model of a trial: ``make_model(model, kwargs)``, sized by ``n_actions`` (2n + 1)
+    for the report's models."""
+    kwargs = json.loads(model_kwargs)
+    if model in SIZED_BY_ACTIONS and n_actions is not None:
+        kwargs["n"] = n_from_actions(n_actions)
+    return make_model(model, kwargs)
+
+
+def plan(algorithms: Iterable[str], action_counts: Iterable[int] | None, trials: int,
+         base_seed: int, configs: dict[str, object] | None = None,
+         max_steps: int = 20_000_000, window: int = 100, model: str = "balance_beam",
+         model_kwargs: dict | None = None) -> list[TrialSpec]:
+    """The trial specs of an experiment, in the order they are listed in ``trials.csv``.
+    ``action_counts`` sizes the report's models (None: the model's own size, one group)."""
     configs = configs or {}
+    kwargs = canonical_kwargs(model_kwargs)
+    if action_counts is None or model not in SIZED_BY_ACTIONS:
+        action_counts = [build(model, kwargs, None).n_actions]
     specs = []
     for n_actions in action_counts:
-        n_from_actions(n_actions)
+        if model in SIZED_BY_ACTIONS:
+            n_from_actions(n_actions)
         for algorithm in algorithms:
             if algorithm not in ALGORITHMS:
                 raise ValueError(f"unknown algorithm {algorithm!r}; "
@@ -58,23 +92,30 @@ def plan(algorithms: Iterable[str], action_counts: Iterable[int], trials: int, b
             config = configs.get(algorithm) or CONFIGS[algorithm]()
             for trial in range(trials):
                 specs.append(TrialSpec(algorithm, n_actions, trial,
-                                       trial_seed(base_seed, algorithm, n_actions, trial),
-                                       config, max_steps, window))
+                                       trial_seed(base_seed, algorithm, n_actions, trial,
+                                                  model, kwargs),
+                                       config, max_steps, window, model, kwargs))
     return specs
 
 
-_SOLVED: dict[tuple[int, float], tuple] = {}
+_SOLVED: dict[tuple, tuple] = {}
 
 
 def run_spec(spec: TrialSpec) -> TrialResult:
-    """Run one trial (in a worker process; models and solutions are cached per process)."""
-    key = (spec.n_actions, spec.config.gamma)
+    """Run one trial (in a worker process; models and references are cached per process),
+    and the expected return of its final greedy policy."""
+    key = (spec.model, spec.model_kwargs, spec.n_actions, spec.config.gamma)
     if key not in _SOLVED:
-        mdp = balance_beam(n_from_actions(spec.n_actions))
-        _SOLVED[key] = (mdp, solve(mdp, gamma=spec.config.gamma))
-    mdp, solution = _SOLVED[key]
-    return run_trial(spec.algorithm, mdp, solution, spec.config, seed=spec.seed,
-                     max_steps=spec.max_steps, window=spec.window, trial=spec.trial)
+        mdp = build(spec.model, spec.model_kwargs, spec.n_actions)
+        _SOLVED[key] = (mdp, reference(mdp, gamma=spec.config.gamma))
+    mdp, ref = _SOLVED[key]
+    visit = (2, 3, 16) if spec.model == "balance_beam" else ()  # the report's figure 3a
+    result = run_trial(spec.algorithm, mdp, ref, spec.config, seed=spec.seed,
+                       max_steps=spec.max_steps, window=spec.window, trial=spec.trial,
+                       visit_states=visit)
+    result.model = spec.model
+    result.final_return = greedy_return(mdp, result.greedy)
+    return result
 
 
 def run_all(specs: list[TrialSpec], workers: int | None = None) -> Iterator[TrialResult]:

@@ -54,9 +54,11 @@ def group(results: list[TrialResult]) -> dict[tuple[str, int], list[TrialResult]
     return dict(sorted(groups.items(), key=lambda kv: (kv[0][1], kv[0][0])))
 
 
-def summarise(results: list[TrialResult], seed: int = 0) -> dict:
-    """Per (algorithm, actions) statistics, Q/T ratios, growth per doubling, and checks."""
+def summarise(results: list[TrialResult], seed: int = 0, report_model: bool = True) -> dict:
+    """Per (algorithm, actions) statistics, Q/T ratios, growth per doubling, and checks (the
+    report's only where the model is the report's: ``report_model``)."""
     rng = np.random.default_rng(seed)
+    returns_rng = np.random.default_rng([seed, 1])  # apart: the other intervals stay as they were
     groups = group(results)
     rows = []
     for (algorithm, n_actions), rs in groups.items():
@@ -67,6 +69,8 @@ def summarise(results: list[TrialResult], seed: int = 0) -> dict:
             "steps": describe([r.steps for r in rs], rng),
             "episodes": describe([r.episodes for r in rs], rng),
             "shift_episode": describe(shifts, rng),
+            "final_return": describe([r.final_return for r in rs
+                                      if r.final_return is not None], returns_rng),
             "seconds": float(sum(r.seconds for r in rs)),
         })
     ratios = []
@@ -85,7 +89,7 @@ def summarise(results: list[TrialResult], seed: int = 0) -> dict:
         slope = float(np.polyfit(x, y, 1)[0])
         growth = {"slope_log2": slope, "factor_per_doubling": float(2 ** slope)}
     summary = {"groups": rows, "q_over_t": ratios, "ratio_growth": growth, "report": REPORT}
-    summary["checks"] = checks(summary, groups)
+    summary["checks"] = checks(summary, groups, report_model)
     return summary
 
 
@@ -96,10 +100,12 @@ def _row(summary: dict, algorithm: str, n_actions: int) -> dict | None:
     return None
 
 
-def checks(summary: dict, groups) -> list[dict]:
-    """The issue's targets, each with what was measured; only those this run can judge."""
+def checks(summary: dict, groups, report_model: bool = True) -> list[dict]:
+    """The issue's targets, each with what was measured; only those this run can judge (the
+    report's numbers only on the report's model)."""
     out = []
-    t101, q101 = _row(summary, "t", 101), _row(summary, "q", 101)
+    t101, q101 = (_row(summary, "t", 101), _row(summary, "q", 101)) if report_model else (
+        None, None)
     for name, row in (("t", t101), ("q", q101)):
         if row is None:
             continue
@@ -113,7 +119,7 @@ def checks(summary: dict, groups) -> list[dict]:
         speedup = q101["steps"]["mean"] / t101["steps"]["mean"]
         out.append({"check": f"Q/T steps at 101 actions >= {MIN_SPEEDUP:g}",
                     "measured": f"{speedup:.1f}", "passed": speedup >= MIN_SPEEDUP})
-    ratios = summary["q_over_t"]
+    ratios = summary["q_over_t"] if report_model else []
     if len(ratios) >= 3:
         r = [x["episodes"]["ratio"] for x in ratios]
         grows = all(b > a for a, b in zip(r, r[1:]))
