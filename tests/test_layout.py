@@ -91,6 +91,54 @@ def test_packages_import_only_the_layers_below(package, forbidden):
     assert bad == []
 
 
+#: The command-line tools of tlearn_agent that start envs themselves (and so may build the
+#: model the envs will run): not learners, which know no model.
+AGENT_TOOLS = {"side_by_side.py", "reproduce.py", "over_ros.py"}
+#: The report's MDP builders and solvers, wherever they are imported from.
+MODEL_NAMES = {"balance_beam", "two_path", "make", "make_model", "solve", "reference", "MODELS",
+               "TabularMDP", "models"}
+
+
+def model_imports(path: Path) -> list[str]:
+    """The imports of ``path`` that reach the env's models: ``tlearn_core.models`` (or a
+    module of it), and the report's builders and solvers by name from ``tlearn_core``."""
+    bad = []
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            bad += [a.name for a in node.names if a.name.startswith("tlearn_core.models")]
+        elif isinstance(node, ast.ImportFrom) and node.module and not node.level:
+            if node.module.startswith("tlearn_core.models"):
+                bad.append(node.module)
+            elif node.module.startswith("tlearn_core"):
+                bad += [f"{node.module}.{a.name}" for a in node.names if a.name in MODEL_NAMES]
+    return bad
+
+
+def test_the_learners_import_no_model():
+    """The agent package judges convergence by the env's convergence_reference: no learner
+    module imports the env's models (nor the report's MDP builders) to rebuild them."""
+    files = [p for p in sorted((SRC / "tlearn_agent").rglob("*.py")) if p.name not in AGENT_TOOLS]
+    assert any(p.name == "learner_base.py" for p in files)
+    bad = [f"{p.relative_to(REPO)}: {m}" for p in files for m in model_imports(p)]
+    assert bad == []
+
+
+def test_the_model_import_rule_sees_each_form(tmp_path):
+    """The rule above finds each way of importing a model (a rule that cannot fail tests
+    nothing)."""
+    forms = ["import tlearn_core.models", "from tlearn_core.models import make",
+             "from tlearn_core.models.report_mdps import balance_beam",
+             "from tlearn_core import models", "import numpy\ndef f():\n"
+             "    from tlearn_core.models import solve"]
+    for i, form in enumerate(forms):
+        path = tmp_path / f"m{i}.py"
+        path.write_text(form + "\n")
+        assert model_imports(path), form
+    clean = tmp_path / "clean.py"
+    clean.write_text("from tlearn_core import sizes, AgentLoop\nimport tlearn_msgs.msg\n")
+    assert model_imports(clean) == []
+
+
 def test_the_bench_is_not_installed():
     """The benchmark lives in bench/ at the top, outside every package."""
     assert (REPO / "bench" / "bench.py").is_file()

@@ -217,13 +217,27 @@ class Procs:
         self.started: list[Proc] = []
 
     def start(self, package: str, executable: str, namespace: str = "",
-              params: dict | None = None, node_name: str = "", label: str = "") -> Proc:
-        self.log_dir.mkdir(parents=True, exist_ok=True)
+              params: dict | None = None, node_name: str = "", label: str = "",
+              env: dict | None = None) -> Proc:
+        """``ros2 run package executable`` (``env``: the child's environment, default
+        this process's)."""
         label = label or "_".join(p for p in (namespace.strip("/").replace("/", "_"),
                                               node_name or executable) if p)
-        log_path = self.log_dir / f"{len(self.started):02d}-{label}.log"
+        log_path = self._log_path(label)
         popen = processes.start(package, executable, namespace=namespace, params=params,
-                                log_path=log_path, node_name=node_name)
+                                log_path=log_path, node_name=node_name, env=env)
+        return self._add(popen, log_path, label)
+
+    def spawn(self, argv: list[str], label: str, env: dict | None = None) -> Proc:
+        """Any command (a script of the tests' own), stopped at the end like the rest."""
+        log_path = self._log_path(label)
+        return self._add(processes.spawn(argv, env, log_path), log_path, label)
+
+    def _log_path(self, label: str) -> Path:
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        return self.log_dir / f"{len(self.started):02d}-{label}.log"
+
+    def _add(self, popen: subprocess.Popen, log_path: Path, label: str) -> Proc:
         proc = Proc(popen, log_path, label)
         self.started.append(proc)
         return proc

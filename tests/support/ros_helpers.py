@@ -51,7 +51,7 @@ def took_current(learner, env) -> bool:
     ``env`` (an env node in this process). Not ``learner.loop.last_key``: a learner that
     answers a terminal observation with the next episode's first action has moved on to
     that episode's start."""
-    return any(o.key == env.env.current.key for o in learner.loop.recent)
+    return env.env.current.identity in learner.loop.recent  # keyed by identity
 
 
 def key(msg) -> tuple[int, int]:

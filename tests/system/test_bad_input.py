@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import errno
 import io
+import json
 import math
+import os
 import pathlib
 import signal
 import time
@@ -291,7 +293,8 @@ def test_bad_actions_and_observations_are_ignored_counted_logged_once(ros, capfd
     assert env.env.owner == "t_learner", "the owner was released during the test"
 
     loop_counts = lambda: learner.loop.counts  # noqa: E731
-    good = dict(episode=ep, step=st + 1, state=cur.state, previous_state=cur.state, action=0)
+    good = dict(incarnation=cur.incarnation, episode=ep, step=st + 1, state=cur.state,
+                previous_state=cur.state, action=0)
     bad_obs = ([Observation(**{**good, "state": 99})] * 100
                + [Observation(**{**good, "state": 0}),
                   Observation(**{**good, "reward": float("nan")}),
@@ -648,13 +651,88 @@ def test_a_model_over_max_model_bytes_is_refused_with_the_estimate(procs):
     assert "max_model_bytes 1.0 GB" in line and "allowed: n up to" in line, line
 
 
+# -- issue 16: a model that cannot be made is refused at start ----------------------------------
+
+def _bad_model_cases(tmp: pathlib.Path, write: bool = True
+                     ) -> list[tuple[str, dict, tuple[str, ...]]]:
+    """(id, env_node parameters, words the one line must hold); the files in ``tmp``."""
+    not_json = tmp / "not_json.json"
+    bad_sum = tmp / "bad_sum.json"
+    if write:
+        not_json.write_text("P = {1: {0: [[1.0, 1, 0.0, false]]}}\n")
+        bad_sum.write_text('{"P": {"1": {"0": [[0.5, 2, 1.0, true]]}, "2": {}}, "start": 1}\n')
+    return [
+        ("unknown_gymnasium_id", {"model": "gymnasium:NoSuchEnv-v0"},
+         ("NoSuchEnv-v0", "FrozenLake-v1")),
+        ("cartpole", {"model": "gymnasium:CartPole-v1"}, ("CartPole-v1", "discrete")),
+        ("missing_file", {"model": str(tmp / "missing.json")}, ("missing.json",)),
+        ("not_json", {"model": str(not_json)}, ("not_json.json", "JSON")),
+        ("probabilities_not_summing_to_1", {"model": str(bad_sum)},
+         ("bad_sum", "P[1][0]", "sum")),
+        ("unknown_model", {"model": "no_such_model"}, ("no_such_model", "balance_beam")),
+        ("model_kwargs_not_json", {"model": "gymnasium:FrozenLake-v1",
+                                   "model_kwargs": "map_name=8x8"}, ("model_kwargs", "JSON")),
+        ("model_kwargs_unknown_argument", {"model": "gymnasium:FrozenLake-v1",
+                                           "model_kwargs": '{"map_size": 8}'},
+         ("map_size",)),
+        ("model_kwargs_a_list", {"model": "balance_beam", "model_kwargs": "[4]"},
+         ("model_kwargs",)),
+        ("n_for_a_gymnasium_model", {"model": "gymnasium:FrozenLake-v1", "n": 8},
+         ("parameter n", "balance_beam", "model_kwargs")),
+        ("n_and_model_kwargs_disagree", {"n": 4, "model_kwargs": '{"n": 5}'},
+         ("parameter n", "disagree")),
+    ]
+
+
+BAD_MODELS = [case[0] for case in _bad_model_cases(pathlib.Path("."), write=False)]
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("case", BAD_MODELS)
+def test_a_model_that_cannot_be_made_stops_the_env_with_one_line(ros, procs, tmp_path, case):
+    """Each refused before any topic exists: one line naming the problem, exit status 2,
+    and no env_spec was ever published."""
+    _, params, words = next(c for c in _bad_model_cases(tmp_path) if c[0] == case)
+    probe = ros.node("watcher")
+    specs = collect(probe, EnvSpec, "env_spec", qos.LATCHED_QOS)
+    rc, line = _one_line(procs.start("tlearn_env", "env_node", params=params), 60.0)
+    assert rc == 2, line
+    assert line.startswith("[env] cannot start: parameter "), line
+    for word in words:
+        assert word in line, f"{word!r} missing from: {line}"
+    ros.spin_until(lambda: False, 0.5, fail=False)
+    assert not specs and probe.count_publishers("/env_spec") == 0, "half started"
+
+
+@pytest.mark.timeout(60)
+def test_model_kwargs_as_the_shell_leaves_a_json_object_is_taken(procs):
+    """``-p model_kwargs:='{"n": 3}'`` reaches the node as ``model_kwargs:={"n": 3}``, which
+    rcl alone would read as a YAML mapping and refuse: the env takes it as its text."""
+    env = procs.start("tlearn_env", "env_node", params={"model_kwargs": '{"n": 3}'})
+    deadline = time.monotonic() + 30.0
+    while "waiting for answers" not in env.log() and time.monotonic() < deadline:
+        assert env.running(), env.log()
+        time.sleep(0.2)
+    assert "balance_beam n=3: 16 states, 7 actions" in env.log(), env.log()
+
+
 @pytest.mark.timeout(60)
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT], ids=["TERM", "INT"])
-def test_a_signal_during_a_long_start_up_stops_it_promptly(procs, signum):
-    # case 9: SIGTERM 3 s into an n:=100000 start-up took 38.6 s to take effect
-    env = procs.start("tlearn_env", "env_node", params={"n": 100000})
-    time.sleep(3.0)
-    assert env.running() and "waiting for answers" not in env.log(), env.log()
+def test_a_signal_during_a_long_start_up_stops_it_promptly(procs, tmp_path, signum):
+    # case 9: SIGTERM 3 s into an n:=100000 start-up took 38.6 s to take effect. A model
+    # that takes long to build (an entry point of the tests that says when it is building)
+    marker = tmp_path / "building"
+    env_vars = dict(os.environ)
+    env_vars["PYTHONPATH"] = os.pathsep.join(
+        p for p in (str(pathlib.Path(__file__).resolve().parents[1] / "support"),
+                    env_vars.get("PYTHONPATH")) if p)
+    env = procs.start("tlearn_env", "env_node", env=env_vars, params={
+        "model": "slow_model:slow", "model_kwargs": json.dumps({"marker": str(marker)})})
+    deadline = time.monotonic() + 30.0
+    while not marker.exists() and time.monotonic() < deadline:
+        assert env.running(), env.log()
+        time.sleep(0.05)
+    assert marker.exists() and env.running(), env.log()
     sent = time.monotonic()
     env.signal(signum)
     rc = env.wait(60.0)
@@ -664,8 +742,6 @@ def test_a_signal_during_a_long_start_up_stops_it_promptly(procs, signum):
     assert rc == 0, log
     assert "Traceback" not in log, log
     assert f"stopped while starting ({signal.Signals(signum).name})" in log, log
-    # and before the long step it said what it was doing, and what it costs
-    assert "building balance_beam n=100000: about 2." in log, log
 
 
 @pytest.mark.timeout(90)

@@ -1,6 +1,7 @@
 """End to end over topics: the installed executables as separate processes learn the
 balance beam with n = 4 (9 actions) until the agent's EpisodeStats report
-policy_converged=True, within a bounded time.
+policy_converged "true" (judged against the env's convergence_reference), within a bounded
+time.
 
 Seeds are fixed on every node, so each run takes the same episodes to converge (the
 lock-step protocol makes the run independent of timing); only the wall time varies. The
@@ -22,7 +23,8 @@ from tlearn_msgs.msg import Action, EpisodeStats
 
 
 def run_until_converged(ros, procs, agent: str, bound: float, record_property) -> EpisodeStats:
-    """Spin until ``agent`` publishes EpisodeStats with policy_converged; returns it."""
+    """Spin until ``agent`` publishes EpisodeStats with policy_converged "true"; returns it
+(the ones before it say "false": the env publishes its reference)."""
     started = time.monotonic()
     probe = ros.node("watcher")
     stats = collect(probe, EpisodeStats, "episode_stats")
@@ -30,7 +32,8 @@ def run_until_converged(ros, procs, agent: str, bound: float, record_property) -
     def converged():
         for proc in procs.started:
             assert proc.running(), f"{proc.label} died:\n{proc.log()}"
-        return next((m for m in stats if m.agent == agent and m.policy_converged), None)
+        return next((m for m in stats if m.agent == agent
+                     and m.policy_converged == EpisodeStats.CONVERGED), None)
 
     last = ros.spin_until(converged, bound, f"{agent}'s policy_converged (bound {bound:g} s)")
     elapsed = time.monotonic() - started
@@ -42,6 +45,8 @@ def run_until_converged(ros, procs, agent: str, bound: float, record_property) -
     print(f"\n{agent}: policy_converged after {elapsed:.1f} s (bound {bound:g} s): episode "
           f"{last.episode}, {last.total_steps} steps, {rate:.0f} steps/s")
     assert last.final_state in (14, 15, 16) and last.total_steps >= last.episode
+    assert {m.policy_converged for m in stats} <= {EpisodeStats.CONVERGED,
+                                                   EpisodeStats.NOT_CONVERGED}
     return last
 
 

@@ -137,10 +137,18 @@ def bad_specs() -> dict[str, EnvSpec]:
         "a_star out of range": changed(a_star=good.n_actions),
         "labels of the wrong length": changed(state_labels=good.state_labels[:-1]),
         "100,000 x 100,000": sized(100_000, 100_000),
-        "2,000 x 2,000": sized(2_000, 2_000),
+        "50,000 x 10,000": sized(50_000, 10_000),  # 20 GB of T-tables (4 GB of Q)
         "balance_beam n=20000000": sized(16, 40_000_001, "balance_beam", 20_000_000),
-        # small tables, but the reference model of this size would not fit
-        "reference too large": changed(n=200_000, n_actions=400_001, a_star=400_000),
+        # the start distribution (issue 16)
+        "first action with no certain start": changed(start_state=-1, start_states=[1, 2],
+                                                      start_probabilities=[0.5, 0.5],
+                                                      accepts_first_action=True),
+        "start probabilities summing to 0.9": changed(start_state=-1, start_states=[1, 2],
+                                                      start_probabilities=[0.5, 0.4],
+                                                      accepts_first_action=False),
+        "start states out of range": changed(start_state=-1, start_states=[1, 17],
+                                             start_probabilities=[0.5, 0.5],
+                                             accepts_first_action=False),
     }
 
 

@@ -28,13 +28,14 @@ from tlearn_agent.batch_learner import BatchLearnerNode
 from tlearn_core.batch import BatchLearner
 from tlearn_core.experiment.runner import trial_seed
 from tlearn_core.lockstep import BatchLockStepEnv
-from tlearn_core.models import balance_beam, make, solve
+from tlearn_core.models import balance_beam, make, reference
 from tlearn_msgs.msg import (
     BatchAction,
     BatchEpisodeStats,
     BatchObservation,
     EnvSpec,
     EnvStats,
+    EpisodeStats,
     Observation,
 )
 from tlearn_ros import messages, qos
@@ -64,7 +65,8 @@ def per_copy_episodes(stats) -> dict[int, dict[int, int]]:
 
 
 def converged_copies(stats) -> set[int]:
-    return {int(c) for msg in stats for c, ok in zip(msg.copy, msg.policy_converged) if ok}
+    return {int(c) for msg in stats for c, verdict in zip(msg.copy, msg.policy_converged)
+            if verdict == EpisodeStats.CONVERGED}
 
 
 def check_round(obs: BatchObservation, copies: int) -> None:
@@ -322,13 +324,11 @@ def in_process_group(algorithm: str, n_actions: int, trials: int, base_seed: int
     episodes, shift_episode) at its first converged episode end."""
     seed = trial_seed(base_seed, algorithm, n_actions, 0) % 2**31
     mdp = balance_beam((n_actions - 1) // 2, rng=np.random.default_rng(seed))
-    solution = solve(mdp, gamma=0.85)
-    s, to, alt = mdp.shift
+    ref = reference(mdp, gamma=0.85)  # what the env publishes on convergence_reference
     learner = BatchLearner(algorithm, mdp.n_states, mdp.n_actions, trials,
-                           rng=np.random.default_rng(seed + 1), optimal=solution.optimal,
-                           check_states=solution.check_states,
-                           shift=(mdp.shift, mdp.actions_reaching(s, to),
-                                  mdp.actions_reaching(s, alt)))
+                           rng=np.random.default_rng(seed + 1), optimal=ref.optimal,
+                           check_states=ref.check_states,
+                           shift=(ref.shift, ref.to_actions, ref.alt_actions))
     env = BatchLockStepEnv(mdp, trials)
     steps = np.zeros(trials, dtype=np.int64)
     result = np.full((trials, 3), -1, dtype=np.int64)

@@ -21,7 +21,7 @@ from tlearn_agent.skill_controller_node import SkillControllerNode
 from tlearn_agent.t_learner_node import TLearnerNode
 from tlearn_core.models import make
 from tlearn_env.env_node import EnvNode
-from tlearn_msgs.msg import EnvSpec, EpisodeStats, GoalState
+from tlearn_msgs.msg import ConvergenceReference, EnvSpec, EpisodeStats, GoalState
 from tlearn_msgs.srv import LoadTable, SaveTable
 from tlearn_ros import messages, qos
 
@@ -371,3 +371,79 @@ def test_the_latest_observation_before_env_spec_is_answered_once_it_comes(ros):
     ros.spin_until(lambda: actions, 10.0, "the answer to the observation held")
     assert [(a.episode, a.step) for a in actions] == [(1, 1)]
     assert node.ignored_no_spec == 1 and node.loop.counts["taken"] == 1
+
+
+# -- convergence_reference (issue 16): judged by what the env publishes -----------------------
+
+def reference_msg(probe, incarnation: int, gamma: float = 0.85, n: int = 4):
+    """The balance beam's reference as an env publishes it."""
+    from tlearn_core.models import reference
+
+    return messages.convergence_reference(reference(make("balance_beam", n), gamma),
+                                          incarnation, probe)
+
+
+def spec_of(incarnation: int, n: int = 4) -> EnvSpec:
+    return messages.spec_to_msg(make("balance_beam", n), "balance_beam", incarnation)
+
+
+@pytest.mark.parametrize("node_class", [TLearnerNode, BatchLearnerNode])
+def test_a_reference_counts_only_for_the_incarnation_served(ros, node_class):
+    """A reference of another run of the env is ignored (convergence stays unknown); the
+    served run's own is taken whenever it comes, before or after env_spec."""
+    node = ros.add(node_class(context=ros.context,
+                              parameter_overrides=parameter_overrides(seed=1)))
+    probe = ros.node("probe")
+    spec_pub = probe.create_publisher(EnvSpec, "env_spec", qos.LATCHED_QOS)
+    ref_pub = probe.create_publisher(ConvergenceReference, "convergence_reference",
+                                     qos.LATCHED_QOS)
+    ref_pub.publish(reference_msg(probe, incarnation=7))  # before the spec, another run's
+    spec_pub.publish(spec_of(incarnation=5))
+    ros.spin_until(lambda: node.learner is not None and node._reference_msg is not None,
+                   10.0, "the spec and the reference")
+    assert node.incarnation == 5 and node.reference is None
+    if node_class is BatchLearnerNode:
+        assert node.learner.check_states.size == 0
+    else:
+        assert node.loop.converged() is None  # "unknown"
+
+    ref_pub.publish(reference_msg(probe, incarnation=5))
+    ros.spin_until(lambda: node.reference is not None, 10.0, "the served run's reference")
+    expected = reference_msg(probe, incarnation=5)
+    assert list(node.reference.check_states) == list(expected.check_states)
+    if node_class is BatchLearnerNode:
+        assert list(node.learner.check_states) == list(expected.check_states)
+        assert (node.learner.shift_s, node.learner.shift_to, node.learner.shift_alt) == (1, 3, 2)
+        assert node.learner.to_actions.tolist() == [
+            i for i, sure in enumerate(expected.shift_to_actions) if sure]
+    else:
+        verdict = node.loop.converged()  # judged now: a fresh table is not optimal
+        assert verdict is not None and not verdict
+
+    spec_pub.publish(spec_of(incarnation=9))  # the env restarted: its old reference is void
+    ros.spin_until(lambda: node.incarnation == 9, 10.0, "the restarted env's spec")
+    assert node.reference is None
+
+
+def test_a_reference_for_another_gamma_is_used_with_a_warning_once(ros, capfd):
+    node, probe = learner_with_env(ros)
+    ref_pub = probe.create_publisher(ConvergenceReference, "convergence_reference",
+                                     qos.LATCHED_QOS)
+    ref_pub.publish(reference_msg(probe, incarnation=0, gamma=0.9))
+    ros.spin_until(lambda: node.reference is not None, 10.0, "the reference")
+    assert node.reference.gamma == 0.9 and node.loop.converged() is not None
+    ref_pub.publish(reference_msg(probe, incarnation=0, gamma=0.9))  # again: no new warning
+    ros.spin_until(lambda: False, 0.5, fail=False)
+    err = capfd.readouterr().err
+    assert err.count("convergence judged for gamma 0.9") == 1, err
+
+
+def test_a_reference_that_does_not_fit_the_env_is_refused(ros, capfd):
+    node, probe = learner_with_env(ros)  # balance beam n = 4: 9 actions
+    ref_pub = probe.create_publisher(ConvergenceReference, "convergence_reference",
+                                     qos.LATCHED_QOS)
+    ref_pub.publish(reference_msg(probe, incarnation=0, n=2))  # 5 actions
+    ros.spin_until(lambda: node.kinds.counts["bad_reference"] >= 1, 10.0,
+                   "the reference refused")
+    assert node.reference is None and node.loop.converged() is None
+    assert "refused the convergence_reference" in capfd.readouterr().err

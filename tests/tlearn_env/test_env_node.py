@@ -159,7 +159,8 @@ def test_learner_answers_a_resend_again_without_learning_twice(ros):
 @pytest.mark.timeout(30)
 def test_learner_takes_a_repeated_observation_once(ros):
     """Observations sent by hand: a repeat of a transition is answered with the same action
-    and not learned again; an older observation is ignored."""
+    and not learned again; one under the identity of an observation taken but with other
+    content is ignored as invalid."""
     learner = ros.add(TLearnerNode(context=ros.context,
                                    parameter_overrides=parameter_overrides(seed=1)))
     probe = ros.node("fake_env")
@@ -182,9 +183,9 @@ def test_learner_takes_a_repeated_observation_once(ros):
     send(1, 1, 3, previous_state=1, action=A_STAR, expect_answers=2)
     send(1, 1, 3, previous_state=1, action=A_STAR, expect_answers=3)
     before = dict(learner.loop.counts)
-    send(1, 0, 2)  # older than (1, 1) and never taken: ignored, not answered
-    ros.spin_until(lambda: learner.loop.counts["stale"] > before.get("stale", 0), 5.0,
-                   "the stale observation to be counted")
+    send(1, 0, 2)  # the identity of (1, 0), other content: ignored, not answered
+    ros.spin_until(lambda: learner.loop.counts["invalid"] > before.get("invalid", 0), 5.0,
+                   "the conflicting observation to be counted")
     send(1, 0, 1, expect_answers=4)  # taken before: known by its content, answered alike
     assert [key(m) for m in actions] == [(1, 0), (1, 1), (1, 1), (1, 0)]
     assert actions[1].action == actions[2].action and actions[3].action == actions[0].action

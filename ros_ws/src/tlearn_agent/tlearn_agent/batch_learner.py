@@ -3,10 +3,12 @@ trials with ``batch_env`` (``batch:=K`` on both; learner k with copy k of the en
 
 Node ``batch_learner``. Reads ``env_spec`` (latched) to size the K learners' tables, answers
 each round of ``observation_batch`` with one ``action_batch`` (a re-sent round gets the same
-answer), and reports the episodes that ended on ``episode_stats_batch``. ``algorithm`` picks
-the learning rule of all K (one of ``tlearn_core.ALGORITHMS``); its hyperparameters are ROS
-parameters, as on the single learner nodes (see ``learner_base``). The tables are not saved
-or loaded: no ``save_table`` / ``load_table`` here.
+answer), and reports the episodes that ended (terminal or truncated) on
+``episode_stats_batch``, with each copy's policy judged against the env's
+``convergence_reference`` ("unknown" without one). ``algorithm`` picks the learning rule of
+all K (one of ``tlearn_core.ALGORITHMS``); its hyperparameters are ROS parameters, as on the
+single learner nodes (see ``learner_base``). The tables are not saved or loaded: no
+``save_table`` / ``load_table`` here.
 """
 
 from __future__ import annotations
@@ -17,7 +19,13 @@ import numpy as np
 import rclpy
 from tlearn_core import ALGORITHMS, CONFIGS
 from tlearn_core.batch import BatchLearner
-from tlearn_msgs.msg import BatchAction, BatchEpisodeStats, BatchObservation, EnvSpec
+from tlearn_msgs.msg import (
+    BatchAction,
+    BatchEpisodeStats,
+    BatchObservation,
+    EnvSpec,
+    EpisodeStats,
+)
 from tlearn_ros import messages, node_main, parameters, qos, spinning
 
 from .learner_base import LearnerBase
@@ -64,9 +72,9 @@ class BatchLearnerNode(LearnerBase):
 
     # -- the learners -----------------------------------------------------------------------------
 
-    def start_learning(self, msg: EnvSpec, optimal, check_states, shift) -> None:
+    def start_learning(self, msg: EnvSpec) -> None:
         self.learner = BatchLearner(self.algorithm, msg.n_states, msg.n_actions, self.copies,
-                                    self.config, self.rng, optimal, check_states, shift)
+                                    self.config, self.rng)
         self.last_round = 0
         self.last_answer: BatchAction | None = None
         self.total_steps = np.zeros(self.copies, dtype=np.int64)
@@ -79,7 +87,29 @@ class BatchLearnerNode(LearnerBase):
         self.last_round = 0
         self.last_answer = None
 
-    def table_bytes(self, n_states: int, n_actions: int) -> int:
+    def use_reference(self, reference) -> None:
+        """The K learners' convergence (and behaviour-shift) flags from ``reference``: its
+        optimal actions at its check states, its shift (None: unknown, no flags)."""
+        learner = self.learner
+        n_states, n_actions = learner.n_states, learner.n_actions
+        if reference is None:
+            learner.optimal = np.zeros((n_states + 1, n_actions), dtype=bool)
+            learner.check_states = np.zeros(0, dtype=np.int64)
+            reference_shift = None
+        else:
+            learner.optimal = np.ascontiguousarray(reference.optimal, dtype=bool)
+            learner.check_states = np.ascontiguousarray(reference.check_states, dtype=np.int64)
+            reference_shift = reference.shift
+        if reference_shift is not None:
+            learner.shift_s, learner.shift_to, learner.shift_alt = (int(x) for x in
+                                                                    reference_shift)
+            learner.to_actions = np.flatnonzero(reference.to_actions).astype(np.int64)
+            learner.alt_actions = np.flatnonzero(reference.alt_actions).astype(np.int64)
+        else:
+            learner.shift_s = learner.shift_to = learner.shift_alt = 0
+            learner.to_actions = learner.alt_actions = np.zeros(1, dtype=np.int64)
+
+    def table_bytes(self, n_states: int, n_actions: int, successors: int | None = None) -> int:
         """The K learners' tables (``kernels.new_tables`` each: T and seen, C_sas' and the
         rewards r_sas', C_sa, Q and the pairs tried), with one more copy while stacked."""
         rows = n_states + 1
@@ -95,6 +125,9 @@ class BatchLearnerNode(LearnerBase):
             self.kinds.warn("no_spec", "observation_batch before env_spec: ignored until the "
                                        "env announces itself")
             return
+        if msg.incarnation != self.incarnation and not self.from_served_run(msg.incarnation):
+            self.counts["stale"] += 1
+            return
         if msg.round == self.last_round and self.last_answer is not None:
             self.counts["duplicate"] += 1
             self.pub.publish(self.last_answer)
@@ -103,9 +136,13 @@ class BatchLearnerNode(LearnerBase):
             self.counts["stale"] += 1
             return
         f = messages.batch_msg_fields(msg)
+        truncated = f.get("truncated")
+        if truncated is None or truncated.shape != f["terminal"].shape:
+            truncated = np.zeros_like(f["terminal"])  # (a count mismatch: step refuses it)
         try:
-            actions, conv, pref = self.learner.step(f["previous_state"], f["action"], f["state"],
-                                                    f["reward"], f["terminal"], f["step"])
+            actions, conv, pref = self.learner.step(
+                f["previous_state"], f["action"], f["state"], f["reward"], f["terminal"],
+                f["step"], truncated)
         except ValueError as err:
             self.counts["invalid"] += 1
             self.get_logger().warning(f"ignored an invalid observation_batch: {err}",
@@ -120,11 +157,13 @@ class BatchLearnerNode(LearnerBase):
         moved = f["step"] > 0
         self.total_steps += moved
         self.returns[moved] += f["reward"][moved]
-        ended = np.flatnonzero(f["terminal"])
+        ended = np.flatnonzero(f["terminal"] | truncated)
         if ended.size:
+            verdict = np.full(ended.size, EpisodeStats.UNKNOWN) if self.reference is None \
+                else np.where(conv[ended], EpisodeStats.CONVERGED, EpisodeStats.NOT_CONVERGED)
             self._ended.append((ended, f["episode"][ended], self.total_steps[ended].copy(),
-                                self.returns[ended].copy(), f["state"][ended], conv[ended],
-                                pref[ended]))
+                                self.returns[ended].copy(), f["state"][ended], verdict,
+                                pref[ended], truncated[ended]))
             self.returns[ended] = 0.0
         if self._ended and time.monotonic() - self._flushed >= self.stats_period:
             self.flush_stats()
@@ -147,6 +186,7 @@ class BatchLearnerNode(LearnerBase):
         stats.final_state = cols[4].astype(np.int32).tolist()
         stats.policy_converged = cols[5].tolist()
         stats.prefers_shift = cols[6].tolist()
+        stats.truncated = cols[7].tolist()
         self.stats_pub.publish(stats)
 
     def destroy_node(self) -> None:

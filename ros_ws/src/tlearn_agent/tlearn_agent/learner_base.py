@@ -2,27 +2,34 @@
 skill_controller, and ``BatchLearnerNode``): hyperparameters as ROS parameters declared from
 the core's config dataclass (defaults, ranges, descriptions), validated as a batch, effective
 from the next step; ``seed``, ``env_timeout``, ``executor``, ``busy_wait``; ``env_spec``
-(latched) read to size the tables, with the convergence reference of a known model; the
-warning when the env falls silent.
+(latched) read to size the tables; ``convergence_reference`` (latched) to judge convergence
+by; the warning when the env falls silent.
 
 A learner serves one env: the first whose ``env_spec`` it can serve (one it cannot: no
-states or actions, states or a_star out of range, labels not one per state, or tables and
-reference model over ``max_table_bytes``, is refused, kind ``bad_spec``). Another env
-announcing itself later is refused (kind ``other_env``) unless ``accept_new_env`` is true:
-then the tables are saved aside first (``save_aside``). Step messages from publishers of
-another DDS participant than the served env's ``env_spec`` are ignored (kind
-``other_publisher``; ``check_publisher``)."""
+states or actions, states or a_star out of range, labels not one per state, a start
+distribution that is none, or tables over ``max_table_bytes``, is refused, kind
+``bad_spec``). Another env announcing itself later is refused (kind ``other_env``) unless
+``accept_new_env`` is true: then the tables are saved aside first (``save_aside``). Step
+messages from publishers of another DDS participant than the served env's ``env_spec`` are
+ignored (kind ``other_publisher``; ``check_publisher``), and so are those of another
+incarnation than its ``env_spec``'s (kind ``other_incarnation``).
+
+Convergence is judged only against what the env publishes on ``convergence_reference``
+(its model's optimal actions at the states that matter): the learner knows no model. A
+reference of another incarnation than the env served is ignored; one that does not fit the
+env's sizes is refused (kind ``bad_reference``). Without one, ``policy_converged`` is
+"unknown"."""
 
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 
 import numpy as np
 from rclpy.node import Node
 from tlearn_core import sizes
-from tlearn_core.models import MODELS, make, solve
-from tlearn_msgs.msg import EnvSpec
+from tlearn_msgs.msg import ConvergenceReference, EnvSpec
 from tlearn_ros import fault_log, messages, parameters, qos, spinning
 
 ENV_TIMEOUT = (0.1, 3600.0)  # seconds
@@ -74,10 +81,9 @@ class LearnerBase(Node):
                 "refused)"), "true or false")
         self.max_table_bytes = parameters.declare(
             self, "max_table_bytes", MAX_TABLE_BYTES, parameters.descriptor(
-                "bytes the tables of an env, with the reference model of a known model built "
-                "to judge convergence, may take; an env_spec that needs more is refused "
-                "(default a fixed 2 GiB)", (1, 2**62), kind=int, read_only=True),
-            "1 .. 2^62")
+                "bytes the tables of an env may take (estimated from its env_spec); an "
+                "env_spec that needs more is refused (default a fixed 2 GiB)", (1, 2**62),
+                kind=int, read_only=True), "1 .. 2^62")
         floats = [f.name for f in dataclasses.fields(config_class) if type(f.default) is float]
         self.add_pre_set_parameters_callback(
             parameters.integers_as_floats([*floats, "env_timeout"]))
@@ -92,11 +98,20 @@ class LearnerBase(Node):
         self.env_prefix: bytes | None = None
         #: the last env_spec refused because another env is served, with its GID prefix
         self._refused: tuple[EnvSpec, bytes | None] | None = None
+        #: the incarnation of the env served (0: none yet)
+        self.incarnation = 0
+        #: the last convergence_reference received (applied once it is the served env's)
+        self._reference_msg: ConvergenceReference | None = None
+        #: the reference judged by (a ``Reference``-like object; None: unknown)
+        self.reference = None
+        self._gamma_warned: set[tuple[float, float]] = set()
         self.last_obs_time = time.monotonic()
         self.env_silent = False
         self.kinds = fault_log.FaultLog(self)
         self.create_subscription(EnvSpec, "env_spec", self.step_callback(self._on_spec),
                                  qos.LATCHED_QOS)
+        self.create_subscription(ConvergenceReference, "convergence_reference",
+                                 self._on_reference, qos.LATCHED_QOS)
         spinning.steady_timer(self, 1.0, self._watch_env)
 
     # -- for the subclasses -------------------------------------------------------------------
@@ -105,17 +120,24 @@ class LearnerBase(Node):
         """Declare what chooses the learner (if anything); returns its config class."""
         raise NotImplementedError
 
-    def start_learning(self, msg: EnvSpec, optimal, check_states, shift) -> None:
-        """Make ``self.learner`` (fresh tables) for the env ``msg`` announces; ``optimal``,
-        ``check_states`` and ``shift`` are its convergence reference (None: unknown model)."""
+    def start_learning(self, msg: EnvSpec) -> None:
+        """Make ``self.learner`` (fresh tables) for the env ``msg`` announces (the
+        convergence reference comes apart: ``use_reference``)."""
+        raise NotImplementedError
+
+    def use_reference(self, reference) -> None:
+        """Judge convergence by ``reference`` from now on (a ``tlearn_core.models.Reference``
+        -like object: ``gamma``, ``optimal``, ``check_states``, ``shift``, ``to_actions``,
+        ``alt_actions``), or by nothing (None: "unknown")."""
         raise NotImplementedError
 
     def env_restarted(self, msg: EnvSpec) -> None:
         """The same env announced itself again (it restarted): keep the tables."""
         raise NotImplementedError
 
-    def table_bytes(self, n_states: int, n_actions: int) -> int:
-        """Bytes of the tables ``start_learning`` would allocate for this env."""
+    def table_bytes(self, n_states: int, n_actions: int, successors: int | None = None) -> int:
+        """Bytes of the tables ``start_learning`` would allocate for this env
+        (``successors``: the most distinct next states of a state, None: unknown)."""
         raise NotImplementedError
 
     def save_aside(self) -> str | None:
@@ -143,6 +165,18 @@ class LearnerBase(Node):
                                            "with check_publisher:=false")
         return False
 
+    def from_served_run(self, incarnation: int) -> bool:
+        """Whether a step message of ``incarnation`` comes from the run of the env served
+        (its env_spec's incarnation); counts and warns (kind ``other_incarnation``) if not:
+        a stray, or a restarted env whose env_spec has not come yet (it re-sends)."""
+        if incarnation == self.incarnation:
+            return True
+        self.kinds.warn("other_incarnation", f"ignored a message of incarnation {incarnation}: "
+                                             f"the env served ({self.spec_text}) is "
+                                             f"incarnation {self.incarnation}; another run "
+                                             "takes its env_spec first")
+        return False
+
     # -- parameters ---------------------------------------------------------------------------
 
     def _after_set(self, params) -> None:
@@ -160,6 +194,8 @@ class LearnerBase(Node):
             if self.learner is not None:
                 self.learner.with_config(self.config)
             self.get_logger().info(f"from the next step on: {changes}")
+            if "gamma" in changes:
+                self._check_gamma()
 
     # -- env_spec and the env's silence ---------------------------------------------------------
 
@@ -176,6 +212,7 @@ class LearnerBase(Node):
                                                       self.learner.n_actions):
             self.env_prefix = prefix  # a restarted env has publishers of a new participant
             self._refused = None
+            self._set_incarnation(msg.incarnation)
             self.env_restarted(msg)
             self.get_logger().info(f"env {spec_text} (re)announced; carrying on")
             return
@@ -200,7 +237,10 @@ class LearnerBase(Node):
         if not self.checks_publisher:
             why = "events executor" if self.executor_name == "events" else "check_publisher false"
             self.get_logger().info(f"{why}: observations from any publisher are taken")
-        self.start_learning(msg, *self.convergence_reference(msg))
+        self.reference = None
+        self.incarnation = int(msg.incarnation)  # (an observation held may be taken now)
+        self.start_learning(msg)
+        self._set_incarnation(msg.incarnation)
 
     def _switch_to_refused(self) -> None:
         """Serve the env last refused (``accept_new_env`` is true), the tables of the one
@@ -226,13 +266,25 @@ class LearnerBase(Node):
 
     def spec_problem(self, msg: EnvSpec) -> str:
         """What makes ``msg`` an env this learner cannot serve (empty: nothing): no states or
-        actions, states or a_star out of range, labels not one per state, or tables (with
-        the reference model of a known model) larger than ``max_table_bytes``."""
+        actions, states or a_star out of range, labels not one per state, a start
+        distribution that is none, or tables larger than ``max_table_bytes``."""
         n_s, n_a = msg.n_states, msg.n_actions
         if n_s < 1 or n_a < 1:
             return f"{n_s} states and {n_a} actions; at least 1 of each is needed"
-        if not 1 <= msg.start_state <= n_s:
-            return f"start state {msg.start_state} is not one of the states 1 .. {n_s}"
+        if msg.start_state != -1 and not 1 <= msg.start_state <= n_s:
+            return (f"start state {msg.start_state} is neither one of the states 1 .. {n_s} "
+                    "nor -1 (an uncertain start)")
+        if msg.accepts_first_action and msg.start_state == -1:
+            return "accepts_first_action with no certain start state (start_state -1)"
+        starts, probs = list(msg.start_states), list(msg.start_probabilities)
+        if len(starts) != len(probs):
+            return f"{len(starts)} start states but {len(probs)} start probabilities"
+        if [s for s in starts if not 1 <= s <= n_s]:
+            return (f"start states {[s for s in starts if not 1 <= s <= n_s][:5]} are not "
+                    f"among the states 1 .. {n_s}")
+        if probs and not (all(math.isfinite(p) and p >= 0.0 for p in probs)
+                          and abs(math.fsum(probs) - 1.0) <= 1e-6):
+            return "the start probabilities are not a distribution (>= 0, summing to 1)"
         outside = [s for s in msg.terminal_states if not 1 <= s <= n_s]
         if outside:
             return f"terminal states {outside[:5]} are not among the states 1 .. {n_s}"
@@ -240,47 +292,63 @@ class LearnerBase(Node):
             return f"a_star {msg.a_star} is neither an action 0 .. {n_a - 1} nor -1 (none)"
         if len(msg.state_labels) != n_s:
             return f"{len(msg.state_labels)} state labels for {n_s} states"
-        need = self.table_bytes(n_s, n_a) + self.reference_bytes(msg)
+        need = self.table_bytes(n_s, n_a, int(msg.max_successors) or None)
         if need > self.max_table_bytes:
-            return (f"its tables (with the reference model) would take {sizes.describe(need)}, "
-                    f"more than max_table_bytes {sizes.describe(self.max_table_bytes)}")
+            return (f"its tables would take {sizes.describe(need)}, more than "
+                    f"max_table_bytes {sizes.describe(self.max_table_bytes)}")
         return ""
 
-    @staticmethod
-    def _reference_shape(msg: EnvSpec):
-        """The shape of the known model ``msg`` names, if it has the sizes ``msg`` says
-        (None: no reference model is built for it)."""
-        if msg.model not in MODELS or msg.model not in sizes.SHAPES or msg.n < 1:
-            return None
-        shape = sizes.model_shape(msg.model, int(msg.n))
-        if (shape.n_states, shape.n_actions) != (msg.n_states, msg.n_actions):
-            return None
-        return shape
+    # -- convergence_reference --------------------------------------------------------------------
 
-    def reference_bytes(self, msg: EnvSpec) -> int:
-        """Bytes of building the reference model ``convergence_reference`` would build (0 if
-        none): the model and its solution (value, Q and T# tables)."""
-        shape = self._reference_shape(msg)
-        if shape is None:
-            return 0
-        rows = shape.n_states + 1
-        return sizes.mdp_bytes(shape) + 4 * rows * shape.n_actions * 8 + 2 * rows * rows * 8
+    def _on_reference(self, msg: ConvergenceReference) -> None:
+        """A reference (latched: also one published before this learner started): kept,
+        and applied if it is the served env's."""
+        self._reference_msg = msg
+        if self.learner is not None and msg.incarnation == self.incarnation:
+            self._apply_reference()
 
-    def convergence_reference(self, msg: EnvSpec) -> tuple:
-        """(optimal, check_states, shift) of the announced env if it is a known model of
-        that size (from ``solve`` with this learner's gamma), else Nones: no convergence or
-        behaviour-shift flag then."""
-        if self._reference_shape(msg) is None:  # (not built just to find it has other sizes)
-            return None, None, None
-        mdp = make(msg.model, msg.n)
-        if (mdp.n_states, mdp.n_actions) != (msg.n_states, msg.n_actions):
-            return None, None, None
-        solution = solve(mdp, gamma=getattr(self.config, "gamma", 0.85))
-        shift = None
-        if mdp.shift:
-            s, to, alt = mdp.shift
-            shift = (mdp.shift, mdp.actions_reaching(s, to), mdp.actions_reaching(s, alt))
-        return solution.optimal, solution.check_states, shift
+    def _set_incarnation(self, incarnation: int) -> None:
+        """The env served is this run of it: its reference applies (if it came already);
+        a reference of another run does not (convergence is unknown until its own comes)."""
+        self.incarnation = int(incarnation)
+        pending = self._reference_msg
+        if pending is not None and pending.incarnation == self.incarnation:
+            self._apply_reference()
+        elif self.reference is not None:
+            self.reference = None
+            self.use_reference(None)
+
+    def _apply_reference(self) -> None:
+        msg = self._reference_msg
+        try:
+            reference = messages.reference_from_msg(msg, self.learner.n_states,
+                                                    self.learner.n_actions)
+            self.use_reference(reference)
+        except ValueError as err:
+            self.kinds.warn("bad_reference", f"refused the convergence_reference of "
+                                             f"{self.spec_text}: {err}; policy_converged "
+                                             "stays unknown")
+            self.reference = None
+            self.use_reference(None)
+            return
+        self.reference = reference
+        self.get_logger().info(f"convergence judged against the env's reference: "
+                               f"{len(reference.check_states)} check states, gamma "
+                               f"{reference.gamma:g}")
+        self._check_gamma()
+
+    def _check_gamma(self) -> None:
+        """Warn (once for each pair) if the reference is for another discount than this
+        learner's: its greedy policy may be optimal for its own and still differ."""
+        own = getattr(self.config, "gamma", None)
+        if self.reference is None or own is None or own == self.reference.gamma:
+            return
+        pair = (float(self.reference.gamma), float(own))
+        if pair not in self._gamma_warned:
+            self._gamma_warned.add(pair)
+            self.get_logger().warning(
+                f"convergence judged for gamma {self.reference.gamma:g} (the env's "
+                f"reference_gamma), this learner's gamma is {own:g}")
 
     def saw_observation(self) -> None:
         """Note that the env is alive (for the silence warning)."""

@@ -127,12 +127,11 @@ class LearnerNode(LearnerBase):
         self.loop.env_restarted()
         self.loop.start_state = self._start_state(msg)
 
-    def start_learning(self, msg: EnvSpec, optimal, check_states, shift) -> None:
+    def start_learning(self, msg: EnvSpec) -> None:
         self.learner = self.learner_class(msg.n_states, msg.n_actions, self.config, self.rng)
         if self.load_path:
             self._load_at_start()
         self.loop = AgentLoop(self.learner, answers=self.answers, defer=self.defer,
-                              optimal=optimal, check_states=check_states,
                               start_state=self._start_state(msg),
                               send=lambda reply: self.send(reply),  # as self.send is now
                               wants_summary=self._wants_summary)
@@ -143,7 +142,13 @@ class LearnerNode(LearnerBase):
         if early is not None and self.from_served_env(early[1]):
             self._on_observation(*early)  # it came first (its topic matched first): taken now
 
-    def table_bytes(self, n_states: int, n_actions: int) -> int:
+    def use_reference(self, reference) -> None:
+        self.loop.set_reference(reference)
+
+    def table_bytes(self, n_states: int, n_actions: int, successors: int | None = None) -> int:
+        if successors:
+            return sizes.table_bytes(n_states, n_actions, self.learner_class.algorithm,
+                                     successors=successors)
         return sizes.table_bytes(n_states, n_actions, self.learner_class.algorithm)
 
     def save_aside(self) -> str | None:
@@ -178,6 +183,8 @@ class LearnerNode(LearnerBase):
             self.kinds.warn("no_spec", "observation before env_spec: the latest is kept until "
                                        "the env announces itself")
             return
+        if msg._incarnation != self.incarnation and not self.from_served_run(msg._incarnation):
+            return
         obs = messages.msg_to_obs(msg)
         verdict, _, summary = self.loop.on_observation(obs)  # the reply is sent from in there
         self.saw_observation()
@@ -193,7 +200,8 @@ class LearnerNode(LearnerBase):
                 self.after_observation(self.loop.started)
         if summary is not None:
             counts = dict(self.loop.counts, no_spec=self.ignored_no_spec,
-                          other_publisher=self.kinds.counts["other_publisher"])
+                          other_publisher=self.kinds.counts["other_publisher"]
+                          + self.kinds.counts["other_incarnation"])
             self.stats_pub.publish(messages.summary_to_msg(summary, self.get_name(), counts, self,
                                                          self._stats_msg))
             if self.checkpoint_every and summary.episode % self.checkpoint_every == 0:

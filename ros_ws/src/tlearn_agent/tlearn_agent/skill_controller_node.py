@@ -35,7 +35,7 @@ class SkillControllerNode(LearnerNode):
         self.goal_key = (0, -1)  # (episode, step) of the last goal_state received
 
     def after_observation(self, obs) -> None:
-        if self.loop.last_reply is not None or obs.terminal:
+        if self.loop.last_reply is not None or obs.terminal or obs.truncated:
             return
         if self.goal_key == obs.key:  # its goal came first
             self._act()

@@ -1,10 +1,12 @@
-"""``ros2 run tlearn_env batch_env``: K copies of one of the report's MDPs in one node, for
-batched trials (``batch:=K``; copy k with learner k of ``batch_learner`` is trial k).
+"""``ros2 run tlearn_env batch_env``: K copies of one MDP (any model reference: see
+``env_base``) in one node, for batched trials (``batch:=K``; copy k with learner k of
+``batch_learner`` is trial k).
 
-Node ``env``, as ``env_node``: publishes ``env_spec`` (latched) and ``env_stats``; one
-``observation_batch`` per round, answered by one ``action_batch``; the round is re-sent when
-no answer comes within ``resend_period`` seconds. The answer to an episode's end is
-END_OF_EPISODE, not the next episode's first action (``accepts_first_action`` is false).
+Node ``env``, as ``env_node``: publishes ``env_spec`` and ``convergence_reference`` (both
+latched) and ``env_stats``; one ``observation_batch`` per round, answered by one
+``action_batch``; the round is re-sent when no answer comes within ``resend_period`` seconds.
+The answer to an episode's end (terminal or truncated) is END_OF_EPISODE, not the next
+episode's first action (``accepts_first_action`` is false).
 """
 
 from __future__ import annotations
@@ -29,12 +31,13 @@ class BatchEnvNode(EnvBase):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        self.env = BatchLockStepEnv(self.mdp, self.copies)
+        self.env = BatchLockStepEnv(self.mdp, self.copies, incarnation=self.incarnation,
+                                    max_episode_steps=self.max_episode_steps)
         self.pub = self.create_publisher(BatchObservation, "observation_batch", qos.STEP_QOS)
         spinning.step_subscription(self, self.create_subscription(
             BatchAction, "action_batch", self._on_action, qos.STEP_QOS))
         self.publish()
-        self.get_logger().info(f"{self.model} n={self.n}: {self.copies} copies on "
+        self.get_logger().info(f"{self.describe_model()}: {self.copies} copies on "
                                f"{self.resolve_topic_name('observation_batch')}")
 
     def declare_copies(self) -> int:
@@ -65,7 +68,9 @@ class BatchEnvNode(EnvBase):
 
 
 def main(args=None) -> int:
-    return node_main.run(BatchEnvNode, args)
+    # -p model_kwargs:='{"n": 4}' as the shell leaves it: a JSON object, which rcl would
+    # read as a YAML mapping and refuse
+    return node_main.run(BatchEnvNode, parameters.text_rules(args, ("model_kwargs",)))
 
 
 if __name__ == "__main__":

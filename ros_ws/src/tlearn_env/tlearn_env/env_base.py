@@ -1,46 +1,95 @@
 """What the env nodes share (``env_node`` and ``batch_env``, both node ``env``): the model
-and its parameters, ``env_spec`` (latched), ``env_stats`` every ``stats_period`` seconds, the
-re-send of the current observation when no answer comes within ``resend_period`` seconds,
-and ``paused``."""
+and its parameters, ``env_spec`` and ``convergence_reference`` (both latched), ``env_stats``
+every ``stats_period`` seconds, the re-send of the current observation when no answer comes
+within ``resend_period`` seconds, and ``paused``.
+
+The model is any reference ``tlearn_core.models.make_model`` takes (a built-in by name,
+``gymnasium:<id>``, a ``.json`` or ``.npz`` file, ``package.module:function``) with
+``model_kwargs`` (a JSON object); ``n`` is a shorthand for the built-ins' ``{"n": N}``. A model
+that cannot be made, or is over ``max_model_bytes``, stops the start-up with one line (exit
+status 2) before any topic exists."""
 
 from __future__ import annotations
 
+import json
+import secrets
 import time
 
 import numpy as np
 from rclpy.node import Node
-from tlearn_core import sizes
+from tlearn_core import models, sizes
 from tlearn_core.lockstep import IGNORED_KINDS
-from tlearn_core.models import MODELS, make
-from tlearn_msgs.msg import EnvSpec, EnvStats
+from tlearn_msgs.msg import ConvergenceReference, EnvSpec, EnvStats
 from tlearn_ros import fault_log, messages, parameters, qos, spinning
 
 MAX_MODEL_BYTES = 2**31  # 2 GiB
 MODEL_BYTES = (1, 2**62)
 #: From this estimated size on, the env says that it is building the model (it takes seconds).
 LARGE_MODEL_BYTES = 10**8
+#: ``n``'s default: the size of a built-in when neither ``n`` nor ``model_kwargs`` say one.
+N_DEFAULT = 50
+N_RANGE = (1, 100_000)
+#: ``max_episode_steps``: -1 the model's own limit (Gymnasium's spec; none for the built-ins),
+#: 0 none, above 0 this many steps.
+STEP_LIMIT = (-1, 2**32 - 1)
+REFERENCE_GAMMA = (0.0, 1.0)
+
+
+def draw_incarnation() -> int:
+    """A random non-zero uint32 naming this run of the env (fresh entropy, whatever the seed:
+    a restarted env draws another)."""
+    return 1 + secrets.randbelow(2**32 - 1)
+
+
+def built_bytes(mdp) -> int:
+    """Bytes a built model takes (its compiled table and its table ``P``, costed as
+    ``sizes.mdp_bytes`` does, without the dense probabilities it no longer keeps)."""
+    t = mdp.table
+    pairs, width = t.n_out.size, t.out_prob.shape[-1]
+    outcomes = int(t.n_out.sum())
+    return (pairs * width * (8 + 8 + 8 + 1) + pairs * 8
+            + mdp.n_states * mdp.n_actions * sizes.PAIR_BYTES + outcomes * sizes.OUTCOME_BYTES)
 
 
 class EnvBase(Node):
     """Base of ``EnvNode`` and ``BatchEnvNode``. A subclass declares ``batch``
-    (``declare_copies``), makes ``self.env`` from ``self.mdp`` and its topics, publishes the
-    first observation, and says how to re-send the current one (``resend``, also what
-    ``no_answer`` does unless overridden) and where copy 0 is (``progress``)."""
+    (``declare_copies``), makes ``self.env`` from ``self.mdp`` (with ``self.incarnation`` and
+    ``self.max_episode_steps``) and its topics, publishes the first observation, and says
+    how to re-send the current one (``resend``, also what ``no_answer`` does unless
+    overridden) and where copy 0 is (``progress``)."""
 
-    #: Whether the env takes the next episode's first action as the answer to a terminal.
+    #: Whether the env takes the next episode's first action as the answer to a terminal
+    #: (only where the start state is certain).
     accepts_first_action = True
 
     def __init__(self, **kwargs):
         super().__init__("env", **kwargs)
         self.copies = self.declare_copies()
+        built_ins = ", ".join(sorted(models.MODELS))
         model = parameters.declare(self, "model", "balance_beam", parameters.descriptor(
-            f"MDP model: {', '.join(sorted(MODELS))}", read_only=True), ", ".join(MODELS))
-        self.n = parameters.declare(self, "n", 4, parameters.descriptor(
-            "size parameter: the model has 2n + 1 actions", (1, 100_000), read_only=True,
-            kind=int), "1 .. 100000")
+            f"the MDP: a built-in ({built_ins}), gymnasium:<id> (a toy_text env with a P "
+            "table), a P table file (.json or .npz) or package.module:function",
+            read_only=True), f"{built_ins}, gymnasium:<id>, FILE.json, FILE.npz or "
+            "package.module:function")
+        kwargs_text = parameters.declare(self, "model_kwargs", "{}", parameters.descriptor(
+            "the model's arguments as a JSON object, e.g. '{\"n\": 50}' for a built-in or "
+            "'{\"map_name\": \"8x8\", \"is_slippery\": false}' for gymnasium:FrozenLake-v1",
+            read_only=True), "a JSON object")
+        n = parameters.declare(self, "n", N_DEFAULT, parameters.descriptor(
+            f"size of a built-in model ({built_ins}), the same as model_kwargs '{{\"n\": N}}'; "
+            "other models take their arguments in model_kwargs", N_RANGE, read_only=True,
+            kind=int), f"{N_RANGE[0]} .. {N_RANGE[1]}")
         seed = parameters.declare(self, "seed", -1, parameters.descriptor(
             "seed of the env's random generator; -1: fresh entropy", (-1, 2**62), kind=int,
             read_only=True), "-1 .. 2^62")
+        step_limit = parameters.declare(self, "max_episode_steps", -1, parameters.descriptor(
+            "steps after which an episode is cut (truncated, not terminal): -1 the model's own "
+            "limit (Gymnasium's spec; none for the built-ins), 0 none", STEP_LIMIT,
+            read_only=True, kind=int), "-1 .. 2^32-1")
+        reference_gamma = parameters.declare(
+            self, "reference_gamma", 0.85, parameters.descriptor(
+                "discount of the optimal policy published on convergence_reference (learners "
+                "judge convergence by it)", REFERENCE_GAMMA, read_only=True), "0.0 .. 1.0")
         self.resend_period = parameters.declare(self, "resend_period", 0.5, parameters.descriptor(
             "seconds without an answer before the current observation is sent again",
             (0.01, 60.0), read_only=True), "0.01 .. 60")
@@ -55,23 +104,40 @@ class EnvBase(Node):
             "0.01 .. 3600")
         max_model_bytes = parameters.declare(
             self, "max_model_bytes", MAX_MODEL_BYTES, parameters.descriptor(
-                "bytes the model may take (an estimate from its table sizes, made before "
-                "building it); a larger model (model and n) is refused at start; default "
-                "2^31 (2 GiB)",
+                "bytes the model may take (for a built-in an estimate from its table sizes, "
+                "made before building it; for the others measured from the model built); a "
+                "larger model is refused at start; default 2^31 (2 GiB)",
                 MODEL_BYTES, read_only=True, kind=int), "1 .. 2^62")
         self.add_post_set_parameters_callback(self._after_set)
-        if model not in MODELS:
-            raise parameters.StartupError(self.get_name(), f"parameter model: unknown model "
-                                      f"{model!r}; allowed: {', '.join(sorted(MODELS))}")
-        self.model = model
         parameters.check_overrides(self)  # all declared: a misspelled one stops us here
+        self.model = model
+        self.model_kwargs = self._parse_kwargs(model, kwargs_text, n)
+        self.n = self.model_kwargs.get("n", 0) if model in models.MODELS else 0
         self._check_size(max_model_bytes)
-        self.mdp = make(model, self.n, rng=np.random.default_rng(None if seed < 0 else seed))
+        self.mdp = self._make(np.random.default_rng(None if seed < 0 else seed))
+        self._check_built_size(max_model_bytes)
+        if step_limit < 0:
+            step_limit = self.mdp.max_episode_steps or 0
+        #: the step limit of an episode (0: none)
+        self.max_episode_steps = int(step_limit)
+        try:
+            self.reference = models.reference(self.mdp, reference_gamma)
+        except (ValueError, ArithmeticError) as err:
+            raise parameters.StartupError(self.get_name(), f"parameter reference_gamma: "
+                                          f"cannot solve {self.model_text} for gamma "
+                                          f"{reference_gamma:g}: {err}") from None
+        self.incarnation = draw_incarnation()
+        self.accepts_first_action = self.accepts_first_action and bool(self.mdp.start_certain)
         self.kinds = fault_log.FaultLog(self)
-        self.spec = messages.spec_to_msg(self.mdp, model)
+        self.spec = messages.spec_to_msg(self.mdp, self.model_text, self.incarnation,
+                                         self.max_episode_steps)
         self.spec.accepts_first_action = self.accepts_first_action
         self.spec_pub = self.create_publisher(EnvSpec, "env_spec", qos.LATCHED_QOS)
         self.spec_pub.publish(self.spec)
+        self.reference_pub = self.create_publisher(ConvergenceReference,
+                                                   "convergence_reference", qos.LATCHED_QOS)
+        self.reference_pub.publish(messages.convergence_reference(
+            self.reference, self.incarnation, self))
         self.stats_pub = self.create_publisher(EnvStats, "env_stats", qos.STEP_QOS)
         self.last_sent = time.monotonic()
         # the timers that rest while the env is paused: nothing to report or re-send then;
@@ -81,6 +147,21 @@ class EnvBase(Node):
             spinning.steady_timer(self, self.resend_period / 2, self._on_timer)]
         self._rest_timers()
         spinning.steady_timer(self, 1.0, self._watch_clock)
+
+    @property
+    def model_text(self) -> str:
+        """The model as env_spec names it: the reference, with the arguments that are not
+        the built-ins' ``n`` (``n`` is a field of its own) as compact JSON."""
+        rest = {k: v for k, v in self.model_kwargs.items()
+                if not (k == "n" and self.model in models.MODELS)}
+        return self.model + (f" {json.dumps(rest, sort_keys=True, separators=(',', ':'))}"
+                             if rest else "")
+
+    def describe_model(self) -> str:
+        """The model for a log line: its name and size, states and actions."""
+        size = f" n={self.n}" if self.n else ""
+        return (f"{self.model_text}{size}: {self.mdp.n_states} states, {self.mdp.n_actions} "
+                "actions")
 
     # -- for the subclasses -------------------------------------------------------------------
 
@@ -102,20 +183,65 @@ class EnvBase(Node):
 
     # -- shared -------------------------------------------------------------------------------
 
-    def _check_size(self, limit: int) -> None:
-        """Refuse a model whose estimated size is over ``limit`` bytes (naming the estimate,
-        the limit and the largest ``n`` that fits); say so before building a large one."""
-        need = sizes.model_bytes(self.model, self.n)
-        if need > limit:
-            fits = sizes.largest_n(self.model, limit, self.n)
+    def _parse_kwargs(self, model: str, text: str, n: int) -> dict:
+        """``model_kwargs`` as a dict, with ``n`` merged in for a built-in; one line naming
+        the problem if it is not a JSON object, or ``n`` is given where it means nothing."""
+        try:
+            kwargs = models.parse_model_kwargs(text)
+        except models.ModelError as err:
+            raise parameters.StartupError(self.get_name(), f"parameter {err}") from None
+        if model in models.MODELS:
+            if "n" in kwargs and n != N_DEFAULT and kwargs["n"] != n:
+                raise parameters.StartupError(
+                    self.get_name(), f"parameter n: {n} and model_kwargs' n {kwargs['n']!r} "
+                    "disagree; allowed: one of them, or both the same")
+            kwargs.setdefault("n", n)
+        elif n != N_DEFAULT:
             raise parameters.StartupError(
-                self.get_name(), f"parameter n: {self.model} n={self.n} needs about "
+                self.get_name(), f"parameter n: only for the built-in models "
+                f"({', '.join(sorted(models.MODELS))}); {model} takes its arguments in "
+                "model_kwargs")
+        return kwargs
+
+    def _make(self, rng):
+        """The model; one line naming what is wrong if it cannot be made."""
+        try:
+            return models.make_model(self.model, self.model_kwargs, rng=rng)
+        except models.ModelError as err:
+            raise parameters.StartupError(self.get_name(), f"parameter model: {err}") from None
+
+    def _check_size(self, limit: int) -> None:
+        """Refuse a built-in whose estimated size is over ``limit`` bytes (naming the
+        estimate, the limit and the largest ``n`` that fits) before building it; say so
+        before building a large one. Other models are measured once built."""
+        n = self.model_kwargs.get("n")
+        if self.model not in sizes.SHAPES or isinstance(n, bool) or not isinstance(n, int) \
+                or n < 1:
+            return  # not known before it is built (or a bad n: make_model says so)
+        need = sizes.model_bytes(self.model, n)
+        if need > limit:
+            fits = sizes.largest_n(self.model, limit, n)
+            raise parameters.StartupError(
+                self.get_name(), f"parameter n: {self.model} n={n} needs about "
                 f"{sizes.describe(need)}, over max_model_bytes {sizes.describe(limit)}; "
                 + (f"allowed: n up to {fits} for {self.model}, or a larger max_model_bytes"
                    if fits else "allowed: a larger max_model_bytes"))
         if need >= LARGE_MODEL_BYTES:
-            self.get_logger().info(f"building {self.model} n={self.n}: about "
+            self.get_logger().info(f"building {self.model} n={n}: about "
                                    f"{sizes.describe(need)}, this takes a while")
+
+    def _check_built_size(self, limit: int) -> None:
+        """Refuse a model (not a built-in: those were checked before) that takes more than
+        ``limit`` bytes, measured from its tables."""
+        if self.model in sizes.SHAPES:
+            return
+        need = built_bytes(self.mdp)
+        if need > limit:
+            raise parameters.StartupError(
+                self.get_name(), f"parameter max_model_bytes: {self.model_text} "
+                f"({self.mdp.n_states} states, {self.mdp.n_actions} actions) takes about "
+                f"{sizes.describe(need)}, over max_model_bytes {sizes.describe(limit)}; "
+                "allowed: a larger max_model_bytes or a smaller model")
 
     def _watch_clock(self) -> None:
         """With use_sim_time on, say (rate-limited) while no /clock has come: the stamps

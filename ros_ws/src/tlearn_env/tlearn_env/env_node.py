@@ -1,9 +1,12 @@
-"""``ros2 run tlearn_env env_node``: one of the report's MDPs behind the lock-step protocol.
+"""``ros2 run tlearn_env env_node``: an MDP (any model reference: see ``env_base``) behind
+the lock-step protocol.
 
-Node ``env``. Publishes ``env_spec`` (latched) and ``observation``; takes ``action``; serves
-``reset``. It applies an action only if it answers the current (episode, step), and re-sends
-the current observation when no answer comes within ``resend_period`` seconds, so a lost
-message or a late subscriber never stalls it. All names are relative: ``--ros-args -r
+Node ``env``. Publishes ``env_spec`` and ``convergence_reference`` (both latched) and
+``observation``; takes ``action``; serves ``reset``. An episode that reaches
+``max_episode_steps`` is cut: its last observation is truncated (not terminal) and answered
+as a terminal one. It applies an action only if it answers the current (episode, step), and
+re-sends the current observation when no answer comes within ``resend_period`` seconds, so a
+lost message or a late subscriber never stalls it. All names are relative: ``--ros-args -r
 __ns:=/t_learning`` puts the env in its own namespace. One env: K copies in one node are
 ``batch_env``'s job.
 """
@@ -25,7 +28,8 @@ class EnvNode(EnvBase):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        self.env = LockStepEnv(self.mdp)
+        self.env = LockStepEnv(self.mdp, incarnation=self.incarnation,
+                               max_episode_steps=self.max_episode_steps)
         self.obs_pub = self.create_publisher(
             Observation, "observation", qos.STEP_QOS,
             event_callbacks=qos.qos_events(self, "observation", self.kinds, True))
@@ -37,8 +41,8 @@ class EnvNode(EnvBase):
         self.current_msg = Observation()
         self._publish()
         self.get_logger().info(
-            f"{self.model} n={self.n}: {self.mdp.n_states} states, {self.mdp.n_actions} "
-            f"actions; waiting for answers on {self.resolve_topic_name('action')}")
+            f"{self.describe_model()}; waiting for answers on "
+            f"{self.resolve_topic_name('action')}")
 
     def declare_copies(self) -> int:
         """``batch`` is 1 here; any other value stops the node, naming ``batch_env``."""
@@ -54,8 +58,8 @@ class EnvNode(EnvBase):
 
     def _publish(self, resend: bool = False) -> None:
         """Publish the current observation; a re-send is the same message, stamp and all
-        (the stamp is when it was made), so a learner knows it for a repeat even across a
-        restart of this env, whose observations may otherwise look alike."""
+        (the stamp is when it was made); a learner knows it for a repeat by its incarnation,
+        episode and step."""
         if not resend:  # one message object, refilled (publish copies it out)
             messages.obs_to_msg(self.env.current, self, self.current_msg)
         if self.paused:
@@ -104,7 +108,9 @@ class EnvNode(EnvBase):
 
 
 def main(args=None) -> int:
-    return node_main.run(EnvNode, args)
+    # -p model_kwargs:='{"n": 4}' as the shell leaves it: a JSON object, which rcl would
+    # read as a YAML mapping and refuse
+    return node_main.run(EnvNode, parameters.text_rules(args, ("model_kwargs",)))
 
 
 if __name__ == "__main__":

@@ -132,6 +132,22 @@ def declare_busy_wait(node: Node, default: float = BUSY_WAIT_DEFAULT) -> float:
         BUSY_WAIT, read_only=True), "0 .. 0.01")
 
 
+def text_rules(args, names) -> list[str]:
+    """``args`` (default ``sys.argv``) with each ``-p NAME:={...}`` rule of a text parameter
+    in ``names`` made a YAML string: rcl reads a rule's value as YAML, and a JSON object is a
+    YAML mapping, which it refuses (``-p model_kwargs:='{"n": 4}'`` in a shell). A value that
+    is not an object, or already quoted, is left alone."""
+    argv = list(sys.argv if args is None else args)
+    for i in range(1, len(argv)):
+        rule = argv[i]
+        if argv[i - 1] not in ("-p", "--param") or ":=" not in rule:
+            continue
+        name, value = rule.split(":=", 1)
+        if name.rpartition(":")[2] in names and value.lstrip().startswith("{"):
+            argv[i] = f"{name}:='{value.replace(chr(39), chr(39) * 2)}'"
+    return argv
+
+
 def _command_line_names(node: Node, args) -> list[str]:
     """The names of the ``-p`` rules of the command line that reach this node."""
     argv = list(sys.argv if args is None else args)
