@@ -43,6 +43,7 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+from tlearn_core.models import ModelError, make_model, parse_model_kwargs
 from tlearn_core.storage import write_text
 from tlearn_ros import parameters, spinning
 
@@ -55,7 +56,7 @@ from bench.stats import RATE_KEYS, RATIO_KEYS, median_ci, pool, round_figures
 ALONE_SECONDS = 5.0
 
 
-def loop_rounds(ex: str, sec: float, n: int, logs: Path, repeat: int,
+def loop_rounds(ex: str, sec: float, n: int | dict, logs: Path, repeat: int,
                 cpus: tuple[int, int] | None = None, keys: tuple[str, ...] = PAIRS,
                 step_times: Path | None = None) -> tuple[list[dict], dict[str, int]]:
     """The cross-process measurements of the pairs ``keys`` names, interleaved, with the
@@ -125,6 +126,11 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--seconds", type=float, default=2.0,
                    help="length of each cross-process measurement (one pair in one round)")
     p.add_argument("--n", type=int, default=4, help="balance beam size of the lock-step runs")
+    p.add_argument("--model", default="balance_beam",
+                   help="the env's model in the lock-step runs, as env_node's model "
+                        "parameter takes it (docs/models.md); default the beam of --n")
+    p.add_argument("--model-kwargs", default="{}", metavar="JSON",
+                   help="the model's arguments as JSON")
     p.add_argument("--repeat", type=int, default=15,
                    help="rounds of the cross-process measurements (medians are reported, the "
                         "ratios' with a bootstrap 95%% confidence interval)")
@@ -155,6 +161,17 @@ def parse_args(argv=None) -> argparse.Namespace:
     if not set(keys) <= set(PAIRS) or "pingpong" not in keys or len(set(keys)) != len(keys):
         p.error(f"--pairs {args.pairs!r}: name each pair once, pingpong (the ceiling) among "
                 f"them, out of {', '.join(PAIRS)}")
+    try:
+        kwargs = parse_model_kwargs(args.model_kwargs)
+        if args.model in ("balance_beam", "two_path", "two_path_no_a_star"):
+            kwargs.setdefault("n", args.n)
+        make_model(args.model, kwargs)  # refused here, not in a child process
+    except ModelError as err:
+        p.error(f"--model {args.model}: {err}")
+    n = kwargs.pop("n", None)
+    args.model_params = {"model": args.model, "model_kwargs": json.dumps(kwargs)}
+    if n is not None:
+        args.model_params["n"] = n  # the env node's shorthand for the report's models
     if args.profile and args.executor != "single":
         p.error("--profile times the steps the single-threaded executor's StepWaiter serves; "
                 "with --executor events there is none")
@@ -182,7 +199,8 @@ def measure(args: argparse.Namespace) -> dict:
     if args.profile:  # the children time their steps and write the medians there
         step_dir = logs / "step_times"
         step_dir.mkdir()
-    rounds, r["stalled_windows"] = loop_rounds(ex, sec, args.n, logs, args.repeat, cpus,
+    r["model"] = args.model_params
+    rounds, r["stalled_windows"] = loop_rounds(ex, sec, args.model_params, logs, args.repeat, cpus,
                                                args.keys, step_dir)
     r["rounds"] = rounds
     if step_dir is not None:

@@ -97,9 +97,12 @@ def _close(context: rclpy.Context, node: Node) -> None:
     rclpy.try_shutdown(context=context)
 
 
-def start_pairs(executor_name: str, n: int, logs: Path, cpus: tuple[int, int] | None = None,
-                keys: tuple[str, ...] = PAIRS, step_times: Path | None = None) -> list[Pair]:
-    """The pairs ``keys`` names, started (each in its own namespace); with ``cpus``, each
+def start_pairs(executor_name: str, n: int | dict, logs: Path,
+                cpus: tuple[int, int] | None = None, keys: tuple[str, ...] = PAIRS,
+                step_times: Path | None = None) -> list[Pair]:
+    """The pairs ``keys`` names, started (each in its own namespace), the envs on the
+    balance beam of size ``n``, or on the model the env parameters ``n`` give (a dict:
+    ``model``, ``model_kwargs``); with ``cpus``, each
     pair's driver (ping, env) pinned to the first, the other (pong, learner) to the second.
     The goal_state listener, a third process, is left to the scheduler. With ``step_times``
     (a directory) every process but plain rclpy's ping-pong and the listener times its
@@ -118,12 +121,14 @@ def start_pairs(executor_name: str, n: int, logs: Path, cpus: tuple[int, int] | 
         return children.start_module("bench.pingpong", args, f"/bench_{key}",
                                      logs / f"{role}_{key}.log", cpu)
 
+    model = n if isinstance(n, dict) else {"n": n}
+
     def nodes(key: str, learner: str):
         common = {"executor": executor_name, "seed": 1}
         ns = f"/bench_{key}"
         # env_timeout: a learner paused with its env is not to report it silent
         return [children.start_node("tlearn_env", "env_node", ns,
-                                    {**common, "n": n, "stats_period": STATS_PERIOD},
+                                    {**common, **model, "stats_period": STATS_PERIOD},
                                     logs / f"env_{key}.log", driver_cpu, step_times),
                 children.start_node("tlearn_agent", learner, ns,
                                     {**common, "env_timeout": 3600.0},
@@ -144,7 +149,7 @@ def start_pairs(executor_name: str, n: int, logs: Path, cpus: tuple[int, int] | 
     return pairs
 
 
-def interleaved(executor_name: str, seconds: float, n: int, logs: Path, repeat: int,
+def interleaved(executor_name: str, seconds: float, n: int | dict, logs: Path, repeat: int,
                 settle: float = 1.0, cpus: tuple[int, int] | None = None,
                 keys: tuple[str, ...] = PAIRS,
                 step_times: Path | None = None) -> tuple[list[dict], dict[str, int]]:
