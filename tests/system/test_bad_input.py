@@ -22,6 +22,7 @@ import numpy as np
 import pytest
 from numpy.lib import format as npy_format
 from ros_helpers import ParamClient, collect, parameter_overrides, took_current
+from tlearn_core.learners import compact
 from tlearn_agent.q_learner_node import QLearnerNode
 from tlearn_agent.t_learner_node import TLearnerNode
 from tlearn_core.models import make
@@ -60,6 +61,8 @@ def same(a, b) -> bool:
 
 
 def tables_equal(a, b) -> bool:
+    """The same learned content (rows compared as wide as the widest used: ``compact``)."""
+    a, b = compact(a), compact(b)
     return set(a) == set(b) and all(
         a[k].dtype == b[k].dtype and np.array_equal(a[k], b[k]) for k in a)
 
@@ -436,13 +439,13 @@ def test_load_table_refuses_bad_files_and_keeps_the_table(ros, tmp_path):
         np.savez(path, **{**arrays, **changes})
         return path
 
-    t = arrays["t_values"]
+    t = arrays["t_values"]  # by successor slot: row s holds T(s, succ[s, k]) in column k
     nan_t, inf_t = t.copy(), t.copy()
-    nan_t[1, 2], inf_t[2, 3] = np.nan, np.inf
+    nan_t[1, 0], inf_t[3, 1] = np.nan, np.inf  # T(1, 2) and T(3, 16)
     bad_c_sa = arrays["c_sa"].copy()
     bad_c_sa[1, 0] += 1
     negative = arrays["c_sas"].copy()
-    negative[1, 0, 2] -= 1 + negative[1, 0, 2]
+    negative[1, 0, 0] -= 1 + negative[1, 0, 0]  # C(1, a0, 2)
     no_spec = tmp_path / "no_spec.npz"
     np.savez(no_spec, **{k: v for k, v in arrays.items() if k != "spec"})
     truncated = tmp_path / "truncated.npz"

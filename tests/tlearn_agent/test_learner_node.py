@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 from rclpy.time import Time
 from ros_helpers import ParamClient, parameter_overrides
+from tlearn_core.learners import compact
 from tlearn_agent.batch_learner import BatchLearnerNode
 from tlearn_agent.q_learner_node import QLearnerNode
 from tlearn_agent.skill_controller_node import SkillControllerNode
@@ -167,6 +168,8 @@ def test_stamps_follow_simulated_time(ros):
 # -- save_table / load_table ------------------------------------------------------------------
 
 def tables_equal(a, b) -> bool:
+    """The same learned content (rows compared as wide as the widest used: ``compact``)."""
+    a, b = compact(a), compact(b)
     return set(a) == set(b) and all(np.array_equal(a[k], b[k]) for k in a)
 
 

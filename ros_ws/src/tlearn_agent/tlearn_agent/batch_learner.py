@@ -47,7 +47,7 @@ class BatchLearnerNode(LearnerBase):
         self.counts = {"duplicate": 0, "stale": 0, "invalid": 0, "no_spec": 0}
         self.pub = self.create_publisher(BatchAction, "action_batch", qos.STEP_QOS)
         self.stats_pub = self.create_publisher(BatchEpisodeStats, "episode_stats_batch",
-                                               qos.RECORD_QOS)
+                                               qos.STATS_QOS)
         # with each message's MessageInfo: only the served env's publisher is listened to
         self.sub = spinning.step_subscription(self, self.create_subscription(
             BatchObservation, "observation_batch",
