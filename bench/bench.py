@@ -44,6 +44,7 @@ from pathlib import Path
 
 import numpy as np
 from tlearn_core.models import ModelError, make_model, parse_model_kwargs
+from tlearn_core.models.sources import add_model_arguments
 from tlearn_core.storage import write_text
 from tlearn_ros import parameters, spinning
 
@@ -126,11 +127,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--seconds", type=float, default=2.0,
                    help="length of each cross-process measurement (one pair in one round)")
     p.add_argument("--n", type=int, default=4, help="balance beam size of the lock-step runs")
-    p.add_argument("--model", default="balance_beam",
-                   help="the env's model in the lock-step runs, as env_node's model "
-                        "parameter takes it (docs/models.md); default the beam of --n")
-    p.add_argument("--model-kwargs", default="{}", metavar="JSON",
-                   help="the model's arguments as JSON")
+    add_model_arguments(p, "the envs' model in the lock-step runs (the beam: of size --n)")
     p.add_argument("--repeat", type=int, default=15,
                    help="rounds of the cross-process measurements (medians are reported, the "
                         "ratios' with a bootstrap 95%% confidence interval)")

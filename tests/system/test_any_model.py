@@ -73,9 +73,13 @@ def converge_both(ros, procs, model: str, model_kwargs: dict | None, bound: floa
               f"{took[ns]:.1f} s, episode {m.episode}, {m.total_steps} steps")
         record_property(f"{ns}_seconds_to_converge", round(took[ns], 1))
         record_property(f"{ns}_steps_to_converge", m.total_steps)
-        # judged: before it converged the answer was "false", never "unknown"
-        assert {x.policy_converged for x in stats[ns]} <= {EpisodeStats.CONVERGED,
-                                                           EpisodeStats.NOT_CONVERGED}
+        # judged from when the latched reference came (the first short episodes may end
+        # before it does: "unknown" then), and never "unknown" after
+        answers = [x.policy_converged for x in stats[ns]]
+        judged = [i for i, a in enumerate(answers) if a != EpisodeStats.UNKNOWN]
+        assert judged and EpisodeStats.UNKNOWN not in answers[judged[0]:], answers[:50]
+        assert set(answers) <= {EpisodeStats.CONVERGED, EpisodeStats.NOT_CONVERGED,
+                                EpisodeStats.UNKNOWN}
     return first
 
 

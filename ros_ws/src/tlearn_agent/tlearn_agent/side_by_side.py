@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import csv
 import io
+import json
 import os
 import sys
 import time
@@ -21,7 +22,8 @@ from pathlib import Path
 
 import rclpy
 from rclpy.node import Node
-from tlearn_core.models import MODELS, make
+from tlearn_core.models import ModelError, make_model, parse_model_kwargs
+from tlearn_core.models.sources import add_model_arguments
 from tlearn_core.storage import atomic_write, write_text
 from tlearn_msgs.msg import EpisodeStats
 from tlearn_ros import parameters, processes, qos, spinning
@@ -52,8 +54,10 @@ class Progress:
 def parse_args(argv=None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="scripts/run", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--model", default="balance_beam", choices=sorted(MODELS))
-    p.add_argument("--n", type=int, default=2, help="2n + 1 actions (default 2: 5 actions)")
+    add_model_arguments(p, "the envs' model")
+    p.add_argument("--n", type=int, default=2,
+                   help="the size of the report's models: 2n + 1 actions (default 2: 5 "
+                        "actions); other models take their size from --model-kwargs")
     p.add_argument("--budget", type=int, default=100_000,
                    help="steps per agent before it is stopped unconverged")
     p.add_argument("--after", type=int, default=300,
@@ -75,12 +79,18 @@ def parse_args(argv=None) -> argparse.Namespace:
         args.busy_wait = parameters.BUSY_WAIT_DEFAULT if (os.cpu_count() or 1) >= 4 else 0.0
     elif not low <= args.busy_wait <= high:
         p.error(f"--busy-wait must be within {low:g} .. {high:g} seconds")
+    try:
+        args.model_kwargs = parse_model_kwargs(args.model_kwargs)
+        if args.model in ("balance_beam", "two_path", "two_path_no_a_star"):
+            args.model_kwargs.setdefault("n", args.n)
+        args.mdp = make_model(args.model, args.model_kwargs)
+    except ModelError as err:
+        p.error(f"--model {args.model}: {err}")
     return args
 
 
-def terminals_by_reward(model: str, n: int) -> list[int]:
+def terminals_by_reward(mdp) -> list[int]:
     """Terminal states, the most rewarding first (15, 14, 16 on the balance beam)."""
-    mdp = make(model, n)
     reward = {s2: r for s, row in mdp.P.items() if not mdp.is_terminal(s)
               for outs in row.values() for _, s2, r, term in outs if term}
     return sorted(reward, key=lambda s: -reward[s])
@@ -92,7 +102,8 @@ def start_pairs(args, logs: Path) -> dict:
         common = {"seed": args.seed, "executor": args.executor, "busy_wait": args.busy_wait}
         procs[f"{ns}/env"] = processes.start(
             "tlearn_env", "env_node", namespace=f"/{ns}", log_path=logs / f"{ns}_env.log",
-            params={"model": args.model, "n": args.n, **common})
+            params={"model": args.model, "model_kwargs": json.dumps(args.model_kwargs),
+                    **common})
         procs[f"{ns}/{learner}"] = processes.start(
             "tlearn_agent", learner, namespace=f"/{ns}", log_path=logs / f"{ns}_{learner}.log",
             params=common)
@@ -107,7 +118,7 @@ def monitor(args, progress: dict[str, Progress], procs: dict, goal: int, codes: 
         def on_stats(msg: EpisodeStats, p=progress[ns]):
             p.episodes.append((msg.episode, msg.total_steps, msg.episode_return,
                                msg.final_state))
-            if msg.policy_converged and p.converged_at is None:
+            if msg.policy_converged == EpisodeStats.CONVERGED and p.converged_at is None:
                 p.converged_at = (msg.episode, msg.total_steps)
         node.create_subscription(EpisodeStats, f"/{ns}/episode_stats", on_stats,
                                  qos.STEP_QOS)
@@ -214,9 +225,11 @@ def main(argv=None) -> int:
     for old in logs.glob("*.log"):
         old.unlink()
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    terminals = terminals_by_reward(args.model, args.n)
+    terminals = terminals_by_reward(args.mdp)
     goal = terminals[0]
-    print(f"{args.model} n={args.n} ({2 * args.n + 1} actions): T and Q, each with its own "
+    kwargs = json.dumps(args.model_kwargs, sort_keys=True)
+    print(f"{args.model} {kwargs} ({args.mdp.n_states} states, {args.mdp.n_actions} actions): "
+          "T and Q, each with its own "
           f"env, as separate processes; budget {args.budget:,} steps each; logs in {logs}/",
           flush=True)
     procs = start_pairs(args, logs)

@@ -177,10 +177,10 @@ class BatchLearner:
         truncated = np.asarray(truncated, dtype=np.bool_)
         while True:
             fault = _round(self.code, self.n_states, self.tables, self._params, step,
-                           previous_state, action, state, reward, terminal, truncated, self.rng, self.values,
-                           self.check_states, self.optimal, self.shift_s, self.shift_to,
-                           self.shift_alt, self.to_actions, self.alt_actions, out_action,
-                           out_conv, out_pref, self._resume)
+                           previous_state, action, state, reward, terminal, truncated, self.rng,
+                           self.values, self.check_states, self.optimal, self.shift_s,
+                           self.shift_to, self.shift_alt, self.to_actions, self.alt_actions,
+                           out_action, out_conv, out_pref, self._resume)
             if fault != ROW_FULL:
                 break
             self._grow()  # and on from the copy whose row was full

@@ -63,7 +63,8 @@ def render(summary: dict, pictures: list[tuple[str, str]]) -> str:
     for r in summary["groups"]:
         lines.append(f"| {NAMES[r['algorithm']]} | {r['n_actions']} | {r['trials']} "
                      f"| {r['converged']} | {_stat(r['steps'])} | {_stat(r['episodes'])} "
-                     f"| {_stat(r['shift_episode'])} | {_stat(r.get('final_return', {}), ',.3f')} |")
+                     f"| {_stat(r['shift_episode'])} "
+                     f"| {_stat(r.get('final_return', {}), ',.3f')} |")
     lines.append("")
     if summary["q_over_t"] and model == "balance_beam":
         lines += ["## Q/T ratio of episodes to convergence (report figure 2)", "",
@@ -79,8 +80,8 @@ def render(summary: dict, pictures: list[tuple[str, str]]) -> str:
                           f"of log2 ratio on log2 actions): ours x{g['factor_per_doubling']:.2f}, "
                           f"report x{REPORT['ratio_growth_per_doubling']}."]
         lines.append("")
-    lines += ["## Checks against the report" if model == "balance_beam" else "## Checks", "", "| check | measured | result |",
-              "|---|---|---|"]
+    heading = "## Checks against the report" if model == "balance_beam" else "## Checks"
+    lines += [heading, "", "| check | measured | result |", "|---|---|---|"]
     for c in summary["checks"]:
         lines.append(f"| {c['check']} | {c['measured']} | "
                      f"{'pass' if c['passed'] else '**FAIL**'} |")

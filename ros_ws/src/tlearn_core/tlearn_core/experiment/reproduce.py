@@ -25,6 +25,7 @@ import numpy as np
 from tqdm import tqdm
 
 from ..models import ModelError, parse_model_kwargs
+from ..models.sources import add_model_arguments
 from ..storage import atomic_write, write_text
 from ..trial import ALGORITHMS, CONFIGS, TrialResult
 from . import figures
@@ -91,16 +92,11 @@ def parse_args(argv=None) -> argparse.Namespace:
     p = argparse.ArgumentParser(
         prog="scripts/reproduce", description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--model", default="balance_beam",
-                   help="the model: balance_beam (default), two_path, two_path_no_a_star, "
-                        "gymnasium:<id> (e.g. gymnasium:Taxi-v4), a .json/.npz P table, or "
-                        "package.module:function (see docs/models.md)")
+    add_model_arguments(p)
     p.add_argument("--suite", choices=sorted(SUITES),
                    help="run every model of a suite (toy_text: FrozenLake 4x4 and 8x8, "
                         "slippery and not, CliffWalking, Taxi), each into a folder of --out, "
                         "and write TABLE.md of them all")
-    p.add_argument("--model-kwargs", default="{}", metavar="JSON",
-                   help="the model's arguments as JSON, e.g. '{\"map_name\": \"8x8\"}'")
     p.add_argument("--actions", type=_int_list, default=None,
                    help="for balance_beam and two_path: numbers of actions 2n+1, comma "
                         "separated (default 101)")
@@ -241,7 +237,9 @@ def main(argv=None, run_group=None) -> int:
             tqdm(total=len(specs), unit="trial", dynamic_ncols=True) as bar:
         writer = csv.DictWriter(handle, fieldnames=COLUMNS, extrasaction="ignore")
         writer.writeheader()
-        for result in (_over_ros(args, bar, run_group) if args.over_ros else run_all(specs, args.workers)):
+        trials = (_over_ros(args, bar, run_group) if args.over_ros
+                  else run_all(specs, args.workers))
+        for result in trials:
             results.append(result)
             writer.writerow(result.row())
             handle.flush()

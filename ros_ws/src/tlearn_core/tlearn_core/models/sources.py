@@ -183,6 +183,18 @@ def _entry_point(reference: str, kwargs: dict, rng):
                      "TabularMDP or a Gymnasium env")
 
 
+def add_model_arguments(parser, what: str = "the model") -> None:
+    """``--model`` and ``--model-kwargs`` on an ``argparse`` parser, as every command that
+    runs a model takes them (``args.model_kwargs`` stays text: ``parse_model_kwargs``)."""
+    parser.add_argument("--model", default="balance_beam",
+                        help=f"{what}: balance_beam (default), two_path, two_path_no_a_star, "
+                             "gymnasium:<id> (e.g. gymnasium:Taxi-v4), a .json/.npz P table, "
+                             "or package.module:function (see docs/models.md)")
+    parser.add_argument("--model-kwargs", default="{}", metavar="JSON",
+                        help="the model's arguments as a JSON object, e.g. "
+                             "'{\"map_name\": \"8x8\", \"is_slippery\": false}'")
+
+
 def make_model(reference: str, model_kwargs: str | dict | None = None,
                rng: np.random.Generator | None = None) -> TabularMDP:
     """The ``TabularMDP`` a model reference names (see the module's docstring); ``model_kwargs``
