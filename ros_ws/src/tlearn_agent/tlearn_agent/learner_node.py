@@ -81,8 +81,8 @@ class LearnerNode(LearnerBase):
         self.action_pub = self.create_publisher(
             Action, "action", qos.STEP_QOS,
             event_callbacks=qos.qos_events(self, "action", self.kinds, True))
-        # one report per episode, the last STATS_KEPT kept for a subscriber yet to come
-        # (transient local): an env need not wait for its listeners
+        # one report per episode while someone listens, the last STATS_KEPT of them kept for
+        # a subscriber yet to come (transient local)
         self.stats_pub = self.create_publisher(EpisodeStats, "episode_stats", qos.STATS_QOS)
         # with each message's MessageInfo: only the served env's publisher is listened to
         spinning.step_subscription(self, self.create_subscription(
@@ -134,7 +134,7 @@ class LearnerNode(LearnerBase):
         self.loop = AgentLoop(self.learner, answers=self.answers, defer=self.defer,
                               start_state=self._start_state(msg),
                               send=lambda reply: self.send(reply),  # as self.send is now
-                              wants_summary=None)
+                              wants_summary=self._wants_summary)
         self.get_logger().info(f"env {self.spec_text}: {msg.n_states} states, "
                                f"{msg.n_actions} actions; "
                                f"{'answering' if self.answers else 'not answering'}")
@@ -206,6 +206,13 @@ class LearnerNode(LearnerBase):
                                                          self._stats_msg))
             if self.checkpoint_every and summary.episode % self.checkpoint_every == 0:
                 self.checkpoint()
+
+    def _wants_summary(self) -> bool:
+        """Whether to sum up the episode that just ended: for a checkpoint, or for someone
+        on ``episode_stats`` (asked once an episode: the count DDS keeps of the matched
+        subscriptions). Nobody there: no convergence check, no report; summing up every
+        episode regardless cost the lock-step loop 2-3.5 us a step on the beam (n = 4)."""
+        return self.checkpoint_every > 0 or self.stats_pub.get_subscription_count() > 0
 
     def checkpoint(self) -> bool:
         """Save the tables to ``checkpoint_path`` (atomically); False if it failed (warned,

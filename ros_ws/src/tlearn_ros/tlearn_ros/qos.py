@@ -31,8 +31,8 @@ RECORD_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
 STATS_KEPT = 1000
 #: The learners' reports (``episode_stats``, ``episode_stats_batch``), published with it:
 #: the last STATS_KEPT reports are kept for a subscriber that matches later and subscribes
-#: with this QoS too (TRANSIENT_LOCAL), so an env need not wait for the listeners before its
-#: first observation; a volatile subscriber (RECORD_QOS, say) is
+#: with this QoS too (TRANSIENT_LOCAL) (a single learner reports only while someone listens,
+#: see ``LearnerNode._wants_summary``); a volatile subscriber (RECORD_QOS, say) is
 #: compatible and gets the reports from when it matched on. A publish costs what a volatile
 #: one does (timed side by side); the history of STATS_KEPT makes a report lost on the
 #: way still there when the subscriber asks for it again, at the writer's next heartbeat.
