@@ -10,7 +10,7 @@ import importlib
 import sys
 from pathlib import Path
 
-from tlearn_ros import node_main
+from tlearn_ros import node_main, parameters
 
 from bench.profiling import TimedStepWaiter
 
@@ -43,8 +43,9 @@ def main(argv=None) -> int:
     except ValueError as err:
         print(f"{USAGE}\n{err}", file=sys.stderr)
         return 2
-    return node_main.run(make_node, [sys.argv[0], *ros_args],
-                         waiter_class=TimedStepWaiter.writing_to(directory))
+    # model_kwargs's JSON object as text, as the env executables take it
+    args = parameters.text_rules([sys.argv[0], *ros_args], ("model_kwargs",))
+    return node_main.run(make_node, args, waiter_class=TimedStepWaiter.writing_to(directory))
 
 
 if __name__ == "__main__":
