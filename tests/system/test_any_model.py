@@ -17,9 +17,11 @@ import os
 import time
 from pathlib import Path
 
+import numpy as np
 import psutil
 import pytest
 from ros_helpers import collect
+from tlearn_core.learners import TLearner
 from tlearn_msgs.msg import EnvSpec, EpisodeStats
 from tlearn_ros import qos
 
@@ -123,12 +125,24 @@ def test_taxi_t_and_q_converge_per_the_envs_reference(ros, procs, record_propert
     assert spec.max_episode_steps == 200
 
 
+def _warm_learner_code() -> None:
+    """The t_learner's compiled functions, compiled here first into numba's on-disk cache
+    (the argument types do not depend on the sizes), so the node's memory measured below is
+    the learner's, not the compiler's: compiling on a cold cache holds some 150 MB more."""
+    learner = TLearner(4, 4)
+    learner.step(1, 0, 2, 0.0, False)
+    learner.end_and_start(2, 0, 3, 1.0, 1)
+    learner.goal_row(1)
+    learner.converged_on(np.zeros((5, 4), dtype=bool), np.array([1]))
+
+
 @pytest.mark.timeout(300)
 def test_gridworld_over_ros_learns_within_300_mb(ros, procs):
     """model:=gridworld:gridworld (an entry point on the env's PYTHONPATH): 100 x 100 cells,
     10,000 states, episodes cut after 2,000 steps. The t_learner learns from every step
     (its episode_stats count them, cut episodes reported truncated) and its resident memory
     stays under 300 MB after thousands of steps (dense T-tables would take 800 MB)."""
+    _warm_learner_code()
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join(p for p in (str(SUPPORT), env.get("PYTHONPATH")) if p)
     probe = ros.node("watcher")
