@@ -219,6 +219,109 @@ def test_bad_start_up_parameter_exits_with_one_line(procs, package, executable, 
     assert allowed in lines[0], f"the allowed range {allowed!r} is not named: {lines[0]}"
 
 
+# -- load_path at start-up ------------------------------------------------------------------------
+
+def _table_file(path, model="balance_beam", n=4, spec=None):
+    """A good table file of a fresh T-learner for ``model`` ``n``, as a learner saves it
+    (``spec``: the env it names, default that one)."""
+    from tlearn_core import storage
+
+    mdp = make(model, n)
+    cls = TLearnerNode.learner_class
+    learner = cls(mdp.n_states, mdp.n_actions, cls.config_class(), np.random.default_rng(1))
+    storage.save_tables(path, learner, spec or messages.spec_key(model, n))
+    return path
+
+
+def _one_line_exit_2(proc, path, words, timeout=15.0, info=False):
+    """Exit status 2, no traceback, one line naming ``path`` and saying ``words`` (``info``:
+    besides the INFO lines a node logs while it runs, such as numba compiling on a cold
+    cache)."""
+    rc = proc.wait(timeout)
+    log = proc.log()
+    lines = [line for line in log.splitlines()
+             if line.strip() and not (info and line.startswith("[INFO]"))]
+    assert rc == 2, f"exit status {rc}, not 2:\n{log}"
+    assert "Traceback" not in log, log
+    assert len(lines) == 1, f"expected one line, got {len(lines)}:\n{log}"
+    line = lines[0]
+    assert "cannot start" in line and "load_path" in line and str(path) in line, line
+    assert words in line, f"{words!r} is not said: {line}"
+
+
+LOAD_PATH_BAD = ["garbage", "truncated", "empty", "a folder"]
+
+
+@pytest.mark.timeout(40)
+@pytest.mark.parametrize("case", LOAD_PATH_BAD)
+def test_a_load_path_that_cannot_be_read_stops_the_learner_at_start(procs, tmp_path, case):
+    """Issue 18: a ``load_path`` that exists but is not a table file stops the learner before
+    it learns anything (a resume must not silently start fresh), exit status 2, one line
+    naming the file and why, no traceback; the file is left as it was (no checkpoint over it,
+    though checkpoint_path names the same file). No env is needed to find that out."""
+    path = tmp_path / "t.npz"
+    if case == "garbage":
+        path.write_bytes(b"PK\x03\x04 this is not a zip file" + bytes(range(256)))
+    elif case == "truncated":
+        good = _table_file(tmp_path / "good.npz")
+        path.write_bytes(good.read_bytes()[: good.stat().st_size // 2])
+    elif case == "empty":
+        path.write_bytes(b"")
+    else:
+        path.mkdir()
+    before = path.read_bytes() if path.is_file() else None
+    started = time.monotonic()
+    proc = procs.start("tlearn_agent", "t_learner", params={
+        "seed": 1, "load_path": str(path), "checkpoint_path": str(path)})
+    _one_line_exit_2(proc, path, "a folder" if case == "a folder" else
+                     "not a readable table file")
+    assert time.monotonic() - started < 15.0
+    if before is not None:
+        assert path.read_bytes() == before, "the file given as load_path was changed"
+
+
+@pytest.mark.timeout(40)
+@pytest.mark.parametrize("case,words,executor", [
+    ("other_env", "not 'balance_beam n=4'", "single"),
+    ("other_size", "actions", "single"),
+    ("other_env", "not 'balance_beam n=4'", "events")])
+def test_a_load_path_for_another_env_stops_the_learner_when_the_env_announces_itself(
+        ros, procs, tmp_path, case, words, executor):
+    """A readable table file the env's announcement shows does not fit (another env, other
+    sizes): the learner stops then, exit status 2, one line naming the file and why (with
+    either executor: the EventsExecutor logs a traceback for an exception out of a callback),
+    and writes no checkpoint over it."""
+    path = (_table_file(tmp_path / "t.npz", spec="two_path n=4") if case == "other_env"
+            else _table_file(tmp_path / "t.npz", "balance_beam", 2))
+    before = path.read_bytes()
+    proc = procs.start("tlearn_agent", "t_learner", params={
+        "seed": 1, "load_path": str(path), "checkpoint_path": str(path), "executor": executor})
+    probe = ros.node("probe")
+    spec_pub = announce(probe)
+    deadline = time.monotonic() + 20.0
+    while proc.running() and time.monotonic() < deadline:
+        ros.spin_once(0.1)
+    _one_line_exit_2(proc, path, words, 5.0, info=True)
+    assert path.read_bytes() == before, "a checkpoint was written over the load_path"
+    del spec_pub
+
+
+@pytest.mark.timeout(40)
+def test_a_missing_load_path_is_a_fresh_start_said_once(ros, procs, tmp_path):
+    """Only a missing ``load_path`` means a fresh start (the first run of a resume whose
+    load_path is its checkpoint_path), logged once; the learner runs on."""
+    path = tmp_path / "t.npz"
+    proc = procs.start("tlearn_agent", "t_learner", params={"seed": 1, "load_path": str(path)})
+    probe = ros.node("probe")
+    spec_pub = announce(probe)
+    ros.spin_until(lambda: "4 actions" in proc.log() or "9 actions" in proc.log(), 20.0,
+                   "the learner to take the env_spec")
+    assert proc.running(), proc.log()
+    fresh = [line for line in proc.log().splitlines() if "starting fresh" in line]
+    assert len(fresh) == 1 and str(path) in fresh[0], proc.log()
+    del spec_pub
+
+
 # -- bad messages on the lock-step topics -------------------------------------------------------
 
 def _kind_lines(text: str, kind: str) -> int:
@@ -408,15 +511,15 @@ def _saving(ros, tmp_path):
     folder = tmp_path / "tables"
     folder.mkdir()
     learner = _trained(ros, folder)
-    save = ros.node("probe").create_client(SaveTable, "save_table")
+    save = ros.node("probe").create_client(SaveTable, "/t_learner/save_table")
     return learner, save, folder
 
 
 def test_load_table_refuses_bad_files_and_keeps_the_table(ros, tmp_path):
     learner = _trained(ros, tmp_path)
     probe = ros.node("probe")
-    save = probe.create_client(SaveTable, "save_table")
-    load = probe.create_client(LoadTable, "load_table")
+    save = probe.create_client(SaveTable, "/t_learner/save_table")
+    load = probe.create_client(LoadTable, "/t_learner/load_table")
     good = tmp_path / "good.npz"
     assert _save(ros, save, good).success
     arrays = dict(np.load(good, allow_pickle=False))
@@ -429,8 +532,9 @@ def test_load_table_refuses_bad_files_and_keeps_the_table(ros, tmp_path):
     q = learner_with_spec(ros, probe, QLearnerNode, namespace="/q", **here)
     assert small.spec_text == "balance_beam n=2" and two_path.spec_text == "two_path n=4"
     assert q.learner.algorithm == "q"
-    for namespace, name in (("/small", "n2.npz"), ("/tp", "two_path.npz"), ("/q", "q.npz")):
-        response = _save(ros, probe.create_client(SaveTable, f"{namespace}/save_table"),
+    for node, name in (("/small/t_learner", "n2.npz"), ("/tp/t_learner", "two_path.npz"),
+                       ("/q/q_learner", "q.npz")):
+        response = _save(ros, probe.create_client(SaveTable, f"{node}/save_table"),
                          tmp_path / name)
         assert response.success, response.message
 
@@ -514,7 +618,7 @@ def test_load_table_refuses_a_file_whose_header_claims_a_huge_array(ros, tmp_pat
             if name == "t_values":
                 member = io.BytesIO(header.getvalue() + bytes(64))
             archive.writestr(f"{name}.npy", member.getvalue())
-    load = probe.create_client(LoadTable, "load_table")
+    load = probe.create_client(LoadTable, "/t_learner/load_table")
     response = ros.call(load, LoadTable.Request(path=str(path)))
     assert not response.success and response.message, response.message
     assert tables_equal(copy_tables(node.learner), before)

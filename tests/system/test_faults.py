@@ -323,7 +323,7 @@ def test_learner_killed_env_resends_and_a_new_learner_loads_the_checkpoint(ros, 
     spec_pub.publish(messages.spec_to_msg(make("balance_beam", 4), "balance_beam"))
     wait_log(ros, check, "carrying on from", 20.0)
     out = tmp_path / "check_out.npz"
-    response = ros.call(probe.create_client(SaveTable, "/check/save_table"),
+    response = ros.call(probe.create_client(SaveTable, "/check/t_learner/save_table"),
                         SaveTable.Request(path=str(out)))
     assert response.success, response.message
     with np.load(out, allow_pickle=False) as data:

@@ -1,6 +1,7 @@
 """The learner nodes in this process (one rclpy context per test): parameter changes through
-the parameter services (what ``ros2 param set`` calls), and the save_table / load_table
-services. batch_learner's parameters follow its ``algorithm``."""
+the parameter services (what ``ros2 param set`` calls), and the node's own save_table /
+load_table services (``~/save_table``: ``/t_learner/save_table``). batch_learner's
+parameters follow its ``algorithm``."""
 
 from __future__ import annotations
 
@@ -203,14 +204,14 @@ def test_save_then_load_into_a_fresh_learner(ros, tmp_path):
     trained, probe = trained_learner(ros, tmp_path)
     assert trained.learner.c_sa.sum() > 0
     path = tmp_path / "t_table.npz"
-    save = probe.create_client(SaveTable, "save_table")
+    save = probe.create_client(SaveTable, "/t_learner/save_table")
     response = ros.call(save, SaveTable.Request(path=str(path)))
     assert response.success, response.message
     assert path.is_file() and str(path) in response.message
 
     fresh = fresh_learner(ros, probe, "/fresh", tmp_path)
     assert not tables_equal(fresh.learner.tables, trained.learner.tables)
-    load = probe.create_client(LoadTable, "/fresh/load_table")
+    load = probe.create_client(LoadTable, "/fresh/t_learner/load_table")
     response = ros.call(load, LoadTable.Request(path=str(path)))
     assert response.success, response.message
     assert tables_equal(fresh.learner.tables, trained.learner.tables)
@@ -221,11 +222,11 @@ def test_save_then_load_into_a_fresh_learner(ros, tmp_path):
 def test_load_refuses_missing_garbage_and_foreign_files(ros, tmp_path):
     trained, probe = trained_learner(ros, tmp_path)
     good = tmp_path / "good.npz"
-    save = probe.create_client(SaveTable, "save_table")
+    save = probe.create_client(SaveTable, "/t_learner/save_table")
     assert ros.call(save, SaveTable.Request(path=str(good))).success
 
     fresh = fresh_learner(ros, probe, "/fresh", tmp_path)
-    load = probe.create_client(LoadTable, "/fresh/load_table")
+    load = probe.create_client(LoadTable, "/fresh/t_learner/load_table")
     before = copy_tables(fresh.learner)
     garbage = tmp_path / "garbage.npz"
     garbage.write_bytes(b"PK\x03\x04 this is not a zip file" + bytes(range(256)))
@@ -237,7 +238,7 @@ def test_load_refuses_missing_garbage_and_foreign_files(ros, tmp_path):
         assert tables_equal(fresh.learner.tables, before), f"{path} changed the table"
 
     other = fresh_learner(ros, probe, "/other", tmp_path, n=2)  # 5 actions: the file has 9
-    load_other = probe.create_client(LoadTable, "/other/load_table")
+    load_other = probe.create_client(LoadTable, "/other/t_learner/load_table")
     before = copy_tables(other.learner)
     response = ros.call(load_other, LoadTable.Request(path=str(good)))
     assert not response.success and "actions" in response.message, response.message
@@ -246,7 +247,7 @@ def test_load_refuses_missing_garbage_and_foreign_files(ros, tmp_path):
 
 def test_save_refused_into_a_missing_folder(ros, tmp_path):
     trained, probe = trained_learner(ros, tmp_path)
-    save = probe.create_client(SaveTable, "save_table")
+    save = probe.create_client(SaveTable, "/t_learner/save_table")
     path = tmp_path / "no" / "such" / "table.npz"
     response = ros.call(save, SaveTable.Request(path=str(path)))
     assert not response.success and "does not exist" in response.message, response.message
@@ -271,7 +272,7 @@ def test_save_and_load_table_stay_inside_table_dir(ros, tmp_path):
     readonly.write_bytes(b"keep")
     readonly.chmod(0o444)
     trained, probe = trained_learner(ros, tables, checkpoint_path=str(checkpoint))
-    save = probe.create_client(SaveTable, "save_table")
+    save = probe.create_client(SaveTable, "/t_learner/save_table")
     refused = [("../outside.npz", "outside the table folder"), (str(outside), "outside"),
                ("link_out.npz", "outside"), ("dir_out/outside.npz", "outside"),
                ("/dev/null", "outside"), ("fifo.npz", "not a regular file"),
@@ -293,7 +294,7 @@ def test_save_and_load_table_stay_inside_table_dir(ros, tmp_path):
     assert checkpoint.is_file()
 
     fresh = fresh_learner(ros, probe, "/fresh", tables)
-    load = probe.create_client(LoadTable, "/fresh/load_table")
+    load = probe.create_client(LoadTable, "/fresh/t_learner/load_table")
     shutil.copyfile(tables / "t.npz", tmp_path / "copy.npz")
     for path in ("../copy.npz", str(tmp_path / "copy.npz"), str(checkpoint)):
         response = ros.call(load, LoadTable.Request(path=path))
@@ -302,9 +303,55 @@ def test_save_and_load_table_stay_inside_table_dir(ros, tmp_path):
     assert response.success, response.message
     assert tables_equal(fresh.learner.tables, trained.learner.tables)
     # the learner whose checkpoint_path it is may read it back
-    response = ros.call(probe.create_client(LoadTable, "load_table"),
+    response = ros.call(probe.create_client(LoadTable, "/t_learner/load_table"),
                         LoadTable.Request(path=str(checkpoint)))
     assert response.success, response.message
+
+
+def test_t_learner_and_skill_controller_in_one_namespace_each_serve_their_own_tables(
+        ros, tmp_path):
+    """Issue 18: the README's decomposition (``t_learner act:=false`` and ``skill_controller``)
+    in one namespace. Each node serves its own ``~/save_table`` / ``~/load_table``, so no
+    name is served twice and every save writes the table of the node asked: six saves, six
+    files of the right kind (namespace-relative, both served ``/skills/save_table``: the
+    saves went to either node)."""
+    ns = "/skills"
+    overrides = dict(seed=1, table_dir=str(tmp_path))
+    t = ros.add(TLearnerNode(context=ros.context, namespace=ns,
+                             parameter_overrides=parameter_overrides(act=False, **overrides)))
+    skill = ros.add(SkillControllerNode(context=ros.context, namespace=ns,
+                                        parameter_overrides=parameter_overrides(**overrides)))
+    probe = ros.node("probe")
+    announce_env(ros, probe, namespace=f"{ns}/")
+    ros.spin_until(lambda: t.learner is not None and skill.learner is not None, 10.0,
+                   "both nodes to read env_spec")
+    names = {f"{ns}/{node}/{service}" for node in ("t_learner", "skill_controller")
+             for service in ("save_table", "load_table")}
+
+    def table_services():
+        return {name for name, _ in probe.get_service_names_and_types()
+                if name.endswith(("/save_table", "/load_table"))}
+
+    ros.spin_until(lambda: table_services() >= names, 10.0, f"the services {sorted(names)}")
+    assert table_services() == names, table_services()
+
+    kinds = {"t_learner": "t", "skill_controller": "skill"}
+    saves = {node: probe.create_client(SaveTable, f"{ns}/{node}/save_table") for node in kinds}
+    loads = {node: probe.create_client(LoadTable, f"{ns}/{node}/load_table") for node in kinds}
+    for round_ in range(3):
+        for node, kind in kinds.items():
+            path = tmp_path / f"{node}-{round_}.npz"
+            response = ros.call(saves[node], SaveTable.Request(path=path.name))
+            assert response.success, response.message
+            with np.load(path, allow_pickle=False) as data:
+                assert data["algorithm"].item() == kind, f"{node}'s save wrote {path.name}: " \
+                    f"a {data['algorithm'].item()!r} table"
+    for node, other in (("t_learner", "skill_controller"), ("skill_controller", "t_learner")):
+        response = ros.call(loads[node], LoadTable.Request(path=f"{node}-0.npz"))
+        assert response.success, response.message
+        response = ros.call(loads[node], LoadTable.Request(path=f"{other}-0.npz"))
+        assert not response.success and repr(kinds[other]) in response.message, \
+            response.message
 
 
 def test_table_dir_defaults_to_a_per_user_folder_made_on_the_first_save(ros, tmp_path,
@@ -314,7 +361,7 @@ def test_table_dir_defaults_to_a_per_user_folder_made_on_the_first_save(ros, tmp
     folder = tmp_path / "data" / "tlearn" / "tables"
     assert node.get_parameter("table_dir").value == str(folder)
     assert not folder.exists()  # nothing made before it is needed
-    response = ros.call(probe.create_client(SaveTable, "save_table"),
+    response = ros.call(probe.create_client(SaveTable, "/t_learner/save_table"),
                         SaveTable.Request(path="t.npz"))
     assert response.success, response.message
     assert (folder / "t.npz").is_file() and stat.S_IMODE(folder.stat().st_mode) == 0o700

@@ -2,8 +2,11 @@
 wrapper around a core ``Learner`` and ``AgentLoop``.
 
 Reads ``env_spec`` (latched) to size its tables, learns from ``observation``, publishes
-``action`` and one ``episode_stats`` per episode, serves ``save_table`` / ``load_table``
-(``.npz``, never pickled). Hyperparameters are ROS parameters declared from the core's config
+``action`` and one ``episode_stats`` per episode, serves its own ``~/save_table`` /
+``~/load_table`` (``.npz``, never pickled: ``/t_learner/save_table``, so t_learner and
+skill_controller in one namespace do not share a name). A ``load_path`` that exists but is no
+table file for the env stops the node at start (exit status 2, one line); only a missing one
+is a fresh start. Hyperparameters are ROS parameters declared from the core's config
 dataclass (defaults, ranges, descriptions), validated as a batch, effective from the next step
 (see ``learner_base``). One learner: K learners in one node are ``batch_learner``'s job.
 """
@@ -12,6 +15,7 @@ from __future__ import annotations
 
 import re
 import time
+import zipfile
 from pathlib import Path
 
 import rclpy
@@ -47,9 +51,18 @@ class LearnerNode(LearnerBase):
                                           f"{str(self.table_dir)!r} is not a folder")
         self.load_path = parameters.declare(self, "load_path", "", parameters.descriptor(
             "table file (.npz) to start from when the env announces itself; a missing file "
-            "means a fresh start (so it can be the checkpoint_path); may be anywhere (given "
+            "means a fresh start (so it can be the checkpoint_path), one that cannot be read "
+            "or does not fit the env stops the node (exit status 2); may be anywhere (given "
             "at start, it is allowed outside table_dir, and load_table may read it too)",
             read_only=True), "a path or empty")
+        #: the StartupError that stops the node once it runs (its load_path did not fit the
+        #: env announced): ``node_main.run`` ends the spin and reports it (one line, status 2)
+        self.refusals: list[parameters.StartupError] = []
+        if self.load_path:
+            self._check_load_path()
+        #: whether the load_path is still to be loaded: at the first env only (a switch to
+        #: another env later, accept_new_env, starts that env's tables fresh)
+        self._load_pending = bool(self.load_path)
         self.checkpoint_path = parameters.declare(
             self, "checkpoint_path", "", parameters.descriptor(
                 "table file written every checkpoint_every episodes and at shutdown (atomic); "
@@ -89,8 +102,9 @@ class LearnerNode(LearnerBase):
             Observation, "observation", self.step_callback(self._on_observation),
             qos.STEP_QOS, event_callbacks=qos.qos_events(self, "observation", self.kinds,
                                                          False)))
-        self.create_service(SaveTable, "save_table", self._on_save)
-        self.create_service(LoadTable, "load_table", self._on_load)
+        # the node's own (private) names: two learners in one namespace do not share them
+        self.create_service(SaveTable, "~/save_table", self._on_save)
+        self.create_service(LoadTable, "~/load_table", self._on_load)
 
     # -- hooks for the subclasses -------------------------------------------------------------
 
@@ -123,14 +137,26 @@ class LearnerNode(LearnerBase):
         # the env takes the next episode's first action as the answer to a terminal
         return msg.start_state if msg.accepts_first_action else None
 
+    def _serve(self, msg: EnvSpec, prefix: bytes) -> None:
+        """Serve the env ``msg`` announces, unless the node was refused (its load_path does
+        not fit): then it serves nothing and ``node_main.run`` stops it."""
+        if self.refusals:
+            return
+        try:
+            super()._serve(msg, prefix)
+        except parameters.StartupError as err:
+            self.refusals.append(err)
+
     def env_restarted(self, msg: EnvSpec) -> None:
         self.loop.env_restarted()
         self.loop.start_state = self._start_state(msg)
 
     def start_learning(self, msg: EnvSpec) -> None:
-        self.learner = self.learner_class(msg.n_states, msg.n_actions, self.config, self.rng)
-        if self.load_path:
-            self._load_at_start()
+        learner = self.learner_class(msg.n_states, msg.n_actions, self.config, self.rng)
+        if self._load_pending:
+            self._load_pending = False
+            self._load_at_start(learner)  # a file that does not fit: StartupError, no learner
+        self.learner = learner
         self.loop = AgentLoop(self.learner, answers=self.answers, defer=self.defer,
                               start_state=self._start_state(msg),
                               send=lambda reply: self.send(reply),  # as self.send is now
@@ -174,6 +200,8 @@ class LearnerNode(LearnerBase):
         if info is not None and not self.from_served_env(info):
             return
         if self.loop is None:
+            if self.refusals:
+                return  # stopping: its load_path did not fit the env
             # the env's topics can match in any order: the latest observation waits for
             # env_spec, an earlier one is ignored (the env re-sends the one it waits for)
             self.saw_observation()
@@ -233,13 +261,46 @@ class LearnerNode(LearnerBase):
             return f"cannot write the checkpoint {self.checkpoint_path!r}: {err}"
         return None
 
-    def _load_at_start(self) -> None:
+    def _load_path_refused(self, why: str) -> parameters.StartupError:
+        return parameters.StartupError(
+            self.get_name(), f"parameter load_path: {why}; not starting fresh over it (fix or "
+            "move the file; a missing file means a fresh start)")
+
+    def _check_load_path(self) -> None:
+        """At construction, before any env: a ``load_path`` that exists but cannot be read
+        or is not a table archive at all (a folder, garbage, a truncated or empty file) stops
+        the node (``StartupError``). Whether it fits the env is known once the env announces
+        itself (``_load_at_start``)."""
+        path = Path(self.load_path)
+        if not path.exists():
+            return  # a fresh start, said when the env announces itself
+        if path.is_dir():
+            raise self._load_path_refused(f"{str(path)!r} is a folder, not a table file")
+        if not path.is_file():
+            raise self._load_path_refused(f"{str(path)!r} is not a regular file")
         try:
-            storage.load_tables(self.load_path, self.learner, self.spec_text)
+            with zipfile.ZipFile(path):
+                pass
+        except OSError as err:
+            raise self._load_path_refused(
+                f"{str(path)!r} cannot be read ({err.strerror or err})") from None
+        except (zipfile.BadZipFile, EOFError, ValueError) as err:
+            raise self._load_path_refused(
+                f"{str(path)!r} is not a readable table file ({err})") from None
+
+    def _load_at_start(self, learner) -> None:
+        """Load ``load_path`` into ``learner`` (the first env's); a missing file is a fresh
+        start (logged), one that cannot be read or does not fit this env stops the node
+        (``StartupError``: the node was not started with the tables it was told to resume)."""
+        try:
+            storage.load_tables(self.load_path, learner, self.spec_text)
         except FileNotFoundError:
             self.get_logger().info(f"no table at {self.load_path!r} yet: starting fresh")
         except (OSError, ValueError) as err:
-            self.get_logger().error(f"not loading {self.load_path!r}: {err}; starting fresh")
+            why = str(err)
+            if not why.startswith(repr(str(self.load_path))):
+                why = f"{self.load_path!r}: {why}"
+            raise self._load_path_refused(why) from None
         else:
             self.get_logger().info(f"carrying on from {self.load_path!r}")
 

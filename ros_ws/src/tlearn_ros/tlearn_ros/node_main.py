@@ -82,7 +82,10 @@ def run(make_node: Callable[[], Node], args=None, waiter_class: type = StepWaite
 
     Before the spin: a ROS argument rcl cannot parse, or an override that names no
     declared parameter (``parameters.check_overrides``), stops the start-up with one line,
-    exit status 2.
+    exit status 2. A node that finds out only from a message that it cannot start (a
+    learner's ``load_path`` that does not fit the env announced) appends the
+    ``StartupError`` to its ``refusals`` list instead of raising it in the callback (an
+    executor would log a traceback): the spin ends, the same one line, exit status 2.
 
     ``waiter_class``: what serves the node's lock-step subscriptions (see ``spin``); a
     profiler passes a subclass of ``StepWaiter`` that times them."""
@@ -103,8 +106,11 @@ def run(make_node: Callable[[], Node], args=None, waiter_class: type = StepWaite
         node = make_node()
         starting[0] = False
         parameters.check_overrides(node, args)
-        spin(node, node.executor_name, lambda: bool(stop), getattr(node, "busy_wait", 0.0),
-             waiter_class)
+        refusals = getattr(node, "refusals", [])
+        spin(node, node.executor_name, lambda: bool(stop or refusals),
+             getattr(node, "busy_wait", 0.0), waiter_class)
+        if refusals and not stop:
+            raise refusals[0]
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except StartupInterrupted as err:
