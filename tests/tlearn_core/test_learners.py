@@ -777,3 +777,49 @@ def test_t_learning_on_a_10000_state_gridworld_stays_under_300_mb():
     assert steps == 300_000 and episodes >= 100  # cut at the model's 2000 steps an episode
     assert seen > 1000  # the learner did spread over the grid
     assert rss < 300 * 10**6, f"resident memory {rss:,} bytes"
+
+
+# -- the word before numba compiles ------------------------------------------------------
+
+
+def fresh_notice(monkeypatch, cached_answer):
+    from tlearn_core import learners as lm
+
+    said = []
+    monkeypatch.setitem(lm._notice, "said", False)
+    monkeypatch.setitem(lm._notice, "say", said.append)
+    monkeypatch.setattr(lm, "cached", lambda dispatcher, *example: cached_answer)
+    return said
+
+
+@pytest.mark.parametrize("algorithm", [TLearner, QLearner])
+def test_a_learner_says_once_that_it_compiles_when_the_cache_lacks_its_code(monkeypatch,
+                                                                            algorithm):
+    from tlearn_core import learners as lm
+
+    said = fresh_notice(monkeypatch, False)
+    for seed in (1, 2):  # two learners, one process: said once
+        learner = algorithm(16, 9, rng=np.random.default_rng(seed))
+        learner.select_action(1)
+    assert said == [lm.COMPILING_NOTICE]
+    assert "compiling the learning code (first run on this machine, cached after" in said[0]
+
+
+@pytest.mark.parametrize("answer", [True, None])
+def test_no_word_when_the_code_is_cached_or_that_cannot_be_told(monkeypatch, answer):
+    said = fresh_notice(monkeypatch, answer)
+    TLearner(16, 9, rng=np.random.default_rng(1)).select_action(1)
+    assert said == []
+
+
+def test_cached_tells_compiled_code_from_missing_code():
+    """On the pinned numba: a kernel a learner has run is cached (in the process, and on disk
+    with numba's cache on), one for argument types never used is not."""
+    from tlearn_core import learners as lm
+
+    learner = TLearner(16, 9, rng=np.random.default_rng(1))
+    learner.select_action(1)
+    values = np.zeros(1)
+    assert lm.cached(k.action_values, 0, learner._tables, 1, 0.0, 0.0, values) is True
+    assert lm.cached(k.action_values, 0, learner._tables, 1, 0.0, 0.0,
+                     np.zeros(1, dtype=np.float32)) is False

@@ -28,7 +28,7 @@ import time
 
 import numpy as np
 from rclpy.node import Node
-from tlearn_core import sizes
+from tlearn_core import learners, sizes
 from tlearn_msgs.msg import ConvergenceReference, EnvSpec
 from tlearn_ros import fault_log, messages, parameters, qos, spinning
 
@@ -53,6 +53,8 @@ class LearnerBase(Node):
 
     def __init__(self, name: str, **kwargs):
         super().__init__(name, **kwargs)
+        # the first step may compile the learning code for tens of seconds: said in the log
+        learners.say_compiling_with(self.get_logger().info)
         config_class = self.declare_learner()
         self.config = parameters.declare_config(self, config_class)
         self.seed = parameters.declare(self, "seed", -1, parameters.descriptor(

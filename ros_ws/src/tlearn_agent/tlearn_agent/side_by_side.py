@@ -6,6 +6,12 @@ Starts ``env_node`` + ``t_learner`` in namespace ``/t_learning`` and ``env_node`
 stops when both policies have converged or the step budget is spent, then prints a
 side-by-side table and writes ``learning_curve.png``, ``episodes.csv`` and the nodes' logs
 into ``--out``.
+
+The table's "goal" is the model's most rewarding terminal state (15 on the balance beam,
+reward 2; the safe end 14 pays 1, falling off to 16 pays 0). Even a converged policy does
+not reach it every time: the learners go on exploring (epsilon, a uniformly random action
+at each step) and on the beam a random action falls off with probability 1/2. The table
+gives the share a converged policy can expect, from the model, beside the measured one.
 """
 
 from __future__ import annotations
@@ -16,13 +22,16 @@ import io
 import json
 import os
 import sys
+import textwrap
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
 import rclpy
 from rclpy.node import Node
-from tlearn_core.models import ModelError, make_model, parse_model_kwargs
+from tlearn_core.config import QConfig, TConfig
+from tlearn_core.models import ModelError, make_model, parse_model_kwargs, reference
 from tlearn_core.models.sources import add_model_arguments
 from tlearn_core.storage import atomic_write, write_text
 from tlearn_msgs.msg import EpisodeStats
@@ -30,6 +39,10 @@ from tlearn_ros import parameters, processes, qos, spinning
 from tqdm import tqdm
 
 AGENTS = (("t_learning", "t_learner", "T-learning"), ("q_learning", "q_learner", "Q-learning"))
+#: The learners' settings the table explains success by (the nodes' defaults: run sets none)
+CONFIGS = {"t_learning": TConfig(), "q_learning": QConfig()}
+#: The default model size: the README's ROS examples' (``-p n:=4``), 9 actions
+N_DEFAULT = 4
 
 
 @dataclass
@@ -41,6 +54,22 @@ class Progress:
     converged_at: tuple[int, int] | None = None  # (episode, total_steps)
     started: float = field(default_factory=time.monotonic)
     finished: float | None = None
+    first_seen: tuple[float, int] | None = None  # (time, total_steps) of the first episode
+    last_seen: float | None = None  # time of the latest episode
+
+    def saw(self, episode: tuple, now: float) -> None:
+        self.episodes.append(episode)
+        if self.first_seen is None:
+            self.first_seen = (now, episode[1])
+        self.last_seen = now
+
+    def learning_rate(self) -> float | None:
+        """Steps a second from the end of the first episode to the end of the latest: the
+        loop's speed while learning, without the start-up (processes, discovery, numba)."""
+        if self.first_seen is None or self.last_seen is None:
+            return None
+        wall = self.last_seen - self.first_seen[0]
+        return (self.total_steps - self.first_seen[1]) / wall if wall > 0 else None
 
     @property
     def total_steps(self) -> int:
@@ -55,9 +84,10 @@ def parse_args(argv=None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="scripts/run", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     add_model_arguments(p, "the envs' model")
-    p.add_argument("--n", type=int, default=2,
-                   help="the size of the report's models: 2n + 1 actions (default 2: 5 "
-                        "actions); other models take their size from --model-kwargs")
+    p.add_argument("--n", type=int, default=N_DEFAULT,
+                   help=f"the size of the report's models: 2n + 1 actions (default "
+                        f"{N_DEFAULT}: {2 * N_DEFAULT + 1} actions, as the README's ROS "
+                        "examples); other models take their size from --model-kwargs")
     p.add_argument("--budget", type=int, default=100_000,
                    help="steps per agent before it is stopped unconverged")
     p.add_argument("--after", type=int, default=300,
@@ -96,6 +126,46 @@ def terminals_by_reward(mdp) -> list[int]:
     return sorted(reward, key=lambda s: -reward[s])
 
 
+def terminal_rewards(mdp) -> dict[int, float]:
+    """Terminal state -> the reward for reaching it (the first seen, if several)."""
+    reward: dict[int, float] = {}
+    for s, row in mdp.P.items():
+        if not mdp.is_terminal(s):
+            for outs in row.values():
+                for _, s2, r, term in outs:
+                    if term:
+                        reward.setdefault(s2, r)
+    return reward
+
+
+def success_once_converged(mdp, goal: int, epsilon: float, gamma: float,
+                           max_cells: int = 20_000_000) -> float | None:
+    """The share of episodes ending in ``goal`` for a learner whose greedy choice is optimal
+    (one of the optimal actions, uniformly) and that explores with probability ``epsilon``
+    (a uniformly random action) at every step: what a converged learner can expect. None
+    for a model too big to work it out here."""
+    tbl = mdp.table
+    if tbl.out_prob.size > max_cells:
+        return None
+    n_actions = mdp.n_actions
+    optimal = reference(mdp, gamma).optimal
+    n_optimal = optimal.sum(axis=1, keepdims=True)
+    greedy = np.where(n_optimal > 0, optimal / np.maximum(n_optimal, 1), 1.0 / n_actions)
+    policy = (1.0 - epsilon) * greedy + epsilon / n_actions
+    used = np.arange(tbl.out_prob.shape[2])[None, None, :] < tbl.n_out[:, :, None]
+    prob = np.where(used, tbl.out_prob, 0.0)
+    hit = (tbl.out_terminal & (tbl.out_next == goal)).astype(float)
+    reach = np.zeros(mdp.n_states + 1)
+    for _ in range(100_000):
+        new = (policy * (prob * np.where(tbl.out_terminal, hit, reach[tbl.out_next]))
+               .sum(axis=2)).sum(axis=1)
+        if np.max(np.abs(new - reach)) < 1e-12:
+            reach = new
+            break
+        reach = new
+    return float(mdp.start_probabilities @ reach[mdp.start_states])
+
+
 def start_pairs(args, logs: Path) -> dict:
     procs = {}
     for ns, learner, _ in AGENTS:
@@ -116,8 +186,8 @@ def monitor(args, progress: dict[str, Progress], procs: dict, goal: int, codes: 
     node = Node("tlearn_monitor")
     for ns, _, _ in AGENTS:
         def on_stats(msg: EpisodeStats, p=progress[ns]):
-            p.episodes.append((msg.episode, msg.total_steps, msg.episode_return,
-                               msg.final_state))
+            p.saw((msg.episode, msg.total_steps, msg.episode_return, msg.final_state),
+                  time.monotonic())
             if msg.policy_converged == EpisodeStats.CONVERGED and p.converged_at is None:
                 p.converged_at = (msg.episode, msg.total_steps)
         node.create_subscription(EpisodeStats, f"/{ns}/episode_stats", on_stats,
@@ -134,8 +204,9 @@ def monitor(args, progress: dict[str, Progress], procs: dict, goal: int, codes: 
                 bars[ns].n = min(p.total_steps, args.budget)
                 conv = (f"converged at episode {p.converged_at[0]:,}" if p.converged_at
                         else "learning")
-                bars[ns].set_postfix_str(f"episodes {p.episodes[-1][0] if p.episodes else 0:,}, success "
-                                         f"{p.success_rate(goal):.0%}, {conv}", refresh=False)
+                bars[ns].set_postfix_str(
+                    f"episodes {p.episodes[-1][0] if p.episodes else 0:,}, reached {goal} "
+                    f"(the goal) {p.success_rate(goal):.0%}, {conv}", refresh=False)
                 bars[ns].refresh()
                 done = p.converged_at and p.episodes[-1][0] >= p.converged_at[0] + args.after
                 if p.finished is None and (done or p.total_steps >= args.budget):
@@ -160,27 +231,53 @@ def monitor(args, progress: dict[str, Progress], procs: dict, goal: int, codes: 
     return reason
 
 
-def table(progress: dict[str, Progress], goal: int) -> str:
+def table(progress: dict[str, Progress], mdp, terminals: list[int]) -> str:
+    """The side-by-side table, and under it what its goal and success rows mean."""
+    goal = terminals[0]
     rows = [("", *(label for _, _, label in AGENTS))]
 
     def col(fn):
-        return [fn(progress[ns]) for ns, _, _ in AGENTS]
+        return [fn(ns, progress[ns]) for ns, _, _ in AGENTS]
 
     def conv(p, i):
         return f"{p.converged_at[i]:,}" if p.converged_at else "not converged"
 
-    def rate(p):
-        wall = (p.finished or time.monotonic()) - p.started
-        return f"{p.total_steps / wall:,.0f}" if wall > 0 else "-"
+    def rate(_, p):
+        r = p.learning_rate()
+        return f"{r:,.0f}" if r is not None else "-"
 
-    rows += [("episodes", *col(lambda p: f"{p.episodes[-1][0]:,}" if p.episodes else "0")),
-             ("steps", *col(lambda p: f"{p.total_steps:,}")),
-             ("converged at episode", *col(lambda p: conv(p, 0))),
-             ("converged at step", *col(lambda p: conv(p, 1))),
-             (f"success (last 100, state {goal})", *col(lambda p: f"{p.success_rate(goal):.0%}")),
-             ("steps per second", *col(rate))]
+    expected = {}
+    for ns, config in CONFIGS.items():
+        share = success_once_converged(mdp, goal, config.epsilon, config.gamma)
+        expected[ns] = f"{share:.0%}" if share is not None else "-"
+    epsilons = sorted({config.epsilon for config in CONFIGS.values()})
+    rows += [("episodes", *col(lambda _, p: f"{p.episodes[-1][0]:,}" if p.episodes else "0")),
+             ("steps (actions executed)", *col(lambda _, p: f"{p.total_steps:,}")),
+             ("policy converged at episode", *col(lambda _, p: conv(p, 0))),
+             ("policy converged at step", *col(lambda _, p: conv(p, 1))),
+             (f"reached the goal {goal}, last 100 episodes",
+              *col(lambda _, p: f"{p.success_rate(goal):.0%}")),
+             ("  expected once converged", *col(lambda ns, _: expected[ns])),
+             ("steps/s while learning *", *col(rate))]
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
-    return "\n".join("  ".join(c.ljust(w) for c, w in zip(r, widths)) for r in rows)
+    lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip() for r in rows]
+    rewards = terminal_rewards(mdp)
+    ends = ", ".join(f"{s} pays {rewards[s]:g}" for s in terminals[:3])
+    ends += ", ..." if len(terminals) > 3 else ""
+    explore = "/".join(f"{e:g}" for e in epsilons)
+    beam = (", and on the beam a random action falls off with probability 1/2"
+            if getattr(mdp, "name", "") == "balance_beam" else "")
+    notes = [
+        f"goal {goal}: the model's most rewarding terminal state (its ends: {ends}).",
+        f"Success stays under 100% once converged: the learners still explore (epsilon "
+        f"{explore}: a random action at that share of the steps){beam}. 'expected once "
+        "converged' is that share worked out from the model, for an optimal greedy choice.",
+        "* from the end of the first episode to the end of the last (start-up excluded); a T "
+        "step does more work than a Q step."]
+    lines.append("")
+    lines += [wrapped for note in notes
+              for wrapped in textwrap.wrap(note, 92, subsequent_indent="  ")]
+    return "\n".join(lines)
 
 
 def learning_curve(progress: dict[str, Progress], terminals: list[int], path: Path) -> None:
@@ -190,7 +287,7 @@ def learning_curve(progress: dict[str, Progress], terminals: list[int], path: Pa
     import matplotlib.pyplot as plt
     import numpy as np
 
-    goal, safe = terminals[0], terminals[1]
+    goal, safe = terminals[0], (terminals[1] if len(terminals) > 1 else None)
     fig, ax = plt.subplots(figsize=(8, 4.5))
     for (ns, _, label), color in zip(AGENTS, ("tab:blue", "tab:red")):
         p = progress[ns]
@@ -198,9 +295,13 @@ def learning_curve(progress: dict[str, Progress], terminals: list[int], path: Pa
             continue
         steps = np.array([e[1] for e in p.episodes])
         w = min(100, len(steps))
-        for hits, style, what in (
-                ([e[3] == goal for e in p.episodes], "-", f"reached {goal}"),
-                ([e[3] != safe for e in p.episodes], ":", f"took the risky path (not {safe})")):
+        lines = [([e[3] == goal for e in p.episodes], "-",
+                  f"reached {goal} (the most rewarding end)")]
+        if safe is not None:
+            lines.append(([e[3] != safe for e in p.episodes], ":",
+                          f"took the risky path: did not end in {safe}, the second most "
+                          "rewarding end"))
+        for hits, style, what in lines:
             smooth = np.convolve(np.array(hits, float), np.ones(w) / w, mode="valid")
             ax.plot(steps[w - 1:], smooth, style, color=color, label=f"{label}: {what}")
         if p.converged_at:
@@ -244,7 +345,7 @@ def main(argv=None) -> int:
         codes.update({name: processes.stop(proc) for name, proc in procs.items()})
         rclpy.try_shutdown()
     print(f"\nstopped: {reason}\n")
-    print(table(progress, goal))
+    print(table(progress, args.mdp, terminals))
     bad = {name: code for name, code in codes.items() if code not in (0, -2)}
     if bad:
         print(f"\nprocesses that did not exit cleanly: {bad}; see {logs}/", file=sys.stderr)

@@ -22,7 +22,9 @@ tables.
 from __future__ import annotations
 
 import math
+import sys
 
+import numba
 import numpy as np
 
 from . import kernels as k
@@ -33,6 +35,42 @@ from .draws import compiled_for, draws_of
 #: Stand-ins for the tables a learner does not have, in its ``kernels.Tables`` (one entry per
 #: axis: the same types as the real ones).
 _ABSENT = k.new_tables(k.Q_LEARNING, 1, 1, 0.0, 1)._asdict()
+
+
+#: Said once in a process before a learner's code is compiled because numba's on-disk cache
+#: does not hold it (a fresh install, or sources changed since): that takes tens of seconds,
+#: in which a node would otherwise fall silent (the env warning it has not answered).
+COMPILING_NOTICE = ("compiling the learning code (first run on this machine, cached after; "
+                    "this takes up to a minute)")
+_notice = {"say": lambda line: print(line, file=sys.stderr, flush=True), "said": False}
+
+
+def say_compiling_with(say) -> None:
+    """Where ``COMPILING_NOTICE`` goes (default: stderr); a node passes its logger's info."""
+    _notice["say"] = say
+
+
+def cached(dispatcher, *example) -> bool | None:
+    """Whether ``dispatcher`` (a numba function) has machine code for arguments of the types
+    of ``example`` without compiling: in this process already, or in numba's on-disk cache.
+    None when that cannot be told (compilation off, no cache, numba's internals changed)."""
+    try:
+        sig = tuple(numba.typeof(value) for value in example)
+        if sig in dispatcher.overloads:
+            return True
+        cache = dispatcher._cache
+        key = cache._index_key(sig, dispatcher.targetctx.codegen())
+        return key in cache._cache_file._load_index()
+    except Exception:  # noqa: BLE001 (numba's internals, pinned; a notice is no reason to fail)
+        return None
+
+
+def _notice_if_compiling(examples) -> None:
+    if _notice["said"]:
+        return
+    if any(cached(dispatcher, *example) is False for dispatcher, *example in examples):
+        _notice["said"] = True
+        _notice["say"](COMPILING_NOTICE)
 
 
 def _whole(value, name: str, low: int = 1) -> int:
@@ -354,14 +392,16 @@ class _Compiled:
     __slots__ = ("step", "learn", "epsilon_greedy", "action_values", "converged")
 
     def __init__(self, tables: k.Tables, params: k.Params, values: np.ndarray, draws):
-        self.step = compiled_for(k.learn_and_choose, 0, tables, params, 1, 0, 1, 0.0, False,
-                                 1, values, draws)
-        self.learn = compiled_for(k.learn, 0, tables, params, 1, 0, 1, 0.0, False, draws)
-        self.epsilon_greedy = compiled_for(k.epsilon_greedy, 0, tables, 1, 0.0, 0.0, 0.0,
-                                           values, draws)
-        self.action_values = compiled_for(k.action_values, 0, tables, 1, 0.0, 0.0, values)
-        self.converged = compiled_for(k.converged, 0, tables, np.zeros(1, dtype=np.int64),
-                                      np.zeros((1, 1), dtype=np.bool_), 0.0, 0.0, values)
+        examples = (
+            (k.learn_and_choose, 0, tables, params, 1, 0, 1, 0.0, False, 1, values, draws),
+            (k.learn, 0, tables, params, 1, 0, 1, 0.0, False, draws),
+            (k.epsilon_greedy, 0, tables, 1, 0.0, 0.0, 0.0, values, draws),
+            (k.action_values, 0, tables, 1, 0.0, 0.0, values),
+            (k.converged, 0, tables, np.zeros(1, dtype=np.int64),
+             np.zeros((1, 1), dtype=np.bool_), 0.0, 0.0, values))
+        _notice_if_compiling(examples)
+        self.step, self.learn, self.epsilon_greedy, self.action_values, self.converged = (
+            compiled_for(*example) for example in examples)
 
 
 class TLearner(Learner):
