@@ -88,3 +88,13 @@ class ParamClient:
     def values(self, *names):
         response = self.ros.call(self.get, GetParameters.Request(names=list(names)))
         return {n: parameter_value_to_python(v) for n, v in zip(names, response.values)}
+
+
+def assert_judged_once_referenced(stats) -> None:
+    """The ``policy_converged`` of a learner's reports, in order: "unknown" only before the
+    first judged one (the env's latched reference may come after the first short episodes
+    have ended, on another topic), "true" or "false" from then on."""
+    answers = [m.policy_converged for m in stats]
+    judged = [i for i, a in enumerate(answers) if a != "unknown"]
+    assert judged, f"no report was judged: {answers[:20]}"
+    assert set(answers[judged[0]:]) <= {"true", "false"}, answers[:50]

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import psutil
 import pytest
-from ros_helpers import collect
+from ros_helpers import assert_judged_once_referenced, collect
 from tlearn_core.learners import TLearner
 from tlearn_msgs.msg import EnvSpec, EpisodeStats
 from tlearn_ros import qos
@@ -77,11 +77,7 @@ def converge_both(ros, procs, model: str, model_kwargs: dict | None, bound: floa
         record_property(f"{ns}_steps_to_converge", m.total_steps)
         # judged from when the latched reference came (the first short episodes may end
         # before it does: "unknown" then), and never "unknown" after
-        answers = [x.policy_converged for x in stats[ns]]
-        judged = [i for i, a in enumerate(answers) if a != EpisodeStats.UNKNOWN]
-        assert judged and EpisodeStats.UNKNOWN not in answers[judged[0]:], answers[:50]
-        assert set(answers) <= {EpisodeStats.CONVERGED, EpisodeStats.NOT_CONVERGED,
-                                EpisodeStats.UNKNOWN}
+        assert_judged_once_referenced(stats[ns])
     return first
 
 

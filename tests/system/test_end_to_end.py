@@ -18,7 +18,7 @@ from __future__ import annotations
 import time
 
 import pytest
-from ros_helpers import collect
+from ros_helpers import assert_judged_once_referenced, collect
 from tlearn_msgs.msg import Action, EpisodeStats
 
 
@@ -45,8 +45,7 @@ def run_until_converged(ros, procs, agent: str, bound: float, record_property) -
     print(f"\n{agent}: policy_converged after {elapsed:.1f} s (bound {bound:g} s): episode "
           f"{last.episode}, {last.total_steps} steps, {rate:.0f} steps/s")
     assert last.final_state in (14, 15, 16) and last.total_steps >= last.episode
-    assert {m.policy_converged for m in stats} <= {EpisodeStats.CONVERGED,
-                                                   EpisodeStats.NOT_CONVERGED}
+    assert_judged_once_referenced(stats)
     return last
 
 

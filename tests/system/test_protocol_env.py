@@ -12,7 +12,7 @@ import time
 from pathlib import Path
 
 import pytest
-from ros_helpers import collect
+from ros_helpers import assert_judged_once_referenced, collect
 from tlearn_msgs.msg import EpisodeStats
 from tlearn_ros import qos
 
@@ -67,8 +67,7 @@ def test_an_env_written_from_the_protocol_drives_t_learner_to_convergence(ros, p
                                                              total), (episode, m, ended[episode])
     assert any(mine[e].truncated for e in truncated if e in mine), \
         "no truncated episode was reported as truncated"
-    assert {m.policy_converged for m in stats} <= {EpisodeStats.CONVERGED,
-                                                   EpisodeStats.NOT_CONVERGED}
+    assert_judged_once_referenced(stats)
 
 
 @pytest.mark.timeout(60)
