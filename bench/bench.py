@@ -43,7 +43,7 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
-from tlearn_core.models import ModelError, make_model, parse_model_kwargs
+from tlearn_core.models import MODELS, ModelError, make_model, parse_model_kwargs
 from tlearn_core.models.sources import add_model_arguments
 from tlearn_core.storage import write_text
 from tlearn_ros import parameters, spinning
@@ -160,7 +160,7 @@ def parse_args(argv=None) -> argparse.Namespace:
                 f"them, out of {', '.join(PAIRS)}")
     try:
         kwargs = parse_model_kwargs(args.model_kwargs)
-        if args.model in ("balance_beam", "two_path", "two_path_no_a_star"):
+        if args.model in MODELS:  # the report's models, sized by n
             kwargs.setdefault("n", args.n)
         make_model(args.model, kwargs)  # refused here, not in a child process
     except ModelError as err:

@@ -31,7 +31,7 @@ import numpy as np
 import rclpy
 from rclpy.node import Node
 from tlearn_core.config import QConfig, TConfig
-from tlearn_core.models import ModelError, make_model, parse_model_kwargs, reference
+from tlearn_core.models import MODELS, ModelError, make_model, parse_model_kwargs, reference
 from tlearn_core.models.sources import add_model_arguments
 from tlearn_core.storage import atomic_write, write_text
 from tlearn_msgs.msg import EpisodeStats
@@ -111,7 +111,7 @@ def parse_args(argv=None) -> argparse.Namespace:
         p.error(f"--busy-wait must be within {low:g} .. {high:g} seconds")
     try:
         args.model_kwargs = parse_model_kwargs(args.model_kwargs)
-        if args.model in ("balance_beam", "two_path", "two_path_no_a_star"):
+        if args.model in MODELS:  # the report's models, sized by n
             args.model_kwargs.setdefault("n", args.n)
         args.mdp = make_model(args.model, args.model_kwargs)
     except ModelError as err:
