@@ -98,3 +98,10 @@ def assert_judged_once_referenced(stats) -> None:
     judged = [i for i, a in enumerate(answers) if a != "unknown"]
     assert judged, f"no report was judged: {answers[:20]}"
     assert set(answers[judged[0]:]) <= {"true", "false"}, answers[:50]
+
+
+def wait_for_the_last_report(ros, stats, env_stats, timeout: float = 5.0) -> None:
+    """Spin until the learner's EpisodeStats have caught up with the env's last env_stats
+    report (one episode behind at most), both lists being filled as messages come."""
+    ros.spin_until(lambda: stats and env_stats and stats[-1].episode >= env_stats[-1].episode - 1,
+                   timeout, "an env_stats report and the EpisodeStats for it")

@@ -19,7 +19,7 @@ from collections import Counter
 import numpy as np
 import pytest
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-from ros_helpers import assert_clean_exit, collect, parameter_overrides
+from ros_helpers import assert_clean_exit, collect, parameter_overrides, wait_for_the_last_report
 from tlearn_agent.t_learner_node import TLearnerNode
 from tlearn_core.models import make
 from tlearn_msgs.msg import Action, EnvSpec, EnvStats, EpisodeStats, Observation
@@ -166,8 +166,7 @@ def test_dropped_messages_either_way_lose_and_double_nothing(ros, procs):
                    and sum(1 for r in env_stats if r.episode >= 2) >= 3, 60.0,
                    "30 episodes through the lossy relay")
     last = env_stats[-1]
-    ros.spin_until(lambda: stats and stats[-1].episode >= env_stats[-1].episode - 1, 5.0,
-                   "the EpisodeStats for the env's last report")
+    wait_for_the_last_report(ros, stats, env_stats)
     print(f"\nlossy relay: {relay.seen} seen, {relay.dropped} dropped; env: "
           f"{last.applied_steps} applied, {last.resent} re-sent, ignored "
           f"{dict(zip(last.ignored_kinds, last.ignored_counts))}; learner: "
@@ -216,8 +215,7 @@ def test_env_killed_then_restarted_learner_carries_on(ros, procs):
     base = new[0].total_steps - new[0].steps
     assert base >= last.total_steps, \
         f"total_steps went back from {last.total_steps} to {base}: the learner started over"
-    ros.spin_until(lambda: stats[-1].episode >= env_stats[-1].episode - 1, 5.0,
-                   "the EpisodeStats for the env's last report")
+    wait_for_the_last_report(ros, stats, env_stats)
     check_lockstep(env_stats, list(stats[before:]), base_total=base)
 
 

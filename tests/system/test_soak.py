@@ -17,7 +17,7 @@ import time
 import psutil
 import pytest
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from ros_helpers import collect
+from ros_helpers import collect, wait_for_the_last_report
 from tlearn_msgs.msg import EnvStats, EpisodeStats
 
 STEPS = 20_000
@@ -62,8 +62,7 @@ def test_soak_20000_steps_lose_nothing_and_memory_stays_flat(ros, procs, record_
     rate = (stats[-1].total_steps - warm_at[1]) / (time.monotonic() - warm_at[0])
     seen = len(env_stats)
     ros.spin_until(lambda: len(env_stats) > seen, 5.0, "an env_stats report at the end")
-    ros.spin_until(lambda: stats[-1].episode >= env_stats[-1].episode - 1, 5.0,
-                   "the EpisodeStats for the env's last report")
+    wait_for_the_last_report(ros, stats, env_stats)
 
     print(f"\nsoak: {stats[-1].total_steps} steps, {stats[-1].episode} episodes in "
           f"{elapsed:.1f} s ({rate:.0f} steps/s after warm-up); RSS warm-up -> end: "

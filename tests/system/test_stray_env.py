@@ -15,7 +15,7 @@ import time
 import numpy as np
 import pytest
 from rclpy.parameter import Parameter
-from ros_helpers import collect, parameter_overrides
+from ros_helpers import collect, parameter_overrides, wait_for_the_last_report
 from test_faults import alive, check_lockstep, wait_log
 from tlearn_agent.batch_learner import BatchLearnerNode
 from tlearn_agent.t_learner_node import TLearnerNode
@@ -203,7 +203,6 @@ def test_a_rogue_observation_publisher_is_ignored_and_counted(ros, procs):
                    "3 episodes after the flood")
     wait_log(ros, learner, "[other_publisher; first of its kind]", 5.0)
     assert stats[-1].ignored_observations > 0
-    ros.spin_until(lambda: stats[-1].episode >= env_stats[-1].episode - 1, 5.0,
-                   "the EpisodeStats for the env's last report")
+    wait_for_the_last_report(ros, stats, env_stats)
     # not one forged transition learned: the learner's total is what the env applied
     check_lockstep(env_stats, list(stats))
