@@ -2,10 +2,13 @@
 #
 #   source scripts/env.sh        (from any directory; run scripts/setup first)
 #
-# Activates .venv, sources ros_ws/install/local_setup.bash, appends .venv to
+# Activates .venv, sources the ros2 CLI's composition_interfaces (when scripts/setup
+# --ros-tools installed them) and ros_ws/install/local_setup.bash, appends .venv to
 # AMENT_PREFIX_PATH again when the ROS 2 wheels are used (so ament-index lookups of the
 # wheel packages work), and sets ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST unless it
 # already has a value. With a system ROS 2, source its setup.bash before this file.
+# TLEARN_ROS_DISTRO=jazzy: the Jazzy environment (.venv-jazzy, ros_ws/install-jazzy)
+# instead of the default Kilted one (scripts/distro.sh).
 # Safe to source more than once; never exits the shell, returns non-zero on error.
 
 if [ -z "${BASH_VERSION:-}" ]; then
@@ -18,13 +21,16 @@ if [ "${BASH_SOURCE[0]}" = "$0" ]; then
 fi
 
 _tlearn_env() {
-  local repo_root venv ws mode
+  local repo_root venv install mode
   repo_root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)" || return 1
-  venv="$repo_root/.venv"
-  ws="$repo_root/ros_ws"
+  # shellcheck source=distro.sh
+  . "$repo_root/scripts/distro.sh" && tlearn_distro "$repo_root" || return 1
+  venv="$TLEARN_VENV"
+  install="$repo_root/ros_ws/install$TLEARN_WS_SUFFIX"
 
-  if [ ! -f "$venv/bin/activate" ] || [ ! -f "$ws/install/local_setup.bash" ]; then
-    echo "scripts/env.sh: not set up yet; run $repo_root/scripts/setup first" >&2
+  if [ ! -f "$venv/bin/activate" ] || [ ! -f "$install/local_setup.bash" ]; then
+    echo "scripts/env.sh: not set up yet; run $repo_root/scripts/setup first" \
+         "(TLEARN_ROS_DISTRO=$TLEARN_DISTRO)" >&2
     return 1
   fi
   mode="$(cat "$venv/.tlearn-ros-mode" 2>/dev/null || echo wheels)"
@@ -44,8 +50,12 @@ _tlearn_env() {
   unset _ROS_WHEELS_BOOTSTRAP_COMPLETE
 
   # colcon's local_setup prepends without duplicates, so sourcing twice is fine.
+  if [ -f "$venv/ros-tools/install/local_setup.bash" ]; then
+    # shellcheck disable=SC1091
+    . "$venv/ros-tools/install/local_setup.bash" || return 1
+  fi
   # shellcheck disable=SC1091
-  . "$ws/install/local_setup.bash" || return 1
+  . "$install/local_setup.bash" || return 1
 
   if [ "$mode" = wheels ]; then
     case ":${AMENT_PREFIX_PATH:-}:" in

@@ -8,8 +8,10 @@ setup_first() {
   for a in "$@"; do
     case "$a" in -h|--help) help=1; break ;; --) break ;; esac
   done
-  if [ "$help" = 1 ] && [ -x "$root/.venv/bin/python" ] \
-      && [ -f "$root/ros_ws/install/local_setup.bash" ]; then
+  # shellcheck source=distro.sh
+  . "$root/scripts/distro.sh" && tlearn_distro "$root" || exit 2
+  if [ "$help" = 1 ] && [ -x "$TLEARN_VENV/bin/python" ] \
+      && [ -f "$root/ros_ws/install$TLEARN_WS_SUFFIX/local_setup.bash" ]; then
     return 0
   fi
   "$root/scripts/setup" --log "${TLEARN_SETUP_LOG:-/dev/null}" || {
