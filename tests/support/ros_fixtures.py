@@ -179,10 +179,12 @@ def ros(domain_id):
 class Proc:
     """A started executable: the Popen, its log file and a label."""
 
-    def __init__(self, popen: subprocess.Popen, log_path: Path, label: str):
+    def __init__(self, popen: subprocess.Popen, log_path: Path, label: str,
+                 group: bool = False):
         self.popen = popen
         self.log_path = log_path
         self.label = label
+        self.group = group  # stopped as a session (see processes.stop)
 
     @property
     def pid(self) -> int:
@@ -228,24 +230,27 @@ class Procs:
                                 log_path=log_path, node_name=node_name, env=env)
         return self._add(popen, log_path, label)
 
-    def spawn(self, argv: list[str], label: str, env: dict | None = None) -> Proc:
-        """Any command (a script of the tests' own), stopped at the end like the rest."""
+    def spawn(self, argv: list[str], label: str, env: dict | None = None,
+              group: bool = False) -> Proc:
+        """Any command (a script of the tests' own), stopped at the end like the rest;
+        ``group``: stopped with its children (``ros2 run``, ``ros2 launch``)."""
         log_path = self._log_path(label)
-        return self._add(processes.spawn(argv, env, log_path), log_path, label)
+        return self._add(processes.spawn(argv, env, log_path), log_path, label, group)
 
     def _log_path(self, label: str) -> Path:
         self.log_dir.mkdir(parents=True, exist_ok=True)
         return self.log_dir / f"{len(self.started):02d}-{label}.log"
 
-    def _add(self, popen: subprocess.Popen, log_path: Path, label: str) -> Proc:
-        proc = Proc(popen, log_path, label)
+    def _add(self, popen: subprocess.Popen, log_path: Path, label: str,
+             group: bool = False) -> Proc:
+        proc = Proc(popen, log_path, label, group)
         self.started.append(proc)
         return proc
 
     def stop_all(self) -> None:
         for proc in self.started:
-            if proc.running():
-                processes.stop(proc.popen, timeout=5.0)
+            if proc.running() or proc.group:
+                processes.stop(proc.popen, timeout=5.0, group=proc.group)
 
     def report(self) -> str:
         parts = []

@@ -428,3 +428,22 @@ def test_a_save_that_fails_at_shutdown_is_logged_and_the_exit_status_says_so(ros
     assert errors and "lost" in errors[-1], log
     assert "Traceback" not in log and "tables saved" not in log, log
     assert checkpoint.is_dir() and not any(checkpoint.iterdir())
+
+
+@pytest.mark.timeout(90)
+def test_signals_during_the_teardown_still_end_in_a_clean_exit(ros, procs):
+    """Ctrl-C on ``ros2 launch`` reaches each node twice (the terminal's, and the one launch
+    forwards); a signal that lands after the teardown, while the interpreter exits, once
+    ended the process with -2 ("process has died"). SIGINT every 5 ms until it exits: 0."""
+    env = procs.start("tlearn_env", "env_node", params={"n": 2, "seed": 1})
+    learner = procs.start("tlearn_agent", "t_learner", params={"seed": 1})
+    stats = collect(ros.node("watcher"), EpisodeStats, "episode_stats")
+    ros.spin_until(lambda: len(stats) >= 5, 60.0, "5 episodes")
+    for proc in (learner, env):
+        while proc.running():
+            proc.signal(signal.SIGINT)
+            try:
+                proc.popen.wait(0.005)
+            except subprocess.TimeoutExpired:
+                pass
+        assert_clean_exit(proc, proc.popen.returncode)

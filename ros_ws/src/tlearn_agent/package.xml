@@ -13,6 +13,8 @@
   <exec_depend>tlearn_core</exec_depend>
   <exec_depend>tlearn_ros</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
 

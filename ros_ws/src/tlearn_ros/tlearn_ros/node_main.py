@@ -126,5 +126,11 @@ def run(make_node: Callable[[], Node], args=None, waiter_class: type = StepWaite
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+        # Torn down: a signal from now on finds nothing to stop. Ignored, not left to the
+        # interpreter's exit (which restores the default action, and a SIGINT then ends the
+        # process with -2): Ctrl-C reaches a node started by ``ros2 launch`` twice, once
+        # from the terminal and once forwarded by launch, which reports "process has died".
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(signum, signal.SIG_IGN)
     # a node whose teardown failed (a learner's last checkpoint) says so with its exit status
     return getattr(node, "exit_status", 0)

@@ -66,12 +66,26 @@ def declare_config(node: Node, config_class) -> object:
 
 def declare(node: Node, name: str, default, d: ParameterDescriptor, allowed: str):
     """``declare_parameter`` whose failure (a value out of range or of the wrong type given
-    with ``-p``) stops the node with a message naming the parameter and what is allowed."""
+    with ``-p``) stops the node with a message naming the parameter and what is allowed.
+    A float parameter given an integer (``alpha: 1`` in a parameter file, ``-p alpha:=1``)
+    takes it as 1.0, as ``ros2 param set`` does (``integers_as_floats``)."""
+    if isinstance(default, float):
+        _integer_override_as_float(node, name)
     try:
         return node.declare_parameter(name, default, d).value
     except ParameterException as err:
         raise StartupError(node.get_name(), f"parameter {name}: {err}; allowed: {allowed} "
                                             f"({type(default).__name__})") from None
+
+
+def _integer_override_as_float(node: Node, name: str) -> None:
+    """An INTEGER override of ``name`` (from ``-p`` or a parameter file) made a DOUBLE in
+    rclpy's record of the overrides, before the parameter is declared from it. An rclpy
+    without that record leaves it: the declaration then refuses the integer, by name."""
+    overrides = getattr(node, "_parameter_overrides", None)
+    given = overrides.get(name) if isinstance(overrides, dict) else None
+    if given is not None and given.type_ == Parameter.Type.INTEGER:
+        overrides[name] = Parameter(name, Parameter.Type.DOUBLE, float(given.value))
 
 
 def config_validator(config_class, current: Callable[[], object],

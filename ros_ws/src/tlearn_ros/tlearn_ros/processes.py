@@ -74,18 +74,34 @@ def start(package: str, name: str, namespace: str = "", params: dict | None = No
                  env, log_path, **popen_kwargs)
 
 
-def stop(proc: subprocess.Popen, timeout: float = 5.0) -> int:
+def stop(proc: subprocess.Popen, timeout: float = 5.0, group: bool = False) -> int:
     """SIGINT; after ``timeout`` seconds SIGABRT, which has a process started here write a
     Python traceback of each of its threads to its log (``PYTHONFAULTHANDLER``): where it
-    hung; then SIGKILL. Returns the exit status."""
+    hung; then SIGKILL. Returns the exit status. ``group``: each signal goes to the
+    process's whole session (``spawn`` makes one a child), as Ctrl-C in a terminal does:
+    for a command that starts the node as its own child (``ros2 run``, ``ros2 launch``)."""
+    def send(signum: int) -> None:
+        if group:
+            try:
+                os.killpg(proc.pid, signum)
+            except ProcessLookupError:
+                pass
+        else:
+            proc.send_signal(signum)
+
     if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
+        send(signal.SIGINT)
         for last_resort in (signal.SIGABRT, signal.SIGKILL):
             try:
                 proc.wait(timeout)
                 break
             except subprocess.TimeoutExpired:
-                proc.send_signal(last_resort)
+                send(last_resort)
                 timeout = 2.0
         proc.wait()
+    if group:  # what is left of the session once its leader is gone
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
     return proc.returncode
