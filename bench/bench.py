@@ -7,6 +7,9 @@
 - the env <-> learner lock-step loop for T and for Q as separate processes, as they run by
   default (steps a second), its ratio to both ceilings, and T with a goal_state subscriber
   in a process of its own (T's speed with it, as a share of T's speed without);
+- on request (``--pairs ...,t,t_record,t_record_steps``), T with a recorder of its default
+  topics, or of the step topics too, in a third process (``ros2 run tlearn_ros recorder``):
+  its speed as a share of T's without, the recorder's cost (docs/bags.md);
 - the batched loop (env and T-learner with batch:=50, 101 actions), transitions a second;
 - our own code per step: the env's and the learners' callbacks in one process, no transport;
 - the in-process core: steps a second of the compiled trial loop per learner on the beam
@@ -49,9 +52,16 @@ from tlearn_core.storage import write_text
 from tlearn_ros import parameters, spinning
 
 from bench import children, in_process
-from bench.pairs import BATCH, PAIRS, batched, interleaved, two_cpus
+from bench.pairs import ALL_PAIRS, BATCH, PAIRS, batched, interleaved, two_cpus
 from bench.profiling import STEP_PARTS
-from bench.stats import RATE_KEYS, RATIO_KEYS, median_ci, pool, round_figures
+from bench.stats import (
+    RATE_KEYS,
+    RATIO_KEYS,
+    RECORD_RATIO_KEYS,
+    median_ci,
+    pool,
+    round_figures,
+)
 
 #: Seconds of each measurement that runs alone (the batched loop, the in-process core).
 ALONE_SECONDS = 5.0
@@ -68,7 +78,7 @@ def loop_rounds(ex: str, sec: float, n: int | dict, logs: Path, repeat: int,
     for number, rates in enumerate(results, 1):
         one = round_figures(rates)
         print(f"  round {number}: " + "; ".join(
-            RATE_KEYS[key][1].format(one[RATE_KEYS[key][0]]) for key in PAIRS
+            RATE_KEYS[key][1].format(one[RATE_KEYS[key][0]]) for key in ALL_PAIRS
             if key in rates), flush=True)
         rounds.append(one)
     return rounds, stalls
@@ -117,6 +127,11 @@ def print_loop_medians(r: dict, repeat: int) -> None:
         low, high = r["goal_state_speed_ratio_ci95"]
         print(f"  goal_state subscriber: T at {r['goal_state_speed_ratio']:.2f} of its speed "
               f"without (95% CI {low:.2f}-{high:.2f})", flush=True)
+    for key, what in zip(RECORD_RATIO_KEYS, ("default topics", "step topics too")):
+        if key in r:
+            low, high = r[f"{key}_ci95"]
+            print(f"  a recorder ({what}): T at {r[key]:.2f} of its speed without (95% CI "
+                  f"{low:.2f}-{high:.2f})", flush=True)
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -142,7 +157,11 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="the cross-process pairs to measure, comma-separated, the ceiling "
                         f"(pingpong) among them (default: all of {','.join(PAIRS)}); a pair "
                         "left out is not started, so the others run without its idle "
-                        "processes")
+                        "processes. Also, only when named: t_record (T with a recorder of "
+                        "episode_stats and env_stats, a third process) and t_record_steps (the "
+                        "step topics too), whose speed is given as a share of t's (name t "
+                        "too): the recorder's cost, e.g. --pairs pingpong,t,t_record,"
+                        "t_record_steps")
     p.add_argument("--no-pin", action="store_true",
                    help="leave the measured processes to the scheduler; by default each "
                         "pair's two processes are pinned to the first two CPUs, one each, "
@@ -155,9 +174,10 @@ def parse_args(argv=None) -> argparse.Namespace:
         p.error("--repeat must be >= 1 and --seconds > 0")
     args.keys = tuple(key.strip() for key in args.pairs.split(",") if key.strip())
     keys = args.keys
-    if not set(keys) <= set(PAIRS) or "pingpong" not in keys or len(set(keys)) != len(keys):
+    if not set(keys) <= set(ALL_PAIRS) or "pingpong" not in keys \
+            or len(set(keys)) != len(keys):
         p.error(f"--pairs {args.pairs!r}: name each pair once, pingpong (the ceiling) among "
-                f"them, out of {', '.join(PAIRS)}")
+                f"them, out of {', '.join(ALL_PAIRS)}")
     try:
         kwargs = parse_model_kwargs(args.model_kwargs)
         if args.model in MODELS:  # the report's models, sized by n
@@ -190,7 +210,7 @@ def measure(args: argparse.Namespace) -> dict:
     r["busy_wait"] = parameters.BUSY_WAIT_DEFAULT if ex == "single" else 0.0
     r["repeats"] = args.repeat
     r["pinned_cpus"] = list(cpus) if cpus else []
-    r["pairs"] = [key for key in PAIRS if key in args.keys]
+    r["pairs"] = [key for key in ALL_PAIRS if key in args.keys]
     r["profiled"] = args.profile
     step_dir = None
     if args.profile:  # the children time their steps and write the medians there
@@ -204,7 +224,7 @@ def measure(args: argparse.Namespace) -> dict:
         r["step_times_us"] = step_times(step_dir)
     for key in rounds[0]:  # medians over the rounds; ratios within each round first
         r[key] = float(np.median([one[key] for one in rounds]))
-    for key in RATIO_KEYS:
+    for key in RATIO_KEYS + RECORD_RATIO_KEYS:
         if key in rounds[0]:
             r[f"{key}_ci95"] = median_ci([one[key] for one in rounds])
     print_loop_medians(r, args.repeat)

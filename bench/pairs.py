@@ -5,6 +5,7 @@ env_node and a learner), each in a namespace of its own, their rate read from th
 
 from __future__ import annotations
 
+import itertools
 import os
 import time
 from pathlib import Path
@@ -31,6 +32,11 @@ READY_STEPS, READY_SECONDS = 1_000, 180.0
 #: The measured pairs, in the order of a round: the ceiling spun as the nodes spin, plain
 #: rclpy's, env + T, env + T with a goal_state listener, env + Q.
 PAIRS = ("pingpong", "pingpong_raw_rclpy", "t", "t_goal", "q")
+#: The pairs measured only when asked for (``--pairs``): env + T with a recorder of its
+#: default topics (episode_stats, env_stats), and with the step topics too.
+RECORDING = ("t_record", "t_record_steps")
+#: Every pair there is.
+ALL_PAIRS = PAIRS + RECORDING
 
 #: Copies of the env in the batched loop.
 BATCH = 50
@@ -107,9 +113,9 @@ def start_pairs(executor_name: str, n: int | dict, logs: Path,
     The goal_state listener, a third process, is left to the scheduler. With ``step_times``
     (a directory) every process but plain rclpy's ping-pong and the listener times its
     steps and writes the medians there as it stops."""
-    unknown = set(keys) - set(PAIRS)
+    unknown = set(keys) - set(ALL_PAIRS)
     if unknown:
-        raise ValueError(f"no pair {sorted(unknown)}: the pairs are {', '.join(PAIRS)}")
+        raise ValueError(f"no pair {sorted(unknown)}: the pairs are {', '.join(ALL_PAIRS)}")
     driver_cpu, other_cpu = cpus or (None, None)
 
     def child(role: str, key: str, like_nodes: bool = False, cpu: int | None = None):
@@ -146,6 +152,15 @@ def start_pairs(executor_name: str, n: int | dict, logs: Path,
                                      child("listen", "t_goal")], "env"))
     if "q" in keys:
         pairs.append(Pair("q", nodes("q", "q_learner"), "env"))
+    for key in RECORDING:  # a recorder, a third process, left to the scheduler
+        if key in keys:
+            bag = next(logs / f"bag_{key}_{i}" for i in itertools.count()
+                       if not (logs / f"bag_{key}_{i}").exists())
+            recorder = children.start_node(
+                "tlearn_ros", "recorder", f"/bench_{key}",
+                {"output": str(bag), "steps": key == "t_record_steps",
+                 "executor": executor_name}, logs / f"recorder_{key}.log")
+            pairs.append(Pair(key, [*nodes(key, "t_learner"), recorder], "env"))
     return pairs
 
 

@@ -31,6 +31,11 @@ RATIO_KEYS = ("lockstep_to_pingpong_ratio", "lockstep_q_to_pingpong_ratio",
               "lockstep_t_goal_to_pingpong_ratio", "goal_state_speed_ratio")
 
 
+#: The per-round ratios of the recording pairs (``--pairs ...,t_record,t_record_steps``): T's
+#: speed with a recorder as a share of its speed without, with a CI too.
+RECORD_RATIO_KEYS = ("record_speed_ratio", "record_steps_speed_ratio")
+
+
 #: What each pair's rate is called in the results, and how a round's line names it.
 RATE_KEYS = {"pingpong": ("pingpong_rt_per_s", "ping-pong {:,.0f} round trips/s"),
               "pingpong_raw_rclpy": ("pingpong_raw_rclpy_rt_per_s",
@@ -38,7 +43,11 @@ RATE_KEYS = {"pingpong": ("pingpong_rt_per_s", "ping-pong {:,.0f} round trips/s"
               "t": ("lockstep_steps_per_s", "T {:,.0f} steps/s"),
               "t_goal": ("lockstep_t_goal_steps_per_s",
                          "T with a goal_state subscriber {:,.0f} steps/s"),
-              "q": ("lockstep_q_steps_per_s", "Q {:,.0f} steps/s")}
+              "q": ("lockstep_q_steps_per_s", "Q {:,.0f} steps/s"),
+              "t_record": ("lockstep_t_record_steps_per_s",
+                           "T recorded (default topics) {:,.0f} steps/s"),
+              "t_record_steps": ("lockstep_t_record_steps_steps_per_s",
+                                 "T recorded (step topics too) {:,.0f} steps/s")}
 
 
 def round_figures(rates: dict[str, np.ndarray]) -> dict[str, float]:
@@ -55,6 +64,9 @@ def round_figures(rates: dict[str, np.ndarray]) -> dict[str, float]:
     if "t" in rates and "t_goal" in rates:
         one["goal_state_speed_ratio"] = (one["lockstep_t_goal_steps_per_s"]
                                          / one["lockstep_steps_per_s"])
+    for key, ratio in zip(("t_record", "t_record_steps"), RECORD_RATIO_KEYS):
+        if "t" in rates and key in rates:
+            one[ratio] = one[RATE_KEYS[key][0]] / one["lockstep_steps_per_s"]
     return one
 
 
@@ -67,14 +79,16 @@ def pool(paths: list[Path]) -> dict[str, tuple[float, float, float, int]]:
         try:
             run = json.loads(Path(path).read_text())
             executors.add(run["executor"])
-            rounds += [{key: float(one[key]) for key in RATIO_KEYS if key in one}
+            rounds += [{key: float(one[key]) for key in RATIO_KEYS + RECORD_RATIO_KEYS
+                        if key in one}
                        for one in run["rounds"]]
         except (OSError, ValueError, KeyError, TypeError) as err:
             raise ValueError(f"{path}: not a scripts/bench --json file with rounds ({err!r})")
     if len(executors) != 1:
         raise ValueError(f"runs of different executors ({', '.join(sorted(executors))}) "
                          "do not pool: give the runs of one executor")
-    common = [key for key in RATIO_KEYS if rounds and all(key in one for one in rounds)]
+    common = [key for key in RATIO_KEYS + RECORD_RATIO_KEYS
+              if rounds and all(key in one for one in rounds)]
     if not common:
         raise ValueError("these runs have no ratio in common (see their --pairs)")
     print(f"{len(rounds)} rounds of {len(paths)} runs, {executors.pop()} executor:")

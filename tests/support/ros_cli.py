@@ -24,6 +24,7 @@ REQUIRE = "TLEARN_REQUIRE_ROS_TOOLS"
 EXECUTABLES = {
     "tlearn_env": {"env_node", "batch_env"},
     "tlearn_agent": {"t_learner", "q_learner", "skill_controller", "batch_learner"},
+    "tlearn_ros": {"recorder"},
 }
 
 

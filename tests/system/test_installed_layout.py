@@ -9,12 +9,8 @@ from pathlib import Path
 
 import pytest
 from ament_index_python.packages import get_package_prefix, get_packages_with_prefixes
+from ros_cli import EXECUTABLES
 from tlearn_ros import processes
-
-EXECUTABLES = {
-    "tlearn_env": ["env_node", "batch_env"],
-    "tlearn_agent": ["t_learner", "q_learner", "skill_controller", "batch_learner"],
-}
 
 pytestmark = pytest.mark.timeout(30)
 
@@ -29,7 +25,7 @@ def test_ament_index_marker(package):
 
 
 @pytest.mark.parametrize("package,name", [(p, e) for p, exes in EXECUTABLES.items()
-                                          for e in exes])
+                                          for e in sorted(exes)])
 def test_executable_found_like_ros2_run(package, name):
     path = processes.executable(package, name)
     assert path == Path(get_package_prefix(package)) / "lib" / package / name

@@ -65,6 +65,8 @@ def test_every_executable_is_listed_by_ros2_pkg():
 
 def test_t_learner_and_env_with_the_cli(procs, tmp_path):
     ns = "/cli"
+    bag = tmp_path / "cli_bag"
+    recorder = run(procs, "tlearn_ros", "recorder", ns, output=bag)
     env = run(procs, "tlearn_env", "env_node", ns, n=2, seed=1)
     learner = run(procs, "tlearn_agent", "t_learner", ns, seed=1, table_dir=tmp_path)
 
@@ -113,7 +115,8 @@ def test_t_learner_and_env_with_the_cli(procs, tmp_path):
     assert "success=True" in loaded, loaded
     reset = call(f"{ns}/reset", "tlearn_msgs/srv/Reset", "{use_seed: true, seed: 3}")
     assert "success=True" in reset, reset
-    stop_cleanly(env, learner)
+    stop_cleanly(recorder, env, learner)
+    assert (bag / "metadata.yaml").is_file(), sorted(tmp_path.iterdir())
 
 
 def test_q_learner_with_the_cli(procs, tmp_path):

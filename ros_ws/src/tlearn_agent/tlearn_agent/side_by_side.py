@@ -5,7 +5,8 @@ Starts ``env_node`` + ``t_learner`` in namespace ``/t_learning`` and ``env_node`
 ``q_learner`` in ``/q_learning``, shows live progress per agent from its ``episode_stats``,
 stops when both policies have converged or the step budget is spent, then prints a
 side-by-side table and writes ``learning_curve.png``, ``episodes.csv`` and the nodes' logs
-into ``--out``.
+into ``--out``. With ``--record``, a recorder per namespace (``ros2 run tlearn_ros recorder``)
+writes a rosbag2 bag of the run into ``--out``/bags/<namespace>/ (docs/bags.md).
 
 The table's "goal" is the model's most rewarding terminal state (15 on the balance beam,
 reward 2; the safe end 14 pays 1, falling off to 16 pays 0). Even a converged policy does
@@ -35,7 +36,7 @@ from tlearn_core.models import MODELS, ModelError, make_model, parse_model_kwarg
 from tlearn_core.models.sources import add_model_arguments
 from tlearn_core.storage import atomic_write, write_text
 from tlearn_msgs.msg import EpisodeStats
-from tlearn_ros import parameters, processes, qos, spinning
+from tlearn_ros import bags, parameters, processes, qos, recorder_node, spinning
 from tqdm import tqdm
 
 AGENTS = (("t_learning", "t_learner", "T-learning"), ("q_learning", "q_learner", "Q-learning"))
@@ -43,6 +44,8 @@ AGENTS = (("t_learning", "t_learner", "T-learning"), ("q_learning", "q_learner",
 CONFIGS = {"t_learning": TConfig(), "q_learning": QConfig()}
 #: The default model size: the README's ROS examples' (``-p n:=4``), 9 actions
 N_DEFAULT = 4
+#: What ``--record`` alone records (the recorder's default topics)
+RECORD_DEFAULT = ("episode_stats", "env_stats")
 
 
 @dataclass
@@ -101,6 +104,13 @@ def parse_args(argv=None) -> argparse.Namespace:
                         "each of the 4 node processes, else 0 (polling would take the cores "
                         "the other pair needs)")
     p.add_argument("--out", type=Path, default=Path("results/run"), help="output folder")
+    p.add_argument("--record", nargs="*", metavar="TOPIC",
+                   help="record a rosbag2 bag (MCAP) of each pair into OUT/bags/<namespace>/ "
+                        "(never written over): of the TOPICs given (relative names), or "
+                        f"without any of {' and '.join(RECORD_DEFAULT)}; see docs/bags.md")
+    p.add_argument("--record-steps", action="store_true",
+                   help="--record, and the step topics too (observation and action: every "
+                        "message of the loop; costs the loop some speed)")
     args = p.parse_args(argv)
     if args.n < 1 or args.budget < 1 or args.timeout <= 0 or args.after < 0:
         p.error("--n and --budget must be >= 1, --after >= 0 and --timeout > 0")
@@ -109,6 +119,14 @@ def parse_args(argv=None) -> argparse.Namespace:
         args.busy_wait = parameters.BUSY_WAIT_DEFAULT if (os.cpu_count() or 1) >= 4 else 0.0
     elif not low <= args.busy_wait <= high:
         p.error(f"--busy-wait must be within {low:g} .. {high:g} seconds")
+    if args.record_steps and args.record is None:
+        args.record = []
+    args.bags = {ns: args.out / "bags" / ns for ns, _, _ in AGENTS} \
+        if args.record is not None else {}
+    for bag in args.bags.values():
+        if bag.exists() or bags.partial_path(bag).exists():
+            p.error(f"--record: {bag} exists (bags are never written over): remove it or "
+                    "give another --out")
     try:
         args.model_kwargs = parse_model_kwargs(args.model_kwargs)
         if args.model in MODELS:  # the report's models, sized by n
@@ -166,18 +184,69 @@ def success_once_converged(mdp, goal: int, epsilon: float, gamma: float,
     return float(mdp.start_probabilities @ reach[mdp.start_states])
 
 
+def wait_in_graph(up, procs: dict, seconds: float = 60.0) -> None:
+    """Spin a node until ``up(node, ns)`` holds for each namespace, a process of ``procs``
+    has exited (its log says why; the monitor stops the run on it) or ``seconds`` pass."""
+    node = Node("tlearn_run_start")
+    deadline = time.monotonic() + seconds
+    try:
+        while time.monotonic() < deadline and not all(up(node, ns) for ns, _, _ in AGENTS):
+            if any(proc.poll() is not None for proc in procs.values()):
+                break
+            rclpy.spin_once(node, timeout_sec=0.1)
+    finally:
+        node.destroy_node()
+
+
+def start_recorders(args, logs: Path) -> dict:
+    """With ``--record``, a recorder per namespace, up (in the graph, subscribed to the
+    project's topics it records) when this returns."""
+    recorders = {}
+    topics = args.record or list(RECORD_DEFAULT)
+    known = [t for t in topics if t in recorder_node.TOPICS]  # the others wait for a publisher
+    for ns, bag in args.bags.items():
+        bag.parent.mkdir(parents=True, exist_ok=True)
+        recorders[f"{ns}/recorder"] = processes.start(
+            "tlearn_ros", "recorder", namespace=f"/{ns}", log_path=logs / f"{ns}_recorder.log",
+            params={"output": str(bag), "topics": f"[{', '.join(topics)}]",
+                    "steps": args.record_steps, "executor": args.executor})
+    if recorders:
+        wait_in_graph(lambda node, ns: ("recorder", f"/{ns}") in
+                      node.get_node_names_and_namespaces()
+                      and all(node.count_subscribers(f"/{ns}/{t}") for t in known), recorders)
+    return recorders
+
+
 def start_pairs(args, logs: Path) -> dict:
-    procs = {}
-    for ns, learner, _ in AGENTS:
-        common = {"seed": args.seed, "executor": args.executor, "busy_wait": args.busy_wait}
-        procs[f"{ns}/env"] = processes.start(
-            "tlearn_env", "env_node", namespace=f"/{ns}", log_path=logs / f"{ns}_env.log",
-            params={"model": args.model, "model_kwargs": json.dumps(args.model_kwargs),
-                    **common})
-        procs[f"{ns}/{learner}"] = processes.start(
-            "tlearn_agent", learner, namespace=f"/{ns}", log_path=logs / f"{ns}_{learner}.log",
-            params=common)
-    return procs
+    """The envs and learners, and with ``--record`` their recorders (started first), by name
+    in the order they are stopped: env, learner, recorder. A recorder records a volatile
+    topic from when it matched its publisher, so the learners start before the envs and,
+    when recording, the envs only once the learners are in the graph: the recorders have
+    matched both before the loop's first step."""
+    started: dict = {}
+    try:
+        started.update(start_recorders(args, logs))
+        for ns, learner, _ in AGENTS:
+            started[f"{ns}/{learner}"] = processes.start(
+                "tlearn_agent", learner, namespace=f"/{ns}",
+                log_path=logs / f"{ns}_{learner}.log", params=common_params(args))
+        if args.bags:
+            wait_in_graph(lambda node, ns: node.count_publishers(f"/{ns}/action"), started)
+        for ns, _, _ in AGENTS:
+            started[f"{ns}/env"] = processes.start(
+                "tlearn_env", "env_node", namespace=f"/{ns}", log_path=logs / f"{ns}_env.log",
+                params={"model": args.model, "model_kwargs": json.dumps(args.model_kwargs),
+                        **common_params(args)})
+    except BaseException:  # Ctrl-C while waiting, say: none of them is left running
+        for proc in started.values():
+            processes.stop(proc)
+        raise
+    order = [f"{ns}/{name}" for ns, learner, _ in AGENTS for name in ("env", learner)]
+    return {name: started[name] for name in order + [n for n in started if n not in order]}
+
+
+def common_params(args) -> dict:
+    return {"seed": args.seed, "executor": args.executor, "busy_wait": args.busy_wait}
 
 
 def monitor(args, progress: dict[str, Progress], procs: dict, goal: int, codes: dict) -> str:
@@ -333,8 +402,8 @@ def main(argv=None) -> int:
           "T and Q, each with its own "
           f"env, as separate processes; budget {args.budget:,} steps each; logs in {logs}/",
           flush=True)
-    procs = start_pairs(args, logs)
     rclpy.init()
+    procs = start_pairs(args, logs)
     progress = {ns: Progress(label) for ns, _, label in AGENTS}
     codes: dict[str, int] = {}
     try:
@@ -357,6 +426,12 @@ def main(argv=None) -> int:
     write_text(args.out / "episodes.csv", out.getvalue())
     learning_curve(progress, terminals, args.out / "learning_curve.png")
     print(f"\nwrote {args.out}/learning_curve.png and episodes.csv")
+    for ns, bag in args.bags.items():
+        if bag.is_dir():
+            print(f"bag of /{ns}: {bag} ({bags.bag_summary(bag)['messages']:,} messages; "
+                  "docs/bags.md says how to read it)")
+        else:
+            print(f"bag of /{ns}: none written; see {logs}/{ns}_recorder.log", file=sys.stderr)
     ok = reason in ("both policies converged", "step budget spent") and not bad
     return 0 if ok else 1
 
