@@ -106,6 +106,30 @@ def service_response(done: subprocess.CompletedProcess) -> str:
     return done.stdout.split("response:", 1)[1].strip()
 
 
+_service_calls: list[bool] = []  # the answer of service_calls_work, once known
+
+
+def service_calls_work() -> bool:
+    """Whether ``ros2 service call`` of the installed ros2cli runs on this rclpy: the pinned
+    commits' (requirements/ros-tools-sources.txt, from Kilted's time) use ``with
+    rclpy.init():``, which Jazzy's rclpy (7.1) does not offer (its init returns None)."""
+    if not _service_calls:
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.signals import SignalHandlerOptions
+
+        context = Context()
+        made = rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
+        _service_calls.append(hasattr(made, "__enter__"))
+        rclpy.try_shutdown(context=context)
+    return _service_calls[0]
+
+
+SERVICE_CALLS_GAP = ("the installed ros2service calls `with rclpy.init():`, which this rclpy "
+                     "does not offer (Jazzy's 7.1): install ros2cli's jazzy branch with "
+                     "scripts/setup --ros-tools DIR for `ros2 service call` on Jazzy")
+
+
 def daemons() -> list[psutil.Process]:
     """ros2 daemon processes on this host (there should be none)."""
     found = []

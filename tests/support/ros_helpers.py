@@ -39,6 +39,30 @@ class _Received(list):
         super().append(msg)
 
 
+_names_publishers: list[bool] = []  # the answer of names_publishers, once known
+
+
+def names_publishers(ros) -> bool:
+    """Whether this rclpy's MessageInfo names a message's publisher (``publisher_gid``:
+    Kilted's 9.1 does, Jazzy's 7.1 does not): asked once, by a message of a publisher to
+    a subscription of one node of this test's context (``ros``)."""
+    if not _names_publishers:
+        from std_msgs.msg import Empty
+
+        probe = ros.node("names_publishers")
+        infos = []
+        sub = probe.create_subscription(Empty, "~/probe", lambda _, info: infos.append(info),
+                                        qos.STEP_QOS)
+        pub = probe.create_publisher(Empty, "~/probe", qos.STEP_QOS)
+        ros.wait_matched(pub)
+        pub.publish(Empty())
+        ros.spin_until(lambda: infos, 10.0, "a message of the probe's own publisher")
+        probe.destroy_subscription(sub)
+        probe.destroy_publisher(pub)
+        _names_publishers.append("publisher_gid" in infos[0])
+    return _names_publishers[0]
+
+
 def successors(model: str, n: int) -> dict[int, set[int]]:
     """The states each state can lead to in ``model`` (from its transition table)."""
     mdp = make(model, n)

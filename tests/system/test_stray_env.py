@@ -15,7 +15,7 @@ import time
 import numpy as np
 import pytest
 from rclpy.parameter import Parameter
-from ros_helpers import collect, parameter_overrides, wait_for_the_last_report
+from ros_helpers import collect, names_publishers, parameter_overrides, wait_for_the_last_report
 from test_faults import alive, check_lockstep, wait_log
 from tlearn_agent.batch_learner import BatchLearnerNode
 from tlearn_agent.t_learner_node import TLearnerNode
@@ -27,6 +27,13 @@ from tlearn_ros import messages, qos
 
 def spec_of(n: int) -> EnvSpec:
     return messages.spec_to_msg(make("balance_beam", n), "balance_beam")
+
+
+def ignored_kind(ros) -> str:
+    """How a learner tells the kind of a message of another env: by its publisher
+    (``other_publisher``) where this rclpy names it, else (Jazzy) by its incarnation, which
+    the env's env_spec and every step message carry (``other_incarnation``)."""
+    return "other_publisher" if names_publishers(ros) else "other_incarnation"
 
 
 def table_spec(path) -> tuple[str, tuple]:
@@ -50,7 +57,7 @@ def test_a_stray_env_changes_neither_the_tables_nor_the_checkpoint(ros, procs, t
     stray = procs.start("tlearn_env", "env_node", label="stray",
                         params={"n": 9, "seed": 2, "resend_period": 0.1})
     wait_log(ros, learner, "another env announced itself: balance_beam n=9", 20.0)
-    wait_log(ros, learner, "[other_publisher; first of its kind]", 10.0,
+    wait_log(ros, learner, f"[{ignored_kind(ros)}; first of its kind]", 10.0,
              "the learner to ignore the stray env's observations")
     before = len(stats)
     ros.spin_until(lambda: alive(env, learner, stray) and len(stats) >= before + 10, 30.0,
@@ -201,7 +208,7 @@ def test_a_rogue_observation_publisher_is_ignored_and_counted(ros, procs):
     before = len(stats)
     ros.spin_until(lambda: alive(env, learner) and len(stats) >= before + 3, 30.0,
                    "3 episodes after the flood")
-    wait_log(ros, learner, "[other_publisher; first of its kind]", 5.0)
+    wait_log(ros, learner, f"[{ignored_kind(ros)}; first of its kind]", 5.0)
     assert stats[-1].ignored_observations > 0
     wait_for_the_last_report(ros, stats, env_stats)
     # not one forged transition learned: the learner's total is what the env applied

@@ -423,6 +423,49 @@ def test_the_latest_observation_before_env_spec_is_answered_once_it_comes(ros):
     assert node.ignored_no_spec == 1 and node.loop.counts["taken"] == 1
 
 
+# -- check_publisher: by the publisher's GID where this rclpy's MessageInfo names it ----------
+
+def message_info(gid: bytes | None) -> dict:
+    """A MessageInfo as rclpy's take gives it: Kilted's (9.1) names the publisher, Jazzy's
+    (7.1) has no ``publisher_gid`` (``gid`` None)."""
+    info = {"source_timestamp": 1, "received_timestamp": 2, "publication_sequence_number": 1,
+            "reception_sequence_number": None}
+    if gid is not None:
+        info["publisher_gid"] = {"implementation_identifier": "rmw_fastrtps_cpp", "data": gid}
+    return info
+
+
+ENV_GID = bytes(range(16))
+OTHER_GID = bytes(range(100, 112)) + bytes(range(12, 16))  # another participant
+
+
+def test_publisher_prefix_is_the_participant_part_of_the_gid_or_none():
+    from tlearn_agent.learner_base import GID_PREFIX, publisher_prefix
+
+    assert publisher_prefix(message_info(ENV_GID)) == ENV_GID[:GID_PREFIX]
+    assert publisher_prefix(message_info(None)) is None  # Jazzy's rclpy: no publisher_gid
+    assert publisher_prefix(None) is None  # a callback of the message alone
+
+
+@pytest.mark.parametrize("names_publisher", [True, False], ids=["kilted", "jazzy"])
+def test_observations_of_another_publisher_are_ignored_where_rclpy_names_it(
+        ros, capfd, names_publisher):
+    """The served env is the participant of its env_spec's publisher: another's step
+    messages are ignored (``other_publisher``). An rclpy whose MessageInfo names no
+    publisher (Jazzy's) gives the learner nothing to tell them by: it takes any and says so
+    once, at the spec. Either MessageInfo, on whichever rclpy runs this."""
+    node = ros.add(TLearnerNode(context=ros.context,
+                                parameter_overrides=parameter_overrides(seed=1)))
+    assert node.checks_publisher
+    node._on_spec(spec_of(incarnation=5), message_info(ENV_GID if names_publisher else None))
+    assert node.learner is not None and node.incarnation == 5
+    assert node.from_served_env(message_info(ENV_GID if names_publisher else None))
+    assert node.from_served_env(message_info(OTHER_GID)) is not names_publisher
+    assert node.kinds.counts["other_publisher"] == (1 if names_publisher else 0)
+    err = capfd.readouterr().err
+    assert ("names no publisher" in err) is not names_publisher, err
+
+
 # -- convergence_reference (issue 16): judged by what the env publishes -----------------------
 
 def reference_msg(probe, incarnation: int, gamma: float = 0.85, n: int = 4):

@@ -11,8 +11,9 @@ distribution that is none, or tables over ``max_table_bytes``, is refused, kind
 ``bad_spec``). Another env announcing itself later is refused (kind ``other_env``) unless
 ``accept_new_env`` is true: then the tables are saved aside first (``save_aside``). Step
 messages from publishers of another DDS participant than the served env's ``env_spec`` are
-ignored (kind ``other_publisher``; ``check_publisher``), and so are those of another
-incarnation than its ``env_spec``'s (kind ``other_incarnation``).
+ignored (kind ``other_publisher``; ``check_publisher``; where rclpy names a message's
+publisher: not Jazzy's), and so are those of another incarnation than its ``env_spec``'s
+(kind ``other_incarnation``).
 
 Convergence is judged only against what the env publishes on ``convergence_reference``
 (its model's optimal actions at the states that matter): the learner knows no model. A
@@ -40,9 +41,12 @@ MAX_TABLE_BYTES = 2 * 2**30
 GID_PREFIX = 12
 
 
-def publisher_prefix(info) -> bytes:
-    """The participant part of the GID of the publisher of a message (its MessageInfo)."""
-    return bytes(info["publisher_gid"]["data"][:GID_PREFIX])
+def publisher_prefix(info) -> bytes | None:
+    """The participant part of the GID of the publisher of a message (its MessageInfo);
+    None without info, or from an rclpy whose MessageInfo names no publisher (no
+    ``publisher_gid``: Jazzy's 7.1): then the publisher cannot be checked."""
+    gid = None if info is None else info.get("publisher_gid")
+    return None if gid is None else bytes(gid["data"][:GID_PREFIX])
 
 
 class LearnerBase(Node):
@@ -69,7 +73,8 @@ class LearnerBase(Node):
                 "take observations only from the env whose env_spec was accepted (its DDS "
                 "participant), ignoring and counting others (kind other_publisher); false: "
                 "from any publisher (a relay or bridge between env and learner that does not "
-                "relay env_spec too). Not with executor events (no publisher known there)",
+                "relay env_spec too). Not with executor events, nor on an rclpy that names "
+                "no publisher in a message's MessageInfo (Jazzy's): no publisher known there",
                 read_only=True), "true or false")
         #: whether step messages come with their MessageInfo, to tell the served env's from
         #: others': not with the events executor (this rclpy's fails on such callbacks)
@@ -158,8 +163,9 @@ class LearnerBase(Node):
 
     def from_served_env(self, info) -> bool:
         """Whether a message (its MessageInfo) comes from the env served (any if none is
-        yet, or no info); counts and warns (kind ``other_publisher``) if not."""
-        if info is None or self.env_prefix is None or publisher_prefix(info) == self.env_prefix:
+        yet, or no publisher known); counts and warns (kind ``other_publisher``) if not."""
+        prefix = publisher_prefix(info)
+        if prefix is None or self.env_prefix is None or prefix == self.env_prefix:
             return True
         self.kinds.warn("other_publisher", f"ignored a message from a publisher other than the "
                                            f"env served ({self.spec_text}); a relay between "
@@ -202,7 +208,7 @@ class LearnerBase(Node):
     # -- env_spec and the env's silence ---------------------------------------------------------
 
     def _on_spec(self, msg: EnvSpec, info) -> None:
-        prefix = None if info is None else publisher_prefix(info)
+        prefix = publisher_prefix(info)
         spec_text = messages.spec_key(msg.model, msg.n)
         problem = self.spec_problem(msg)
         if problem:
@@ -232,13 +238,17 @@ class LearnerBase(Node):
             return
         self._serve(msg, prefix)
 
-    def _serve(self, msg: EnvSpec, prefix: bytes) -> None:
+    def _serve(self, msg: EnvSpec, prefix: bytes | None) -> None:
         self.spec_text = messages.spec_key(msg.model, msg.n)
         self.env_prefix = prefix
         self._refused = None
         if not self.checks_publisher:
             why = "events executor" if self.executor_name == "events" else "check_publisher false"
             self.get_logger().info(f"{why}: observations from any publisher are taken")
+        elif prefix is None:
+            self.get_logger().info("this rclpy names no publisher in a message's MessageInfo "
+                                   "(no publisher_gid): observations from any publisher are "
+                                   "taken")
         self.reference = None
         self.incarnation = int(msg.incarnation)  # (an observation held may be taken now)
         self.start_learning(msg)
