@@ -86,8 +86,11 @@ def echo_once(topic: str, timeout: float = 60.0) -> dict:
         if durable else []
     done = ros2("topic", "echo", "--no-daemon", "--once", "--timeout", str(int(timeout)),
                 *qos, topic, msg_type, timeout=timeout + 30)
-    text = done.stdout.split("\n---", 1)[0]
-    message = yaml.safe_load(text)
+    # the message, without what the command says of lost messages ("A message was lost!!!",
+    # then tab-indented counts) before it
+    lines = [line for line in done.stdout.split("\n---", 1)[0].splitlines()
+             if not line.startswith(("\t", "A message was lost"))]
+    message = yaml.safe_load("\n".join(lines))
     assert isinstance(message, dict), f"ros2 topic echo {topic} printed:\n{done.stdout}"
     return message
 

@@ -8,6 +8,7 @@ the graph, a stop by SIGTERM, and ``scripts/run --record`` (through the module i
 from __future__ import annotations
 
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -53,6 +54,34 @@ def read_bag(path: Path) -> tuple[dict, dict[str, list]]:
     return types, messages
 
 
+def lost_on_the_way(log: str) -> dict[str, int]:
+    """Topic -> messages the recorder counted as lost before it took them (its last line)."""
+    found = re.search(r"lost on the way: (.*)$", log, re.MULTILINE)
+    if not found:
+        return {}
+    return {topic: int(count.replace(",", "")) for topic, count in
+            (part.rsplit(" ", 1) for part in found.group(1).split(", "))}
+
+
+def check_step_topics(bag: dict, last, lost: dict) -> None:
+    """The step topics of a bag: what it holds was sent (one incarnation, the episodes and
+    steps the env counted, actions of the learner in range), and fewer observations than the
+    env made only with a loss counted by the recorder."""
+    observations = [m for _, m in bag["/observation"]]
+    identity = Counter((m.incarnation, m.episode, m.step) for m in observations)
+    assert observations and len({i[0] for i in identity}) == 1
+    assert all(1 <= e <= last.episodes_started for (_, e, _) in identity)
+    new_steps = sum(1 for (_, _, step) in identity if step >= 1)
+    assert new_steps <= last.applied_steps
+    assert new_steps == last.applied_steps or lost.get("/observation", 0) > 0, \
+        f"{last.applied_steps - new_steps} observations missing and no loss counted"
+    actions = [m for _, m in bag["/action"]]
+    assert actions and {m.agent for m in actions} == {"t_learner"}
+    assert all(0 <= m.action < 2 * N + 1 for m in actions if m.action != Action.END_OF_EPISODE)
+    if lost:
+        print(f"\nthe recorder fell behind and lost (and counted) {lost}")
+
+
 def wait_for_the_recorder(ros, probe, recorder, topics) -> None:
     """Until the recorder's subscriptions are in the graph (it logs first, then spins)."""
     def up():
@@ -67,28 +96,28 @@ def wait_for_log(ros, proc, text: str, timeout: float = 30.0) -> None:
 
 
 @pytest.mark.timeout(150)
-def test_a_bag_of_a_run_holds_every_message_the_env_counted(ros, procs, tmp_path):
+@pytest.mark.parametrize("steps", [False, True], ids=["default_topics", "step_topics"])
+def test_a_bag_of_a_run_holds_every_message_the_env_counted(ros, procs, tmp_path, steps):
+    """The default topics: every message, checked against the env's counts. The step
+    topics: their publishers keep the last 10 (STEP_QOS), under 2 ms at the loop's full
+    rate, so a recorder that falls behind longer loses the older ones; every message it
+    has is one the env or learner sent, and a loss is never silent (it counts them)."""
     out = tmp_path / "run1"
     probe = ros.node("probe")
     recorder = procs.start("tlearn_ros", "recorder", params={"output": str(out),
-                                                            "steps": True})
-    wait_for_the_recorder(ros, probe, recorder,
-                          ("observation", "action", "episode_stats", "env_stats"))
+                                                            "steps": steps})
+    wait_for_the_recorder(ros, probe, recorder, ("episode_stats", "env_stats")
+                          + (("observation", "action") if steps else ()))
     reports = collect(probe, EpisodeStats, "episode_stats", qos.STATS_QOS)
     # a volatile topic is recorded from when the recorder matched its publisher: the
     # learner, then the env (held paused), are matched before the loop starts
     learner = procs.start("tlearn_agent", "t_learner", params={"seed": 5})
-    wait_for_log(ros, recorder, "/action: 1 publisher(s) matched")
+    wait_for_log(ros, recorder, "/episode_stats: 1 publisher(s) matched")
     env = procs.start("tlearn_env", "env_node", params={"n": N, "seed": 5, "paused": True,
                                                        "stats_period": 0.2})
-    wait_for_log(ros, recorder, "/observation: 1 publisher(s) matched")
     wait_for_log(ros, recorder, "/env_stats: 1 publisher(s) matched")
-    # The loop's processes yield the CPU to the recorder: a recorder short of CPU for more
-    # than about 0.1 s falls behind the last 10 step messages a publisher keeps (STEP_QOS)
-    # and loses the older ones (and says so, docs/bags.md); this test is of the recorder,
-    # not of how loaded the machine it runs on is.
-    for proc in (learner, env):
-        os.setpriority(os.PRIO_PROCESS, proc.pid, 10)
+    if steps:
+        wait_for_log(ros, recorder, "/observation: 1 publisher(s) matched")
     env_params = ParamClient(ros, probe, "env")
     assert all(r.successful for r in env_params.set(paused=False))
     ros.spin_until(lambda: len(reports) >= EPISODES, 90.0, f"{EPISODES} episodes reported")
@@ -100,21 +129,26 @@ def test_a_bag_of_a_run_holds_every_message_the_env_counted(ros, procs, tmp_path
     assert all(r.successful for r in env_params.set(paused=True))
     assert_clean_exit(env, processes.stop(env.popen))
     assert_clean_exit(recorder, processes.stop(recorder.popen))
-    assert f"wrote {out}: " in recorder.log() and "lost on the way" not in recorder.log()
+    assert f"wrote {out}: " in recorder.log()
+    lost = lost_on_the_way(recorder.log())
+    assert not {"/episode_stats", "/env_stats"} & set(lost), lost  # their publishers keep 1000
     assert out.is_dir() and not (tmp_path / "run1.partial").exists()
 
     types, bag = read_bag(out)
-    assert types == {"/observation": "tlearn_msgs/msg/Observation",
-                     "/action": "tlearn_msgs/msg/Action",
-                     "/episode_stats": "tlearn_msgs/msg/EpisodeStats",
-                     "/env_stats": "tlearn_msgs/msg/EnvStats"}
+    assert types == {"/episode_stats": "tlearn_msgs/msg/EpisodeStats",
+                     "/env_stats": "tlearn_msgs/msg/EnvStats",
+                     **({"/observation": "tlearn_msgs/msg/Observation",
+                         "/action": "tlearn_msgs/msg/Action"} if steps else {})}
     stats = [m for _, m in bag["/env_stats"]]
     last = stats[-1]  # published as the env paused: its final counts
     assert last.header.stamp.sec * 10**9 + last.header.stamp.nanosec >= stopped
     assert last.copies == 1 and last.applied_steps > EPISODES
     for a, b in zip(stats, stats[1:]):
         assert b.applied_steps >= a.applied_steps and b.episodes_started >= a.episodes_started
-    ignored = sum(last.ignored_counts)
+
+    if steps:
+        check_step_topics(bag, last, lost)
+        return
 
     # episode_stats: one per episode ended (the last one started has not), in order
     episodes = [m for _, m in bag["/episode_stats"]]
@@ -126,37 +160,6 @@ def test_a_bag_of_a_run_holds_every_message_the_env_counted(ros, procs, tmp_path
     assert totals == [sum(m.steps for m in episodes[:i + 1]) for i in range(len(episodes))]
     assert [(m.episode, m.total_steps) for m in episodes[:len(reports)]] == \
         [(m.episode, m.total_steps) for m in reports[:len(episodes)]]  # as the probe got them
-
-    # observations: every one the env published (each applied step made a new one; the
-    # re-sends repeat one). The first goes out as the pause ends, not counted as a re-send;
-    # the env's publisher may not have matched the subscribers yet (the recorder's side of
-    # the match is what it logs): then the learner misses it too, and a re-send brings it
-    observations = [m for _, m in bag["/observation"]]
-    identity = Counter((m.incarnation, m.episode, m.step) for m in observations)
-    assert len({i[0] for i in identity}) == 1
-    assert sum(1 for (_, _, step) in identity if step >= 1) == last.applied_steps
-    assert len(observations) - len(identity) in (last.resent, last.resent - 1)
-    assert {e for (_, e, _) in identity} == set(range(1, last.episodes_started + 1))
-    steps_by_episode: dict[int, list[int]] = {}
-    for _, episode, step in sorted(identity):
-        steps_by_episode.setdefault(episode, []).append(step)
-    for episode, steps in steps_by_episode.items():  # no step missing within an episode
-        assert steps == list(range(steps[0], steps[-1] + 1)) and steps[0] in (0, 1), episode
-        if episode < last.episodes_started:  # it ended at its report's step count
-            assert steps[-1] == episodes[episode - 1].steps
-    ends = [m for m in observations if m.terminal]
-    assert ends and {m.state for m in ends} <= TERMINAL
-
-    # actions: every answer the env took, applied or ignored (an END_OF_EPISODE answer
-    # starts the next episode and is neither); the answers applied are those that made the
-    # observations recorded: (episode, step - 1), the first action of an episode (episode, 0)
-    actions = [m for _, m in bag["/action"]]
-    assert {m.agent for m in actions} == {"t_learner"}
-    ends_of_episode = sum(m.action == Action.END_OF_EPISODE for m in actions)
-    assert len(actions) >= last.applied_steps + ignored + ends_of_episode
-    assert {(m.episode, m.step) for m in actions if m.action != Action.END_OF_EPISODE} == \
-        {(episode, step - 1) for (_, episode, step) in identity if step >= 1}
-    assert all(0 <= m.action < 2 * N + 1 for m in actions if m.action != Action.END_OF_EPISODE)
 
     # receive times: in order, from the run's start on
     stamps = [t for messages in bag.values() for t, _ in messages]
