@@ -18,6 +18,8 @@ import subprocess
 import psutil
 import pytest
 import yaml
+from rclpy.qos import DurabilityPolicy
+from tlearn_ros import recorder_node
 
 REQUIRE = "TLEARN_REQUIRE_ROS_TOOLS"
 #: Every executable of the project's packages, as ``ros2 pkg executables`` lists them
@@ -62,19 +64,10 @@ def start(procs, *args: str, label: str):
 
 
 #: The project's topics: type, and whether it is durable (transient local: a late
-#: subscriber gets what was published before it; ``ros2 topic echo`` must ask for that)
-TOPICS = {
-    "observation": ("tlearn_msgs/msg/Observation", False),
-    "action": ("tlearn_msgs/msg/Action", False),
-    "goal_state": ("tlearn_msgs/msg/GoalState", False),
-    "env_stats": ("tlearn_msgs/msg/EnvStats", False),
-    "observation_batch": ("tlearn_msgs/msg/BatchObservation", False),
-    "action_batch": ("tlearn_msgs/msg/BatchAction", False),
-    "episode_stats_batch": ("tlearn_msgs/msg/BatchEpisodeStats", False),
-    "env_spec": ("tlearn_msgs/msg/EnvSpec", True),
-    "convergence_reference": ("tlearn_msgs/msg/ConvergenceReference", True),
-    "episode_stats": ("tlearn_msgs/msg/EpisodeStats", True),
-}
+#: subscriber gets what was published before it; ``ros2 topic echo`` must ask for that),
+#: from the recorder's table of them (type, the publisher's QoS, ...)
+TOPICS = {topic: (msg_type, offered.durability == DurabilityPolicy.TRANSIENT_LOCAL)
+          for topic, (msg_type, offered, _) in recorder_node.TOPICS.items()}
 
 
 def echo_once(topic: str, timeout: float = 60.0) -> dict:

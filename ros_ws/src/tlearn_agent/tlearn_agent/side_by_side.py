@@ -45,7 +45,7 @@ CONFIGS = {"t_learning": TConfig(), "q_learning": QConfig()}
 #: The default model size: the README's ROS examples' (``-p n:=4``), 9 actions
 N_DEFAULT = 4
 #: What ``--record`` alone records (the recorder's default topics)
-RECORD_DEFAULT = ("episode_stats", "env_stats")
+RECORD_DEFAULT = recorder_node.DEFAULT_TOPICS
 
 
 @dataclass
