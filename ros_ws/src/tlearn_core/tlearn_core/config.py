@@ -40,6 +40,12 @@ def _epsilon():
                                 "action")
 
 
+def _count_window():
+    return hyper(0, 0, 1_000_000_000,
+                 "forget stale counts: once C_sa passes this, the counts of (s, a) are halved "
+                 "(they hold about its last count_window outcomes); 0: off, as in the report")
+
+
 def _kappa():
     return hyper(0.75, 0.0, 1.0,
                  "kappa: probability an untried action is assumed to reach the goal state")
@@ -61,6 +67,7 @@ class TConfig(_TDConfig):
     kappa: float = _kappa()
     on_policy: bool = hyper(False, False, True,
                             "use the on-policy rule of section 3.1 instead of T-learning proper")
+    count_window: int = _count_window()
 
 
 @dataclass(frozen=True)
@@ -88,3 +95,4 @@ class SkillConfig(_Validated):
 
     epsilon: float = _epsilon()
     kappa: float = _kappa()
+    count_window: int = _count_window()

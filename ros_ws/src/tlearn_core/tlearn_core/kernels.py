@@ -152,6 +152,21 @@ def count_transition(c_sas, c_sa, s, a, k):
     c_sa[s, a] += 1
 
 
+@_jit
+def forget_counts(c_sas, c_sa, n_succ, s, a, window):
+    """The count window (``count_window`` > 0): once C_sa passes ``window``, every C_sas' of
+    (s, a) is halved (rounded down) and C_sa is their sum again, so the counts of (s, a) hold
+    about its last ``window`` outcomes and an outcome that stopped happening fades out. An
+    (s, a) whose counts all round to 0 counts as untried again."""
+    if c_sa[s, a] <= window:
+        return
+    total = 0
+    for k in range(n_succ[s]):
+        c_sas[s, a, k] //= 2
+        total += c_sas[s, a, k]
+    c_sa[s, a] = total
+
+
 # -- T-learning (section 3) ----------------------------------------------------------------
 
 @_jit_inline
@@ -384,7 +399,8 @@ TABLES_OF = {T_LEARNING: ("succ", "n_succ", "t_values", "c_sas", "c_sa"),
 SLOT_TABLES = ("succ", "t_values", "c_sas", "r_sas")
 
 #: A learner's hyperparameters as the compiled functions take them (see ``params_of``).
-Params = namedtuple("Params", "alpha gamma epsilon kappa on_policy planning_steps")
+Params = namedtuple("Params", "alpha gamma epsilon kappa on_policy planning_steps "
+                               "count_window", defaults=(0,))
 
 
 def params_of(config) -> Params:
@@ -392,7 +408,8 @@ def params_of(config) -> Params:
     return Params(float(getattr(config, "alpha", 0.0)), float(getattr(config, "gamma", 0.0)),
                   float(config.epsilon), float(getattr(config, "kappa", 0.0)),
                   bool(getattr(config, "on_policy", False)),
-                  int(getattr(config, "planning_steps", 0)))
+                  int(getattr(config, "planning_steps", 0)),
+                  int(getattr(config, "count_window", 0)))
 
 
 @_jit
@@ -493,6 +510,9 @@ def learn(algo, tables, params, s, a, s2, r, terminal, draws):
             return False
         if algo == T_LEARNING:
             count_transition(tables.c_sas, tables.c_sa, s, a, k)
+            if params.count_window > 0:
+                forget_counts(tables.c_sas, tables.c_sa, tables.n_succ, s, a,
+                              params.count_window)
             t_learn(tables.t_values, tables.succ, tables.n_succ, tables.pending,
                     tables.pending_reward, s, k, r, terminal, params.alpha, params.gamma,
                     params.on_policy)
@@ -505,6 +525,9 @@ def learn(algo, tables, params, s, a, s2, r, terminal, draws):
                          tables.pairs, tables.n_pairs, s, a, k, s2, r, terminal)
         else:
             count_transition(tables.c_sas, tables.c_sa, s, a, k)
+            if params.count_window > 0:
+                forget_counts(tables.c_sas, tables.c_sa, tables.n_succ, s, a,
+                              params.count_window)
     if terminal:
         end_episode(tables)
     if algo == DYNA_Q:
@@ -538,6 +561,19 @@ def converged(algo, tables, check_states, optimal, kappa, gamma, values):
         if not greedy_within(values, optimal[cs]):
             return False
     return True
+
+
+@_jit_inline
+def correct_states(algo, tables, check_states, optimal, kappa, gamma, values):
+    """How many check states have every tied-best action optimal (``converged`` is this
+    being all of them)."""
+    right = 0
+    for i in range(check_states.shape[0]):
+        cs = check_states[i]
+        action_values(algo, tables, cs, kappa, gamma, values)
+        if greedy_within(values, optimal[cs]):
+            right += 1
+    return right
 
 
 @_jit_inline

@@ -28,13 +28,16 @@ from .kernels import (
     ALGORITHMS,
     TABLES_OF,
     action_values,
+    Tables,
     converged,
+    correct_states,
     end_episode,
     epsilon_greedy,
     learn,
     new_tables,
     params_of,
     prefers,
+    widen,
 )
 from .learners import compact
 from .models import TabularMDP, draw_start, sample_outcome
@@ -46,20 +49,23 @@ CONFIGS = {"t": TConfig, "q": QConfig, "dyna": DynaQConfig, "td0": TD0Config}
 
 @numba.njit(cache=True, nogil=True)
 def _run(algo, out_prob, out_next, out_reward, out_terminal, n_out, start_states, start_cdf,
-         params, q_init, successors, rng, max_steps, max_episode_steps, check_states, optimal,
-         shift_s, shift_to, shift_alt, to_actions, alt_actions, window, visit_states):
+         params, tables, rng, max_steps, max_episode_steps, check_states, optimal,
+         shift_s, shift_to, shift_alt, to_actions, alt_actions, window, visit_states,
+         after, record):
     n_actions = n_out.shape[1]
-    tables = new_tables(algo, n_out.shape[0], n_actions, q_init, successors)
     epsilon, kappa, gamma = params.epsilon, params.kappa, params.gamma
     values = np.zeros(n_actions)
     n_visit = visit_states.shape[0]
     visits = np.zeros((64, n_visit), dtype=np.int64)
     visited = np.zeros(n_visit, dtype=np.bool_)
+    n_check = check_states.shape[0]
+    right = np.zeros(64 if record else 0, dtype=np.float32)
 
     steps = 0
     episodes = 0
     shift_episode = -1
     is_converged = False
+    converged_steps, converged_episodes = -1, -1
     row_full = False
     s = draw_start(start_states, start_cdf, rng)  # the environment: TabularMDP.reset
     episode_steps = 0
@@ -98,8 +104,21 @@ def _run(algo, out_prob, out_next, out_reward, out_terminal, n_out, start_states
                 algo, tables, shift_s, shift_to, shift_alt, to_actions, alt_actions, kappa,
                 gamma, values):
             shift_episode = episodes
-        is_converged = converged(algo, tables, check_states, optimal, kappa, gamma, values)
-        if is_converged:
+        if record:
+            if episodes > right.shape[0]:
+                more = np.zeros(right.shape[0] * 2, dtype=np.float32)
+                more[:right.shape[0]] = right
+                right = more
+            n_right = correct_states(algo, tables, check_states, optimal, kappa, gamma,
+                                     values)
+            right[episodes - 1] = n_right / n_check if n_check else 1.0
+            is_converged = n_right == n_check
+        else:
+            is_converged = converged(algo, tables, check_states, optimal, kappa, gamma,
+                                     values)
+        if is_converged and converged_steps < 0:
+            converged_steps, converged_episodes = steps, episodes
+        if converged_steps >= 0 and episodes - converged_episodes >= after:
             break
         s = draw_start(start_states, start_cdf, rng)
         episode_steps = 0
@@ -111,8 +130,8 @@ def _run(algo, out_prob, out_next, out_reward, out_terminal, n_out, start_states
         for b in range(n_actions):
             greedy[g, b] = values[b] == best
     n_windows = (episodes + window - 1) // window
-    return (steps, episodes, shift_episode, is_converged, row_full,
-            visits[:n_windows].copy(), tables, greedy)
+    return (steps, episodes, shift_episode, converged_steps, converged_episodes, row_full,
+            visits[:n_windows].copy(), greedy, right[:episodes].copy())
 
 
 @dataclass
@@ -139,20 +158,50 @@ class TrialResult:
     greedy: np.ndarray | None = None
     model: str = ""  # the model: its reference (``mdp.source``), else its name
     final_return: float = math.nan  # of the greedy policy (set by the experiment runner)
+    #: Steps and episodes run in all (more than ``steps`` when the trial went on ``after``
+    #: episodes past convergence).
+    total_steps: int = 0
+    total_episodes: int = 0
+    #: With ``record``: per episode, the share of check states where the greedy policy is
+    #: optimal after it (float32; 1.0 in every check state: converged).
+    correct: np.ndarray | None = None
 
     def row(self) -> dict:
         """The scalar fields, for a CSV row."""
         d = asdict(self)
-        for name in ("visits", "tables", "greedy"):
+        for name in ("visits", "tables", "greedy", "correct"):
             d.pop(name)
         return d
+
+
+def initial_tables(algorithm: str, mdp: TabularMDP, config, successors: int,
+                   tables: dict | None = None) -> Tables:
+    """The ``kernels.Tables`` a trial starts from: fresh, or ``tables`` (a learner's, as
+    ``TrialResult.tables`` holds them: checked by the learner's ``load_tables`` first, all
+    or nothing) with rows widened to ``successors`` slots."""
+    from .learners import LEARNERS
+
+    code = ALGORITHMS[algorithm]
+    fresh = new_tables(code, mdp.n_states + 1, mdp.n_actions,
+                       float(getattr(config, "q_init", 0.0)), successors)
+    if tables is None:
+        return fresh
+    learner = LEARNERS[algorithm](mdp.n_states, mdp.n_actions, config)
+    learner.load_tables(tables)  # raises ValueError naming the table, nothing used
+    own = learner.tables
+    if "n_succ" in own and own["succ"].shape[1] > successors:
+        raise ValueError(f"the tables have rows of {own['succ'].shape[1]} successors; "
+                         f"the trial has room for {successors}")
+    own = widen(own, successors) if "n_succ" in own else own
+    return fresh._replace(**own)
 
 
 def run_trial(algorithm: str, mdp: TabularMDP, solution, config=None, seed: int = 0,
               max_steps: int = 20_000_000, window: int = 100,
               visit_states: tuple[int, ...] = (2, 3, 16), trial: int = 0,
               max_episode_steps: int | None = None,
-              successors: int | None = None) -> TrialResult:
+              successors: int | None = None, tables: dict | None = None, after: int = 0,
+              record: bool = False) -> TrialResult:
     """Run one trial of ``algorithm`` ("t", "q", "dyna", "td0") on ``mdp`` from a fresh
     ``np.random.default_rng(seed)`` until its policy converges or ``max_steps`` is spent.
 
@@ -165,6 +214,12 @@ def run_trial(algorithm: str, mdp: TabularMDP, solution, config=None, seed: int 
     (visits recorded, convergence checked, the next episode started). ``successors``: room
     for this many successors per state in the tables (default ``mdp.max_successors``,
     enough for any run).
+
+    ``tables``: start from these (a learner's tables, e.g. ``TrialResult.tables`` of a trial
+    in another world; checked first) instead of fresh ones. ``after``: go on this many
+    episodes past convergence before stopping (``steps`` and ``episodes`` still count to
+    convergence; ``total_steps`` everything). ``record``: keep the share of check states
+    with an optimal greedy choice after every episode (``TrialResult.correct``).
     """
     if algorithm not in ALGORITHMS:
         raise ValueError(f"unknown algorithm {algorithm!r}; allowed: {', '.join(ALGORITHMS)}")
@@ -182,6 +237,10 @@ def run_trial(algorithm: str, mdp: TabularMDP, solution, config=None, seed: int 
         successors = mdp.max_successors
     if successors < 1:
         raise ValueError(f"successors must be >= 1, got {successors}")
+    if isinstance(after, bool) or not isinstance(after, (int, np.integer)) or after < 0:
+        raise ValueError(f"after must be a whole number >= 0, got {after!r}")
+    successors = int(min(successors, mdp.n_states))
+    start = initial_tables(algorithm, mdp, config, successors, tables)
     if mdp.shift is not None:
         shift_s, shift_to, shift_alt = mdp.shift
         to_actions = np.flatnonzero(mdp.actions_reaching(shift_s, shift_to))
@@ -194,19 +253,25 @@ def run_trial(algorithm: str, mdp: TabularMDP, solution, config=None, seed: int 
     code = ALGORITHMS[algorithm]
     rng = np.random.default_rng(seed)
     started = time.perf_counter()
-    steps, episodes, shift, converged, row_full, visits, tables, greedy = _run(
+    (total_steps, total_episodes, shift, steps, episodes, row_full, visits, greedy,
+     correct) = _run(
         code, t.out_prob, t.out_next, t.out_reward, t.out_terminal, t.n_out,
-        mdp.start_states, mdp.start_cdf, params_of(config),
-        float(getattr(config, "q_init", 0.0)), int(min(successors, mdp.n_states)), rng,
+        mdp.start_states, mdp.start_cdf, params_of(config), start, rng,
         int(max_steps), int(max_episode_steps), solution.check_states, solution.optimal,
-        shift_s, shift_to, shift_alt, to_actions, alt_actions, int(window), visit)
+        shift_s, shift_to, shift_alt, to_actions, alt_actions, int(window), visit,
+        int(after), bool(record))
     seconds = time.perf_counter() - started
+    converged = steps >= 0
+    if not converged:
+        steps, episodes = total_steps, total_episodes
     if row_full:
         raise ValueError(f"a state of {mdp.name} had more than successors={successors} "
                          "distinct successors; give at least mdp.max_successors")
     return TrialResult(algorithm=algorithm, n_actions=mdp.n_actions, trial=trial, seed=seed,
                        steps=int(steps), episodes=int(episodes), shift_episode=int(shift),
                        converged=bool(converged), seconds=seconds, visits=visits,
-                       tables=compact({name: getattr(tables, name)
+                       tables=compact({name: getattr(start, name)
                                        for name in TABLES_OF[code]}),
-                       greedy=greedy, model=getattr(mdp, "source", "") or mdp.name)
+                       greedy=greedy, model=getattr(mdp, "source", "") or mdp.name,
+                       total_steps=int(total_steps), total_episodes=int(total_episodes),
+                       correct=correct if record else None)
