@@ -16,10 +16,12 @@ COLORS = {"t": "tab:blue", "q": "tab:red", "dyna": "tab:green", "td0": "tab:purp
 NAMES = {"t": "T-learning", "q": "Q-learning", "dyna": "Dyna-Q", "td0": "TD(0) + lookahead"}
 
 
-def _save(fig, path) -> None:
+def save(fig, path) -> None:
+    """Write ``fig`` to ``path`` as PNG (atomically) and close it."""
     with atomic_write(path) as handle:
         fig.savefig(handle, format="png", dpi=120, bbox_inches="tight")
     plt.close(fig)
+
 
 
 def _series(summary: dict, algorithm: str, key: str):
@@ -75,7 +77,7 @@ def episodes_vs_actions(summary: dict, path) -> None:
         bx.set_ylabel("Q / T episodes (95% CI)")
         _log2_actions_axis(bx, list(x))
         bx.legend()
-    _save(fig, path)
+    save(fig, path)
 
 
 def behaviour(results: list[TrialResult], window: int, visit_states: tuple[int, ...],
@@ -119,7 +121,7 @@ def behaviour(results: list[TrialResult], window: int, visit_states: tuple[int, 
         ax.set_ylabel("share of episodes in the window")
         ax.set_title(f"{NAMES[algorithm]}, {rs[0].n_actions} actions, {len(rs)} trials")
         ax.legend(fontsize=8, loc="upper left")
-    _save(fig, path)
+    save(fig, path)
 
 
 def shift_vs_actions(summary: dict, path) -> None:
@@ -140,7 +142,7 @@ def shift_vs_actions(summary: dict, path) -> None:
     _log2_actions_axis(ax, xs)
     ax.legend(fontsize=8)
     ax.set_title("Identifying the task vs acquiring the skill")
-    _save(fig, path)
+    save(fig, path)
 
 
 def steps_distribution(results: list[TrialResult], path) -> None:
@@ -166,7 +168,7 @@ def steps_distribution(results: list[TrialResult], path) -> None:
     ax.set_ylabel("steps to convergence")
     ax.set_title(f"{results[0].n_actions} actions: steps per trial")
     ax.legend(fontsize=8)
-    _save(fig, path)
+    save(fig, path)
 
 
 def steps_and_return(summary: dict, path) -> None:
@@ -191,4 +193,4 @@ def steps_and_return(summary: dict, path) -> None:
     if rows and all(r["steps"].get("n") and r["steps"]["mean"] > 0 for r in rows):
         ax.set_yscale("log")
     fig.suptitle(summary.get("model", ""))
-    _save(fig, path)
+    save(fig, path)

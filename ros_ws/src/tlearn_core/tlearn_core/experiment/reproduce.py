@@ -124,7 +124,34 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="with --over-ros: the executor the nodes spin with")
     p.add_argument("--check", action="store_true",
                    help="exit with status 1 if a target of the report is missed")
+    e = p.add_argument_group(
+        "skills that change (the report's section 7; docs/skills.md)",
+        "--experiment transfer: learn the beam, carry the tables to a changed beam, count the "
+        "steps to converge there; --experiment shift: permute the actions under a converged "
+        "learner and follow its policy until it is right again. Defaults then: --actions "
+        "9,33,101 (shift: 101), --trials 20, --algorithms t,q,dyna, --out "
+        "results/EXPERIMENT.")
+    e.add_argument("--experiment", choices=("transfer", "shift"),
+                   help="run this experiment instead of the report's")
+    e.add_argument("--worlds", type=_worlds, default=["permuted", "unskilled"],
+                   help="transfer: the worlds B, of permuted (actions permuted) and unskilled "
+                        "(the unskilled success probability changed); default both")
+    e.add_argument("--unskilled-success", type=float, default=0.25, metavar="P",
+                   help="the unskilled actions' success probability in world unskilled "
+                        "(default 0.25; the report's beam has 0.5)")
+    e.add_argument("--count-windows", type=_int_list, default=[2, 5, 20], metavar="W,...",
+                   help="the count_window settings of the T conditions that forget stale "
+                        "counts (default 2,5,20)")
+    e.add_argument("--shift-after", type=int, default=500, metavar="EPISODES",
+                   help="shift: episodes after convergence before the shift, and recorded "
+                        "after re-convergence (default 500)")
+    argv = list(sys.argv[1:] if argv is None else argv)
+    experiment = "--experiment" in argv or any(a.startswith("--experiment=") for a in argv)
+    if experiment:
+        p.set_defaults(trials=20, algorithms=["t", "q", "dyna"])
     args = p.parse_args(argv)
+    if args.experiment:
+        return _experiment_args(p, args)
     if args.suite and (args.model != "balance_beam" or args.over_ros):
         p.error("--suite names its models: drop --model and --over-ros")
     try:
@@ -158,6 +185,50 @@ def parse_args(argv=None) -> argparse.Namespace:
             p.error(f"--over-ros runs the t and q learner nodes only; not {','.join(bad)}")
         if args.set:
             p.error("--over-ros runs the nodes with their default parameters; drop --set")
+    return args
+
+
+def _worlds(text: str) -> list[str]:
+    names = [x.strip() for x in text.split(",") if x.strip()]
+    bad = [n for n in names if n not in ("permuted", "unskilled")]
+    if bad or not names:
+        raise argparse.ArgumentTypeError(
+            f"unknown world(s) {bad or text!r}; allowed: permuted, unskilled")
+    return names
+
+
+def _experiment_args(p, args) -> argparse.Namespace:
+    """The checks of ``--experiment``'s arguments (the balance beam's experiments)."""
+    for flag, bad in (("--suite", args.suite), ("--over-ros", args.over_ros),
+                      ("--sweep", args.sweep), ("--set", args.set), ("--check", args.check),
+                      ("--model", args.model != "balance_beam"),
+                      ("--model-kwargs", args.model_kwargs not in ("{}", "", None))):
+        if bad:
+            p.error(f"--experiment runs on the report's balance beam with the report's "
+                    f"hyperparameters; drop {flag}")
+    bad = [a for a in args.algorithms if a not in ("t", "q", "dyna")]
+    if bad:
+        p.error(f"--experiment compares t, q and dyna; not {','.join(bad)}")
+    if "t" not in args.algorithms:
+        p.error("--experiment is about T-learning: --algorithms must include t")
+    if args.actions is None:
+        args.actions = [101] if args.experiment == "shift" else [9, 33, 101]
+    for n in args.actions:
+        if n < 3 or n % 2 == 0:
+            p.error(f"--actions: the balance beam has 2n + 1 actions (odd, >= 3); got {n}")
+    for name in ("trials", "workers", "max_steps"):
+        if getattr(args, name) < 1:
+            p.error(f"--{name.replace('_', '-')} must be >= 1")
+    if args.shift_after < 0:
+        p.error("--shift-after must be >= 0")
+    if not 0.0 < args.unskilled_success <= 1.0:
+        p.error(f"--unskilled-success must be a probability in (0, 1], got "
+                f"{args.unskilled_success}")
+    if any(w < 1 for w in args.count_windows):
+        p.error("--count-windows: each window must be >= 1 (count_window 0 is the "
+                "conditions without forgetting, always run)")
+    if args.out == Path("results/reproduce"):
+        args.out = Path("results") / args.experiment
     return args
 
 
@@ -211,6 +282,11 @@ def main(argv=None, run_group=None) -> int:
     (``tlearn_agent.over_ros.run_group``, which ``python -m tlearn_agent.reproduce`` passes
     in); without it ``--over-ros`` is refused."""
     args = parse_args(argv)
+    if args.experiment:
+        from .changes_report import run_experiment
+
+        return run_experiment(args, "scripts/reproduce " + " ".join(
+            sys.argv[1:] if argv is None else argv))
     if args.suite:
         return suite.run(args.suite, args.out, _without_suite(argv), main)
     if args.over_ros and run_group is None:
