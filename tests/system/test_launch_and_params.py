@@ -57,7 +57,7 @@ def test_parameter_files_hold_the_report_settings(package, executable, config):
                for name, v in values.items()), f"{executable}.yaml: a float written as 1"
 
 
-INTEGERS = {"n", "seed", "batch"}
+INTEGERS = {"n", "seed", "batch", "count_window"}
 
 
 def test_each_node_takes_its_parameter_file(procs):

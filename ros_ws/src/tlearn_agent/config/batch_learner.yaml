@@ -10,4 +10,5 @@
     gamma: 0.85
     epsilon: 0.1
     kappa: 0.75
+    count_window: 0
     seed: -1

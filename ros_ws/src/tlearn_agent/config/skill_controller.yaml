@@ -6,5 +6,6 @@
   ros__parameters:
     epsilon: 0.1
     kappa: 0.75
+    count_window: 0
     goal_timeout: 0.2
     seed: -1

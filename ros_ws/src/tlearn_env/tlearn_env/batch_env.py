@@ -6,7 +6,9 @@ Node ``env``, as ``env_node``: publishes ``env_spec`` and ``convergence_referenc
 latched) and ``env_stats``; one ``observation_batch`` per round, answered by one
 ``action_batch``; the round is re-sent when no answer comes within ``resend_period`` seconds.
 The answer to an episode's end (terminal or truncated) is END_OF_EPISODE, not the next
-episode's first action (``accepts_first_action`` is false).
+episode's first action (``accepts_first_action`` is false). ``skill_shift`` is taken at start
+only (``-p skill_shift:=7``: every copy in the shifted world); a change while it runs is
+refused (its copies start their episodes in different rounds; a shift mid-run: env_node).
 """
 
 from __future__ import annotations
@@ -28,6 +30,9 @@ class BatchEnvNode(EnvBase):
     """The batch env node (see the module docstring)."""
 
     accepts_first_action = False
+    #: ``skill_shift`` only at start: the copies start their episodes in different rounds,
+    #: so no round begins the next episode of all of them
+    shifts_mid_run = False
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)

@@ -7,7 +7,16 @@ The model is any reference ``tlearn_core.models.make_model`` takes (a built-in b
 ``gymnasium:<id>``, a ``.json`` or ``.npz`` file, ``package.module:function``) with
 ``model_kwargs`` (a JSON object); ``n`` is a shorthand for the built-ins' ``{"n": N}``. A model
 that cannot be made, or is over ``max_model_bytes``, stops the start-up with one line (exit
-status 2) before any topic exists."""
+status 2) before any topic exists.
+
+``skill_shift`` (a seed; 0: none) permutes the model's actions (``models.skill_shift``: the
+same transitions made by other actions, the report's "strong wind"). Given at start, the env
+runs in the shifted world from the first episode. ``env_node`` takes a change while it runs
+(``ros2 param set /env skill_shift 7``) from the next episode on (an episode running finishes
+in the old world), logs it once, counts it in ``env_stats`` and republishes the latched
+``convergence_reference`` for the new world; 0 restores the original. ``env_spec`` stays as at
+start (the states, the actions and their numbers do not change). A value the model cannot
+take is refused with one line naming ``skill_shift``, nothing changed."""
 
 from __future__ import annotations
 
@@ -16,9 +25,11 @@ import secrets
 import time
 
 import numpy as np
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from tlearn_core import models, sizes
 from tlearn_core.lockstep import IGNORED_KINDS
+from tlearn_core.models.changes import MAX_SEED, check_seed
 from tlearn_msgs.msg import ConvergenceReference, EnvSpec, EnvStats
 from tlearn_ros import fault_log, messages, parameters, qos, spinning
 
@@ -33,6 +44,8 @@ N_RANGE = (1, 100_000)
 #: 0 none, above 0 this many steps.
 STEP_LIMIT = (-1, 2**32 - 1)
 REFERENCE_GAMMA = (0.0, 1.0)
+#: ``skill_shift``: a seed of ``models.skill_shift``, 0 none.
+SKILL_SHIFT = (0, MAX_SEED)
 
 
 def draw_incarnation() -> int:
@@ -61,6 +74,8 @@ class EnvBase(Node):
     #: Whether the env takes the next episode's first action as the answer to a terminal
     #: (only where the start state is certain).
     accepts_first_action = True
+    #: Whether ``skill_shift`` may change while the env runs (else only at start: refused).
+    shifts_mid_run = True
 
     def __init__(self, **kwargs):
         super().__init__("env", **kwargs)
@@ -90,6 +105,13 @@ class EnvBase(Node):
             self, "reference_gamma", 0.85, parameters.descriptor(
                 "discount of the optimal policy published on convergence_reference (learners "
                 "judge convergence by it)", REFERENCE_GAMMA, read_only=True), "0.0 .. 1.0")
+        skill_shift = parameters.declare(self, "skill_shift", 0, parameters.descriptor(
+            "a seed of a permutation of the model's actions (the same transitions made by "
+            "other actions); 0: none. " + (
+                "Set while running, it applies from the next episode on; 0 restores the model"
+                if self.shifts_mid_run else "Only at start here (batch_env: its copies start "
+                "their episodes in different rounds; a shift mid-run: env_node)"),
+            SKILL_SHIFT, kind=int, dynamic=True), f"{SKILL_SHIFT[0]} .. 2^31-1 (0: none)")
         self.resend_period = parameters.declare(self, "resend_period", 0.5, parameters.descriptor(
             "seconds without an answer before the current observation is sent again",
             (0.01, 60.0), read_only=True), "0.01 .. 60")
@@ -108,14 +130,35 @@ class EnvBase(Node):
                 "made before building it; for the others measured from the model built); a "
                 "larger model is refused at start; default 2^31 (2 GiB)",
                 MODEL_BYTES, read_only=True, kind=int), "1 .. 2^62")
+        self.add_on_set_parameters_callback(self._validate)
         self.add_post_set_parameters_callback(self._after_set)
         parameters.check_overrides(self)  # all declared: a misspelled one stops us here
         self.model = model
         self.model_kwargs = self._parse_kwargs(model, kwargs_text, n)
         self.n = self.model_kwargs.get("n", 0) if model in models.MODELS else 0
         self._check_size(max_model_bytes)
-        self.mdp = self._make(np.random.default_rng(None if seed < 0 else seed))
+        #: the model as made (skill_shift 0); ``self.mdp`` is the world at start
+        self.base_mdp = self._make(np.random.default_rng(None if seed < 0 else seed))
+        self.mdp = self.base_mdp
         self._check_built_size(max_model_bytes)
+        self.reference_gamma = reference_gamma
+        #: the skill_shift of the world the current episode runs in; how many were applied
+        self.skill_shift, self.skill_shifts = 0, 0
+        #: the episode the last skill_shift applied from (0: none since the start)
+        self.shifted_from = 0
+        #: (seed, model, reference) of a skill_shift the parameter callback checked
+        self._checked_shift: tuple | None = None
+        try:
+            skill_shift = check_seed(skill_shift)
+        except models.ModelError as err:
+            raise parameters.StartupError(self.get_name(), f"parameter {err}") from None
+        if skill_shift:
+            try:
+                self.mdp = models.skill_shift(self.base_mdp, skill_shift)
+            except models.ModelError as err:
+                raise parameters.StartupError(self.get_name(),
+                                              f"parameter {err}") from None
+            self.skill_shift = skill_shift
         if step_limit < 0:
             step_limit = self.mdp.max_episode_steps or 0
         #: the step limit of an episode (0: none)
@@ -136,8 +179,7 @@ class EnvBase(Node):
         self.spec_pub.publish(self.spec)
         self.reference_pub = self.create_publisher(ConvergenceReference,
                                                    "convergence_reference", qos.LATCHED_QOS)
-        self.reference_pub.publish(messages.convergence_reference(
-            self.reference, self.incarnation, self))
+        self.publish_reference()
         self.stats_pub = self.create_publisher(EnvStats, "env_stats", qos.STEP_QOS)
         self.last_sent = time.monotonic()
         # the timers that rest while the env is paused: nothing to report or re-send then;
@@ -163,6 +205,11 @@ class EnvBase(Node):
         return (f"{self.model_text}{size}: {self.mdp.n_states} states, {self.mdp.n_actions} "
                 "actions")
 
+    def publish_reference(self) -> None:
+        """Latch the convergence reference of the world the env runs in now."""
+        self.reference_pub.publish(messages.convergence_reference(
+            self.reference, self.incarnation, self, self.skill_shift, self.shifted_from))
+
     # -- for the subclasses -------------------------------------------------------------------
 
     def declare_copies(self) -> int:
@@ -180,6 +227,23 @@ class EnvBase(Node):
     def progress(self) -> tuple[int, int]:
         """(episode, step) of copy 0, for ``env_stats``."""
         raise NotImplementedError
+
+    def shift_next_episode(self, seed: int, mdp, reference) -> None:
+        """Run the next episode in ``mdp`` (the model shifted by ``seed``; the model itself
+        for 0), judged by ``reference`` (only where ``shifts_mid_run``)."""
+        raise NotImplementedError
+
+    def shift_applied(self, seed: int, mdp, reference, episode: int) -> None:
+        """The subclass started ``episode`` in the world of ``seed``: count it, log it once
+        and republish the convergence reference for it."""
+        self.mdp, self.reference, self.skill_shift = mdp, reference, seed
+        self.skill_shifts += 1
+        self.shifted_from = episode
+        where = (f"actions permuted by seed {seed}" if seed else "the model's own actions")
+        a_star = "" if mdp.a_star is None else f", a* is action {mdp.a_star}"
+        self.get_logger().info(f"skill_shift {seed} applied from episode {episode}: {where}"
+                               f"{a_star}; convergence_reference republished")
+        self.publish_reference()
 
     # -- shared -------------------------------------------------------------------------------
 
@@ -256,7 +320,37 @@ class EnvBase(Node):
         counts = dict(self.env.counts, incompatible_qos=self.kinds.counts["incompatible_qos"])
         self.stats_pub.publish(messages.env_stats_to_msg(
             self.copies, *self.progress(), counts, (*IGNORED_KINDS, "incompatible_qos"),
-            self))
+            self, self.skill_shift, self.skill_shifts))
+
+    def _shifted(self, seed: int):
+        """(model, reference) of the world of ``seed``, or ``ModelError`` / ``ValueError``
+        with one line if the model cannot take it."""
+        mdp = models.skill_shift(self.base_mdp, seed)
+        if mdp is self.base_mdp and self.skill_shift == 0:
+            return mdp, self.reference
+        try:
+            return mdp, models.reference(mdp, self.reference_gamma)
+        except (ValueError, ArithmeticError) as err:
+            raise ValueError(f"skill_shift {seed}: cannot solve the shifted {self.model_text} "
+                             f"for gamma {self.reference_gamma:g}: {err}") from None
+
+    def _validate(self, params) -> SetParametersResult:
+        """Refuse a ``skill_shift`` the model cannot take (one line naming it; nothing
+        changes); keep the world it makes for ``_after_set``."""
+        for p in params:
+            if p.name != "skill_shift":
+                continue
+            if not self.shifts_mid_run:
+                return SetParametersResult(successful=False, reason=(
+                    f"skill_shift: {self.get_name()} (batch_env) takes it only at start "
+                    "(-p skill_shift:=SEED): its copies start their episodes in different "
+                    "rounds; for a shift mid-run use env_node"))
+            try:
+                seed = check_seed(p.value)
+                self._checked_shift = (seed, *self._shifted(seed))
+            except (models.ModelError, ValueError) as err:
+                return SetParametersResult(successful=False, reason=str(err))
+        return SetParametersResult(successful=True)
 
     def _rest_timers(self) -> None:
         """While paused, the stats and re-send timers rest (a paused env wakes for nothing)."""
@@ -266,6 +360,10 @@ class EnvBase(Node):
 
     def _after_set(self, params) -> None:
         for p in params:
+            if p.name == "skill_shift" and self._checked_shift is not None \
+                    and self._checked_shift[0] == p.value:
+                checked, self._checked_shift = self._checked_shift, None
+                self.shift_next_episode(*checked)
             if p.name == "paused" and p.value != self.paused:
                 self.paused = p.value
                 self.get_logger().info("paused" if p.value else "carrying on")

@@ -23,13 +23,35 @@ from tlearn_ros import messages, node_main, parameters, qos, spinning
 from .env_base import EnvBase
 
 
+class ShiftingLockStepEnv(LockStepEnv):
+    """A ``LockStepEnv`` whose model can be replaced from the next episode on (``pending``:
+    the world the next ``reset`` starts in; ``on_shift(episode)`` is called when it does)."""
+
+    def __init__(self, *args, on_shift=None, **kwargs):
+        self.pending = None
+        self.on_shift = on_shift
+        super().__init__(*args, **kwargs)
+
+    def reset(self, seed: int | None = None):
+        if self.pending is not None:
+            mdp, self.pending = self.pending, None
+            mdp.rng = self.mdp.rng  # one generator: the draws go on as they would have
+            self.mdp = mdp
+            if self.on_shift is not None:
+                self.on_shift(self.episode + 1)
+        return super().reset(seed)
+
+
 class EnvNode(EnvBase):
     """The environment node (see the module docstring)."""
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        self.env = LockStepEnv(self.mdp, incarnation=self.incarnation,
-                               max_episode_steps=self.max_episode_steps)
+        self.env = ShiftingLockStepEnv(self.mdp, incarnation=self.incarnation,
+                                       max_episode_steps=self.max_episode_steps,
+                                       on_shift=self._on_shift)
+        #: (seed, model, reference) of the skill_shift the next episode applies
+        self._next_world: tuple | None = None
         self.obs_pub = self.create_publisher(
             Observation, "observation", qos.STEP_QOS,
             event_callbacks=qos.qos_events(self, "observation", self.kinds, True))
@@ -72,6 +94,18 @@ class EnvNode(EnvBase):
 
     def progress(self) -> tuple[int, int]:
         return self.env.current.episode, self.env.current.step
+
+    def shift_next_episode(self, seed: int, mdp, reference) -> None:
+        """The next episode runs in ``mdp``; the same world as now cancels a pending one."""
+        if seed == self.skill_shift:
+            self._next_world, self.env.pending = None, None
+            return
+        self._next_world = (seed, mdp, reference)
+        self.env.pending = mdp
+
+    def _on_shift(self, episode: int) -> None:
+        world, self._next_world = self._next_world, None
+        self.shift_applied(*world, episode)
 
     def _on_action(self, msg: Action) -> None:
         verdict, _ = self.env.answer(*messages.action_fields(msg))

@@ -15,3 +15,5 @@ int32 shift_to                  # successor the shift is towards (-1: none)
 int32 shift_alternative         # successor the shift is away from (-1: none)
 bool[] shift_to_actions         # n_actions mask: actions leading to shift_to (empty: none)
 bool[] shift_alternative_actions # n_actions mask: actions leading to shift_alternative
+uint32 skill_shift              # the env's skill_shift this reference is for (0: none)
+uint32 from_episode             # the episode from which this reference holds (0: from the start)

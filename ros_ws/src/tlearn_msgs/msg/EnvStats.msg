@@ -14,3 +14,5 @@ uint64 episodes_started    # episodes started, over all copies
 uint64 resent              # observations (or rounds) sent again after resend_period
 string[] ignored_kinds     # kinds of answers ignored so far (see above)
 uint64[] ignored_counts    # how many of each kind (same length as ignored_kinds)
+uint32 skill_shift         # the skill_shift seed of the world the current episode runs in (0: none)
+uint64 skill_shifts        # changes of skill_shift applied since the start (at an episode's start)

@@ -139,12 +139,15 @@ def spec_to_msg(mdp: TabularMDP, model: str, incarnation: int = 0,
     return msg
 
 
-def convergence_reference(ref, incarnation: int, node: Node) -> ConvergenceReference:
+def convergence_reference(ref, incarnation: int, node: Node, skill_shift: int = 0,
+                          from_episode: int = 0) -> ConvergenceReference:
     """``ref`` (a ``tlearn_core.models.reference(mdp, gamma)``: ``gamma``, ``check_states``,
     ``optimal``, ``shift``, ``to_actions``, ``alt_actions``) as the message an env latches on
-    ``convergence_reference``, stamped now."""
+    ``convergence_reference``, stamped now, for the env's world ``skill_shift`` from episode
+    ``from_episode`` on (0: from the start)."""
     msg = ConvergenceReference()
     stamp_now(msg, node)
+    msg.skill_shift, msg.from_episode = int(skill_shift), int(from_episode)
     optimal = np.asarray(ref.optimal, dtype=bool)
     check = np.asarray(ref.check_states, dtype=np.int64)
     msg.incarnation = int(incarnation)
@@ -245,9 +248,10 @@ def goal_to_msg(obs: Obs, goal: int, goal_value: float, states: np.ndarray,
 
 
 def env_stats_to_msg(copies: int, episode: int, step: int, counts, ignored_kinds,
-                     node: Node) -> EnvStats:
+                     node: Node, skill_shift: int = 0, skill_shifts: int = 0) -> EnvStats:
     msg = EnvStats()
     stamp_now(msg, node)
+    msg.skill_shift, msg.skill_shifts = int(skill_shift), int(skill_shifts)
     msg.copies, msg.episode, msg.step = int(copies), int(episode), int(step)
     msg.applied_steps = int(counts.get("applied", 0))
     msg.episodes_started = int(counts.get("episodes", 0))
