@@ -652,3 +652,88 @@ def test_default_table_dir_follows_xdg_data_home():
     for environ in ({}, {"XDG_DATA_HOME": ""}, {"XDG_DATA_HOME": "relative"}):
         assert storage.default_table_dir(environ) == \
             pathlib.Path(home, ".local/share/tlearn/tables")
+
+
+# -- loading a part of the tables (issue 19: T-values carried to a changed world) ------------
+
+TWO_PATH = "two_path n=2"
+CHANGED = 'two_path {"unskilled_success":0.25} n=2'
+
+
+def fresh(cls):
+    mdp = two_path(2)
+    config = DynaQConfig(planning_steps=2) if cls is DynaQLearner else None
+    return cls(mdp.n_states, mdp.n_actions, config, rng=np.random.default_rng(5))
+
+
+def test_the_spec_names_a_model_and_size_with_or_without_model_kwargs():
+    assert storage.model_and_size("balance_beam n=4") == ("balance_beam", 4)
+    assert storage.model_and_size(CHANGED) == ("two_path", 2)
+    assert storage.model_and_size('my {x}.json {"a": 1} n=0') == ("my {x}.json", 0)
+    assert storage.model_and_size("no size") == ("no size", None)
+    assert storage.same_model(TWO_PATH, CHANGED)
+    assert not storage.same_model(TWO_PATH, "two_path n=3")
+    assert not storage.same_model(TWO_PATH, "balance_beam n=2")
+
+
+@pytest.mark.parametrize("cls,part", [(TLearner, "t_values"), (QLearner, "q_values"),
+                                      (DynaQLearner, "q_values"), (TD0Learner, "v_values")])
+def test_a_part_loads_alone_from_a_changed_world_the_rest_fresh(tmp_path, cls, part):
+    source = trained(cls)
+    path = tmp_path / "a.npz"
+    storage.save_tables(path, source, TWO_PATH)
+    target = fresh(cls)
+    storage.load_tables(path, target, CHANGED, part)
+    assert np.array_equal(target.tables[part], compact(source.tables)[part])
+    kept = {"t_values", "succ", "n_succ"} if cls is TLearner else {part}
+    for name, table in target.tables.items():
+        if name not in kept:
+            assert not np.any(table), f"{name} is not fresh"
+    if cls is TLearner:
+        assert np.array_equal(target.succ, compact(source.tables)["succ"])
+    # the same with the env the file was saved for
+    again = fresh(cls)
+    storage.load_tables(path, again, TWO_PATH, part)
+    assert np.array_equal(again.tables[part], target.tables[part])
+
+
+@pytest.mark.parametrize("cls", CLASSES)
+def test_everything_loads_only_for_the_env_it_was_saved_for(tmp_path, cls):
+    source = trained(cls)
+    path = tmp_path / "a.npz"
+    storage.save_tables(path, source, TWO_PATH)
+    target = trained(cls, seed=3)
+    before = copy_tables(target)
+    for choice in ("", "all"):
+        with pytest.raises(ValueError, match=re.escape(str(path)) + ".*was saved for env "
+                                             "'two_path n=2'.*tables="):
+            storage.load_tables(path, target, CHANGED, choice)
+        assert_unchanged(target, before)
+    storage.load_tables(path, target, TWO_PATH, "all")
+    for name, table in compact(source.tables).items():
+        assert np.array_equal(target.tables[name], table)
+
+
+@pytest.mark.parametrize("spec", ["two_path n=3", "balance_beam n=2", "gymnasium:Other n=0"])
+def test_a_part_from_another_model_or_size_is_refused_naming_the_file(tmp_path, spec):
+    source = trained(TLearner)
+    path = tmp_path / "a.npz"
+    storage.save_tables(path, source, spec)
+    target = trained(TLearner, seed=3)
+    before = copy_tables(target)
+    with pytest.raises(ValueError, match=re.escape(repr(str(path))) + ".* same model and "
+                                         "size") as err:
+        storage.load_tables(path, target, TWO_PATH, "t_values")
+    assert "\n" not in str(err.value)
+    assert_unchanged(target, before)
+
+
+@pytest.mark.parametrize("cls,choice", [(TLearner, "q_values"), (QLearner, "t_values"),
+                                        (TLearner, "counts"), (SkillController, "t_values")])
+def test_a_choice_the_learner_has_not_is_refused_naming_tables(tmp_path, cls, choice):
+    learner = fresh(cls) if cls is not SkillController else SkillController(6, 5)
+    path = tmp_path / "a.npz"
+    storage.save_tables(path, learner, TWO_PATH)
+    with pytest.raises(ValueError, match=f"tables must be one of all.*got '{choice}'"):
+        storage.load_tables(path, learner, TWO_PATH, choice)
+    assert storage.table_choices("skill") == ("all",)

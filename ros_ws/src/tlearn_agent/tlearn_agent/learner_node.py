@@ -6,9 +6,12 @@ Reads ``env_spec`` (latched) to size its tables, learns from ``observation``, pu
 ``~/load_table`` (``.npz``, never pickled: ``/t_learner/save_table``, so t_learner and
 skill_controller in one namespace do not share a name). A ``load_path`` that exists but is no
 table file for the env stops the node at start (exit status 2, one line); only a missing one
-is a fresh start. Hyperparameters are ROS parameters declared from the core's config
-dataclass (defaults, ranges, descriptions), validated as a batch, effective from the next step
-(see ``learner_base``). One learner: K learners in one node are ``batch_learner``'s job.
+is a fresh start; ``load_tables`` (as ``~/load_table``'s ``tables``) picks what it loads:
+everything, or the value table alone (``storage.PARTS``: T with fresh counts, Q), which also
+loads from a table of the same model saved in a changed world. Hyperparameters are ROS
+parameters declared from the core's config dataclass (defaults, ranges, descriptions),
+validated as a batch, effective from the next step (see ``learner_base``). One learner: K
+learners in one node are ``batch_learner``'s job.
 """
 
 from __future__ import annotations
@@ -55,6 +58,18 @@ class LearnerNode(LearnerBase):
             "or does not fit the env stops the node (exit status 2); may be anywhere (given "
             "at start, it is allowed outside table_dir, and load_table may read it too)",
             read_only=True), "a path or empty")
+        choices = storage.table_choices(self.learner_class.algorithm)
+        self.load_choice = parameters.declare(self, "load_tables", storage.ALL,
+                                              parameters.descriptor(
+            "what load_path loads: all (everything, only from a table of the env it was "
+            f"saved for), or {' / '.join(choices[1:]) or 'nothing else here'} alone (the "
+            "rest fresh; also from a table of the same model and size saved in a changed "
+            "world: other model_kwargs)", read_only=True), " or ".join(choices))
+        try:
+            self.load_choice = storage.check_choice(self.learner_class.algorithm,
+                                                    self.load_choice)
+        except ValueError as err:
+            raise parameters.StartupError(self.get_name(), f"parameter load_{err}") from None
         #: the StartupError that stops the node once it runs (its load_path did not fit the
         #: env announced): ``node_main.run`` ends the spin and reports it (one line, status 2)
         self.refusals: list[parameters.StartupError] = []
@@ -293,7 +308,7 @@ class LearnerNode(LearnerBase):
         start (logged), one that cannot be read or does not fit this env stops the node
         (``StartupError``: the node was not started with the tables it was told to resume)."""
         try:
-            storage.load_tables(self.load_path, learner, self.spec_text)
+            storage.load_tables(self.load_path, learner, self.spec_text, self.load_choice)
         except FileNotFoundError:
             self.get_logger().info(f"no table at {self.load_path!r} yet: starting fresh")
         except (OSError, ValueError) as err:
@@ -302,7 +317,8 @@ class LearnerNode(LearnerBase):
                 why = f"{self.load_path!r}: {why}"
             raise self._load_path_refused(why) from None
         else:
-            self.get_logger().info(f"carrying on from {self.load_path!r}")
+            self.get_logger().info(f"carrying on from {self.load_path!r}"
+                                   + _loaded(learner.algorithm, self.load_choice))
 
     def destroy_node(self) -> None:
         if self.checkpoint_path and self.learner is not None:
@@ -356,7 +372,21 @@ class LearnerNode(LearnerBase):
                                         self.spec_text))
 
     def _on_load(self, request: LoadTable.Request, response: LoadTable.Response):
+        algorithm = self.learner_class.algorithm
+        try:  # a bad choice is said before the file is looked at
+            choice = storage.check_choice(algorithm, request.tables)
+        except ValueError as err:
+            response.success, response.message = False, f"not loaded: {err}"
+            return response
         return self._table_service(
-            response, f"loaded {request.path!r}",
+            response, f"loaded {request.path!r}{_loaded(algorithm, choice)}",
             lambda: storage.load_tables(self._table_file(request.path, False), self.learner,
-                                        self.spec_text))
+                                        self.spec_text, choice))
+
+
+def _loaded(algorithm: str, choice: str) -> str:
+    """What a load of ``choice`` took, for its log line or answer (nothing for all)."""
+    if choice == storage.ALL:
+        return ""
+    fresh = {"t": "its counts", "dyna": "its model", "td0": "its model"}.get(algorithm)
+    return f" ({choice} only" + (f"; {fresh} fresh)" if fresh else ")")

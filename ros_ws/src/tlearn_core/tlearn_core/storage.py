@@ -11,6 +11,14 @@ grow to. A file of format 1 (no ``format`` entry: the dense n_states x n_states 
 earlier versions) is converted on load, nothing lost; one it cannot convert faithfully is
 refused, saying why.
 
+A load takes everything (``tables="all"``) or one part (``PARTS``): a T-learner's T-values
+with its counts fresh (``"t_values"``: T(s, s') holds in a world whose actions changed, the
+counts C_sas' do not), a Q-learner's or Dyna-Q's Q-values (Dyna-Q's model fresh), TD(0)'s
+V-values (its model fresh). Everything loads only for the env the file was saved for (its
+``spec``, as before); a part also from a table of the same model and size saved in a changed
+world: the same model reference and ``n`` with other ``model_kwargs`` (``same_model``). The
+states and actions must match either way.
+
 ``table_path`` confines the paths a peer may name (the table services) to one folder.
 """
 
@@ -20,6 +28,7 @@ import contextlib
 import fcntl
 import hashlib
 import io
+import json
 import math
 import os
 import re
@@ -50,6 +59,20 @@ MAX_HEADER_BYTES = 10000
 _HEADER_LENGTH = {(1, 0): "<H", (2, 0): "<I"}
 #: What table files are called.
 TABLE_SUFFIX = ".npz"
+
+#: Loading everything a file holds.
+ALL = "all"
+#: The part of each algorithm's tables a load may take alone (``load_tables(tables=...)``);
+#: the rest starts fresh: the T-learner's counts, Dyna-Q's and TD(0)'s learned model. The
+#: skill controller has no part (its tables are the counts and goals).
+PARTS = {"t": "t_values", "q": "q_values", "dyna": "q_values", "td0": "v_values"}
+#: The tables that start fresh with a part, by algorithm (the others come from the file).
+_FRESH = {"t": ("c_sas", "c_sa"),
+          "q": (),
+          "dyna": ("succ", "n_succ", "c_sas", "c_sa", "r_sas", "terminal_seen", "pairs",
+                   "n_pairs"),
+          "td0": ("succ", "n_succ", "c_sas", "c_sa", "r_sas", "terminal_seen", "pairs",
+                  "n_pairs")}
 
 # -- atomic writes --------------------------------------------------------------------------
 
@@ -205,7 +228,8 @@ def save_tables(path: str | os.PathLike, learner, spec: str) -> None:
         np.savez(handle, **compact(learner.tables), **meta)
 
 
-def read_tables(path: str | os.PathLike, learner, spec: str | None = None) -> dict:
+def read_tables(path: str | os.PathLike, learner, spec: str | None = None,
+                tables: str = ALL) -> dict:
     """Read and check a table file for ``learner`` without changing the learner.
 
     Raises ``ValueError`` (or ``FileNotFoundError``) with a message saying what is wrong:
@@ -213,7 +237,10 @@ def read_tables(path: str | os.PathLike, learner, spec: str | None = None) -> di
     none: a file without a spec is refused), an entry larger than the learner's tables. Each
     entry's header is checked before its data is read (a corrupt or hostile header could
     otherwise ask for terabytes). ``spec`` None: any env (the file must still name one).
-    The tables returned are in the learner's layout (a format 1 file converted)."""
+    ``tables``: the load it is for (``load_tables``; a part also takes a file of the same
+    model and size in a changed world). The tables returned are all the file's, in the
+    learner's layout (a format 1 file converted)."""
+    choice = check_choice(learner.algorithm, tables)
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"no table file at {str(path)!r}")
@@ -226,7 +253,7 @@ def read_tables(path: str | os.PathLike, learner, spec: str | None = None) -> di
                            f"{learner.n_states} states and {learner.n_actions} actions takes "
                            f"at most {limit}")
         with zipfile.ZipFile(path) as archive:
-            return _read_archive(archive, learner, spec)
+            return _read_archive(archive, learner, spec, choice)
     except _Refused as err:
         raise ValueError(f"{str(path)!r} {err}") from None
     except (zipfile.BadZipFile, OSError, EOFError, ValueError, MemoryError, RuntimeError,
@@ -271,7 +298,8 @@ def _dense_bytes(learner) -> int:
                for shape, dtype in _dense_shapes(learner).values())
 
 
-def _read_archive(archive: zipfile.ZipFile, learner, spec: str | None) -> dict:
+def _read_archive(archive: zipfile.ZipFile, learner, spec: str | None,
+                  choice: str = ALL) -> dict:
     members = {}
     most = len(_META) + 1 + len(learner.tables) + _MORE_ENTRIES
     for info in archive.infolist():
@@ -291,7 +319,7 @@ def _read_archive(archive: zipfile.ZipFile, learner, spec: str | None) -> dict:
             "n_states": _read_count(archive, members["n_states"], "n_states"),
             "n_actions": _read_count(archive, members["n_actions"], "n_actions"),
             "spec": _read_text(archive, members["spec"], "spec", spec_chars)}
-    _check_meta(meta, learner, spec)
+    _check_meta(meta, learner, spec, choice)
     version = (_read_count(archive, members["format"], "format") if "format" in members
                else 1)
     if version not in (1, FORMAT):
@@ -485,7 +513,50 @@ def _fits_table(name: str, shape: tuple, dtype: np.dtype, learner, slots: list) 
         raise _Refused(f"table {name} has dtype {dtype}; expected {table.dtype}")
 
 
-def _check_meta(meta: dict, learner, spec: str | None) -> None:
+def table_choices(algorithm: str) -> tuple[str, ...]:
+    """What a load of ``algorithm``'s tables may take: ``"all"`` and its part, if any."""
+    return (ALL, PARTS[algorithm]) if algorithm in PARTS else (ALL,)
+
+
+def check_choice(algorithm: str, tables: str) -> str:
+    """``tables`` as a choice of ``table_choices(algorithm)`` (``""`` is ``"all"``), else
+    ``ValueError`` naming ``tables`` and what is allowed."""
+    choice = tables or ALL
+    allowed = table_choices(algorithm)
+    if choice not in allowed:
+        raise ValueError(f"tables must be one of {', '.join(allowed)} for a "
+                         f"{algorithm!r} learner (\"\" is all), got {tables!r}")
+    return choice
+
+
+def model_and_size(spec: str) -> tuple[str, int | None]:
+    """The model reference and size ``n`` of a spec text (``"<reference>[ <model_kwargs
+    JSON>] n=<n>"``, as the learner nodes name an env): ``("balance_beam", 4)`` for both
+    ``"balance_beam n=4"`` and ``'balance_beam {"unskilled_success":0.25} n=4'``; the spec
+    itself and None if it does not read so."""
+    head, sep, n = spec.rpartition(" n=")
+    if not sep or not n.isdigit():
+        return spec, None
+    at = head.find(" {")
+    while at >= 0:
+        try:
+            kwargs = json.loads(head[at + 1:])
+        except ValueError:
+            kwargs = None
+        if isinstance(kwargs, dict):
+            return head[:at], int(n)
+        at = head.find(" {", at + 1)
+    return head, int(n)
+
+
+def same_model(saved: str, spec: str) -> bool:
+    """Whether the env ``saved`` names is the env ``spec`` names in a changed world: the same
+    model reference and size, other ``model_kwargs``."""
+    a, b = model_and_size(saved), model_and_size(spec)
+    return a[1] is not None and a == b
+
+
+def _check_meta(meta: dict, learner, spec: str | None, choice: str = ALL) -> None:
     if meta["algorithm"] != learner.algorithm:
         raise _Refused(f"holds a {meta['algorithm']!r} table; this learner is "
                        f"{learner.algorithm!r}")
@@ -495,10 +566,40 @@ def _check_meta(meta: dict, learner, spec: str | None) -> None:
     if not meta["spec"]:
         raise _Refused("names no env (its spec entry is empty); refused: a table is loaded "
                        "only for the env it was learned in")
-    if spec is not None and meta["spec"] != spec:
-        raise _Refused(f"was saved for env {meta['spec']!r}, not {spec!r}")
+    if spec is None or meta["spec"] == spec:
+        return
+    if choice == ALL:
+        part = PARTS.get(learner.algorithm)
+        hint = (f" (tables={part!r} loads its {part} alone from a table of the same model "
+                "and size in a changed world)" if part and same_model(meta["spec"], spec)
+                else "")
+        raise _Refused(f"was saved for env {meta['spec']!r}, not {spec!r}; everything loads "
+                       f"only for the env it was saved for{hint}")
+    if not same_model(meta["spec"], spec):
+        raise _Refused(f"was saved for env {meta['spec']!r}, not {spec!r}; tables={choice!r} "
+                       "loads only from a table of the same model and size (model_kwargs "
+                       "may differ)")
 
 
-def load_tables(path: str | os.PathLike, learner, spec: str | None = None) -> None:
-    """Replace ``learner``'s tables by those in ``path``, all or nothing."""
-    learner.load_tables(read_tables(path, learner, spec))
+def select_tables(algorithm: str, tables: dict, choice: str) -> dict:
+    """The tables a load of ``choice`` installs from ``tables`` (a file's, as ``read_tables``
+    returns them): all of them, or the part with the rest fresh (zeros of the same shapes:
+    no counts, no learned model)."""
+    choice = check_choice(algorithm, choice)
+    if choice == ALL:
+        return tables
+    return {name: (np.zeros_like(table) if name in _FRESH[algorithm] else table)
+            for name, table in tables.items()}
+
+
+def load_tables(path: str | os.PathLike, learner, spec: str | None = None,
+                tables: str = ALL) -> None:
+    """Replace ``learner``'s tables by those in ``path``, all or nothing. ``tables``:
+    ``"all"`` (or ``""``) everything, for the env ``spec`` only; the learner's part
+    (``PARTS``: ``"t_values"``, ``"q_values"``, ``"v_values"``) alone, the rest fresh, also
+    from a table of the same model and size saved in a changed world (``same_model``).
+    Raises ``ValueError`` (naming the file, or ``tables``) and changes nothing if it does not
+    fit."""
+    choice = check_choice(learner.algorithm, tables)
+    learner.load_tables(select_tables(learner.algorithm,
+                                      read_tables(path, learner, spec, choice), choice))
