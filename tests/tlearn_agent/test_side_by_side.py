@@ -79,3 +79,54 @@ def test_one_default_model_size_the_readmes():
     sizes = re.findall(r"env_node --ros-args -p n:=(\d+)", readme)  # the ROS examples
     assert sizes and set(sizes) == {"4"}
     assert "`scripts/run` (default `--n 4`" in readme
+
+
+def test_a_shift_is_placed_where_the_env_applied_it_and_re_convergence_counted_from_it():
+    p = sbs.Progress("T-learning")
+    for episode, verdict in enumerate(["false", "true", "true", "true"], start=1):
+        p.saw((episode, 10 * episode, 0.0, 15), float(episode))
+        p.judged(episode, 10 * episode, verdict)
+    assert p.converged_at == (2, 20) and p.reconverged() is None
+    p.shift_applied(5)  # the env's reference: the shifted world from episode 5 on
+    assert p.shifted_at == (4, 40)
+    # the old world's "true" of a late reference is no re-convergence: a "false" first
+    for episode, verdict in [(5, "true"), (6, "false"), (7, "false"), (8, "true")]:
+        p.saw((episode, 10 * episode, 0.0, 15), float(episode))
+        p.judged(episode, 10 * episode, verdict)
+    assert p.reconverged_at == (8, 80) and p.reconverged() == (4, 40)
+
+
+def test_the_table_and_figure_mark_the_shift(tmp_path):
+    mdp = beam()
+    t, q = sbs.Progress("T-learning"), sbs.Progress("Q-learning")
+    for i in range(1, 8):
+        if i == 4:  # the references of the shifted world, from episode 4 on
+            t.shift_applied(4)
+            q.shift_applied(4)
+        t.saw((i, 10 * i, 2.0, 15), float(i))
+        q.saw((i, 10 * i, 2.0, 15), float(i))
+        t.judged(i, 10 * i, "true" if i in (2, 7) else "false")
+    progress = {"t_learning": t, "q_learning": q}
+    text = sbs.table(progress, mdp, sbs.terminals_by_reward(mdp), 7)
+    shift = next(line for line in text.splitlines() if line.startswith("skill_shift 7 from"))
+    assert "episode 4 (after 30 steps)" in shift
+    steps = next(line for line in text.splitlines() if "re-converged: steps after" in line)
+    assert steps.split()[-3:] == ["40", "not", "re-converged"]
+    sbs.learning_curve(progress, sbs.terminals_by_reward(mdp), tmp_path / "curve.png", 7)
+    assert (tmp_path / "curve.png").stat().st_size > 0
+    assert "skill_shift" not in table_of()
+
+
+@pytest.mark.parametrize("argv,words", [(["--shift-at", "0"], "--shift-at must be"),
+                                        (["--shift-at", "5", "--shift-seed", "0"],
+                                         "--shift-seed"),
+                                        (["--count-window", "-1"], "--count-window: count_window")])
+def test_bad_shift_arguments_are_refused(capsys, argv, words):
+    with pytest.raises(SystemExit):
+        sbs.parse_args(argv)
+    assert words in capsys.readouterr().err
+
+
+def test_the_count_window_is_off_unless_given():
+    assert sbs.parse_args(["--count-window", "5"]).count_window == 5
+    assert sbs.parse_args([]).count_window == 0

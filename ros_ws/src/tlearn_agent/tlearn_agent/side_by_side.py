@@ -8,6 +8,13 @@ side-by-side table and writes ``learning_curve.png``, ``episodes.csv`` and the n
 into ``--out``. With ``--record``, a recorder per namespace (``ros2 run tlearn_ros recorder``)
 writes a rosbag2 bag of the run into ``--out``/bags/<namespace>/ (docs/bags.md).
 
+With ``--shift-at EPISODE``, each env's ``skill_shift`` is set to ``--shift-seed`` (a
+parameter change through the env's parameter service, as ``ros2 param set /t_learning/env
+skill_shift 7`` makes it; not a restart) once its learner has reported that episode: the
+world's actions are permuted from the env's next episode on. A pair then runs until its
+learner has re-converged after the shift (``--after`` episodes more), the figure marks the
+shift and the table says the steps and episodes each learner took to re-converge.
+
 The table's "goal" is the model's most rewarding terminal state (15 on the balance beam,
 reward 2; the safe end 14 pays 1, falling off to 16 pays 0). Even a converged policy does
 not reach it every time: the learners go on exploring (epsilon, a uniformly random action
@@ -30,12 +37,21 @@ from pathlib import Path
 
 import numpy as np
 import rclpy
+from rcl_interfaces.srv import SetParameters
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from tlearn_core.config import QConfig, TConfig
-from tlearn_core.models import MODELS, ModelError, make_model, parse_model_kwargs, reference
+from tlearn_core.models import (
+    MODELS,
+    ModelError,
+    make_model,
+    parse_model_kwargs,
+    reference,
+    skill_shift,
+)
 from tlearn_core.models.sources import add_model_arguments
 from tlearn_core.storage import atomic_write, write_text
-from tlearn_msgs.msg import EpisodeStats
+from tlearn_msgs.msg import ConvergenceReference, EpisodeStats
 from tlearn_ros import bags, parameters, processes, qos, recorder_node, spinning
 from tqdm import tqdm
 
@@ -59,9 +75,47 @@ class Progress:
     finished: float | None = None
     first_seen: tuple[float, int] | None = None  # (time, total_steps) of the first episode
     last_seen: float | None = None  # time of the latest episode
+    #: the episode the env's skill_shift applied from (its convergence_reference says so)
+    shift_from: int | None = None
+    #: (episode, total_steps) at the end of the episode before it: where the shift is
+    shifted_at: tuple[int, int] | None = None
+    #: whether a report after the shift said "false" (the learner judged by the new world)
+    unconverged_after_shift: bool = False
+    reconverged_at: tuple[int, int] | None = None  # (episode, total_steps), after the shift
+
+    def shift_applied(self, episode: int) -> None:
+        """The env's world changed from ``episode`` on (reports up to it may be in)."""
+        self.shift_from = episode
+        self.shifted_at = next((tuple(e[:2]) for e in reversed(self.episodes)
+                                if e[0] <= episode - 1), None)
+        if self.shifted_at is None and episode <= 1:
+            self.shifted_at = (0, 0)
+
+    def judged(self, episode: int, total_steps: int, verdict: str) -> None:
+        """Note a report's ``policy_converged``: the first convergence, and after the shift
+        the first "true" that follows a "false"."""
+        if verdict == EpisodeStats.CONVERGED and self.converged_at is None:
+            self.converged_at = (episode, total_steps)
+        if self.shift_from is None or episode < self.shift_from \
+                or self.reconverged_at is not None:
+            return
+        if verdict == EpisodeStats.NOT_CONVERGED:
+            self.unconverged_after_shift = True
+        elif verdict == EpisodeStats.CONVERGED and self.unconverged_after_shift:
+            self.reconverged_at = (episode, total_steps)
+
+    def reconverged(self) -> tuple[int, int] | None:
+        """(episodes, steps) from the shift to re-convergence, or None (not yet)."""
+        if self.shifted_at is None or self.reconverged_at is None:
+            return None
+        return (self.reconverged_at[0] - self.shifted_at[0],
+                self.reconverged_at[1] - self.shifted_at[1])
 
     def saw(self, episode: tuple, now: float) -> None:
         self.episodes.append(episode)
+        if self.shift_from is not None and self.shifted_at is None \
+                and episode[0] >= self.shift_from - 1:
+            self.shifted_at = tuple(episode[:2])
         if self.first_seen is None:
             self.first_seen = (now, episode[1])
         self.last_seen = now
@@ -111,9 +165,25 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--record-steps", action="store_true",
                    help="--record, and the step topics too (observation and action: every "
                         "message of the loop; costs the loop some speed)")
+    p.add_argument("--shift-at", type=int, default=None, metavar="EPISODE",
+                   help="set each env's skill_shift to --shift-seed (a parameter change, as "
+                        "`ros2 param set`) once its learner has reported this episode: the "
+                        "actions are permuted from the env's next episode on; each pair then "
+                        "runs until its learner has re-converged (plus --after episodes)")
+    p.add_argument("--shift-seed", type=int, default=7, metavar="SEED",
+                   help="the skill_shift --shift-at sets (a seed, >= 1; default 7)")
+    p.add_argument("--count-window", type=int, default=0, metavar="W",
+                   help="the T-learner's count_window: forget stale counts (0: off, the "
+                        "report's; docs/skills.md measures 2, 5 and 20)")
     args = p.parse_args(argv)
+    try:
+        TConfig(count_window=args.count_window)
+    except ValueError as err:
+        p.error(f"--count-window: {err}")
     if args.n < 1 or args.budget < 1 or args.timeout <= 0 or args.after < 0:
         p.error("--n and --budget must be >= 1, --after >= 0 and --timeout > 0")
+    if args.shift_at is not None and args.shift_at < 1:
+        p.error(f"--shift-at must be an episode >= 1, got {args.shift_at}")
     low, high = parameters.BUSY_WAIT
     if args.busy_wait is None:
         args.busy_wait = parameters.BUSY_WAIT_DEFAULT if (os.cpu_count() or 1) >= 4 else 0.0
@@ -134,6 +204,14 @@ def parse_args(argv=None) -> argparse.Namespace:
         args.mdp = make_model(args.model, args.model_kwargs)
     except ModelError as err:
         p.error(f"--model {args.model}: {err}")
+    if args.shift_at is not None:
+        try:
+            if args.shift_seed < 1:
+                raise ModelError(f"skill_shift must be >= 1 here (0 is no shift), got "
+                                 f"{args.shift_seed}")
+            skill_shift(args.mdp, args.shift_seed)
+        except ModelError as err:
+            p.error(f"--shift-seed: {err}")
     return args
 
 
@@ -227,9 +305,10 @@ def start_pairs(args, logs: Path) -> dict:
     try:
         started.update(start_recorders(args, logs))
         for ns, learner, _ in AGENTS:
+            own = {"count_window": args.count_window} if learner == "t_learner" else {}
             started[f"{ns}/{learner}"] = processes.start(
                 "tlearn_agent", learner, namespace=f"/{ns}",
-                log_path=logs / f"{ns}_{learner}.log", params=common_params(args))
+                log_path=logs / f"{ns}_{learner}.log", params={**common_params(args), **own})
         if args.bags:
             wait_in_graph(lambda node, ns: node.count_publishers(f"/{ns}/action"), started)
         for ns, _, _ in AGENTS:
@@ -249,6 +328,41 @@ def common_params(args) -> dict:
     return {"seed": args.seed, "executor": args.executor, "busy_wait": args.busy_wait}
 
 
+class Shifter:
+    """Sets each env's ``skill_shift`` over its parameter service (what ``ros2 param set``
+    sends) once its learner has reported episode ``at``."""
+
+    def __init__(self, node: Node, at: int | None, seed: int):
+        self.at, self.seed = at, seed
+        self.clients = {ns: node.create_client(SetParameters, f"/{ns}/env/set_parameters")
+                        for ns, _, _ in AGENTS} if at is not None else {}
+        self.pending: dict = {}  # ns -> the future of its request
+        self.asked: set = set()  # the namespaces whose env took the request
+        self.failed = ""
+
+    def poll(self, progress: dict[str, Progress]) -> None:
+        """Send the request of each pair that reached ``at``; note each answer."""
+        for ns, client in self.clients.items():
+            p = progress[ns]
+            if ns in self.asked or not p.episodes or p.episodes[-1][0] < self.at:
+                continue
+            future = self.pending.get(ns)
+            if future is None:
+                if client.service_is_ready():
+                    request = SetParameters.Request(parameters=[
+                        Parameter("skill_shift", value=self.seed).to_parameter_msg()])
+                    self.pending[ns] = client.call_async(request)
+            elif future.done():
+                result = future.result().results[0]
+                if not result.successful:
+                    self.failed = f"/{ns}/env refused skill_shift {self.seed}: {result.reason}"
+                    self.clients = {}
+                    return
+                self.asked.add(ns)
+                tqdm.write(f"{p.label}: skill_shift {self.seed} set after episode "
+                           f"{p.episodes[-1][0]:,}; it applies from the env's next episode")
+
+
 def monitor(args, progress: dict[str, Progress], procs: dict, goal: int, codes: dict) -> str:
     """Spin a monitor node until both agents are done; returns why it stopped. A pair whose
     agent is done is stopped at once (its exit status goes into ``codes``)."""
@@ -257,10 +371,17 @@ def monitor(args, progress: dict[str, Progress], procs: dict, goal: int, codes: 
         def on_stats(msg: EpisodeStats, p=progress[ns]):
             p.saw((msg.episode, msg.total_steps, msg.episode_return, msg.final_state),
                   time.monotonic())
-            if msg.policy_converged == EpisodeStats.CONVERGED and p.converged_at is None:
-                p.converged_at = (msg.episode, msg.total_steps)
+            p.judged(msg.episode, msg.total_steps, msg.policy_converged)
         node.create_subscription(EpisodeStats, f"/{ns}/episode_stats", on_stats,
                                  qos.STEP_QOS)
+
+        def on_reference(msg: ConvergenceReference, p=progress[ns]):
+            if args.shift_at is not None and msg.skill_shift == args.shift_seed \
+                    and p.shift_from is None:
+                p.shift_applied(msg.from_episode)
+        node.create_subscription(ConvergenceReference, f"/{ns}/convergence_reference",
+                                 on_reference, qos.LATCHED_QOS)
+    shifter = Shifter(node, args.shift_at, args.shift_seed)
     bars = {ns: tqdm(total=args.budget, desc=f"{label:<10}", unit="step", position=i,
                      dynamic_ncols=True, leave=True)
             for i, (ns, _, label) in enumerate(AGENTS)}
@@ -269,21 +390,33 @@ def monitor(args, progress: dict[str, Progress], procs: dict, goal: int, codes: 
     try:
         while True:
             rclpy.spin_once(node, timeout_sec=0.1)
+            shifter.poll(progress)
+            if shifter.failed:
+                reason = shifter.failed
+                break
             for ns, p in progress.items():
                 bars[ns].n = min(p.total_steps, args.budget)
                 conv = (f"converged at episode {p.converged_at[0]:,}" if p.converged_at
                         else "learning")
+                if p.shifted_at is not None:
+                    conv += (f", re-converged at episode {p.reconverged_at[0]:,}"
+                             if p.reconverged_at else ", shifted: learning again")
                 bars[ns].set_postfix_str(
                     f"episodes {p.episodes[-1][0] if p.episodes else 0:,}, reached {goal} "
                     f"(the goal) {p.success_rate(goal):.0%}, {conv}", refresh=False)
                 bars[ns].refresh()
-                done = p.converged_at and p.episodes[-1][0] >= p.converged_at[0] + args.after
+                last = p.converged_at
+                if args.shift_at is not None:  # done only once re-converged after the shift
+                    last = p.reconverged_at
+                done = last and p.episodes[-1][0] >= last[0] + args.after
                 if p.finished is None and (done or p.total_steps >= args.budget):
                     p.finished = time.monotonic()
                     for name in [name for name in procs if name.startswith(f"{ns}/")]:
                         codes[name] = processes.stop(procs.pop(name))  # frees the cores
             if all(p.finished for p in progress.values()):
-                if not all(p.converged_at for p in progress.values()):
+                if not all(p.converged_at for p in progress.values()) or (
+                        args.shift_at is not None
+                        and not all(p.reconverged_at for p in progress.values())):
                     reason = "step budget spent"
                 break
             dead = [name for name, proc in procs.items() if proc.poll() is not None]
@@ -300,7 +433,8 @@ def monitor(args, progress: dict[str, Progress], procs: dict, goal: int, codes: 
     return reason
 
 
-def table(progress: dict[str, Progress], mdp, terminals: list[int]) -> str:
+def table(progress: dict[str, Progress], mdp, terminals: list[int],
+          shift_seed: int | None = None) -> str:
     """The side-by-side table, and under it what its goal and success rows mean."""
     goal = terminals[0]
     rows = [("", *(label for _, _, label in AGENTS))]
@@ -328,6 +462,21 @@ def table(progress: dict[str, Progress], mdp, terminals: list[int]) -> str:
               *col(lambda _, p: f"{p.success_rate(goal):.0%}")),
              ("  expected once converged", *col(lambda ns, _: expected[ns])),
              ("steps/s while learning *", *col(rate))]
+    if shift_seed is not None:
+        def shifted(_, p):
+            return (f"episode {p.shift_from:,} (after {p.shifted_at[1]:,} steps)"
+                    if p.shifted_at else "not shifted")
+
+        def again(i):
+            def cell(_, p):
+                if p.shifted_at is None:
+                    return "-"
+                taken = p.reconverged()
+                return f"{taken[i]:,}" if taken else "not re-converged"
+            return cell
+        rows += [(f"skill_shift {shift_seed} from", *col(shifted)),
+                 ("  re-converged: episodes after", *col(again(0))),
+                 ("  re-converged: steps after", *col(again(1)))]
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip() for r in rows]
     rewards = terminal_rewards(mdp)
@@ -343,13 +492,19 @@ def table(progress: dict[str, Progress], mdp, terminals: list[int]) -> str:
         "converged' is that share worked out from the model, for an optimal greedy choice.",
         "* from the end of the first episode to the end of the last (start-up excluded); a T "
         "step does more work than a Q step."]
+    if shift_seed is not None:
+        notes.append(f"skill_shift {shift_seed}: the actions permuted from the env's next "
+                     "episode on (a* is another action); 're-converged' is the first episode "
+                     "judged converged against the shifted world's reference after one "
+                     "judged not, counted from the shift.")
     lines.append("")
     lines += [wrapped for note in notes
               for wrapped in textwrap.wrap(note, 92, subsequent_indent="  ")]
     return "\n".join(lines)
 
 
-def learning_curve(progress: dict[str, Progress], terminals: list[int], path: Path) -> None:
+def learning_curve(progress: dict[str, Progress], terminals: list[int], path: Path,
+                   shift_seed: int | None = None) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -376,6 +531,13 @@ def learning_curve(progress: dict[str, Progress], terminals: list[int], path: Pa
         if p.converged_at:
             ax.axvline(p.converged_at[1], color=color, ls="--", lw=1,
                        label=f"{label}: policy converged ({p.converged_at[1]:,} steps)")
+        if p.shifted_at:
+            ax.axvline(max(p.shifted_at[1], 1), color=color, ls="-.", lw=1.5,
+                       label=f"{label}: skill_shift {shift_seed} from episode "
+                             f"{p.shift_from:,} ({p.shifted_at[1]:,} steps)")
+        if p.reconverged_at:
+            ax.axvline(p.reconverged_at[1], color=color, ls=(0, (1, 1)), lw=1,
+                       label=f"{label}: re-converged ({p.reconverged_at[1]:,} steps)")
     ax.set_xscale("log")
     ax.set_ylim(0, 1)
     ax.set_xlabel("steps (actions executed over ROS topics)")
@@ -414,7 +576,8 @@ def main(argv=None) -> int:
         codes.update({name: processes.stop(proc) for name, proc in procs.items()})
         rclpy.try_shutdown()
     print(f"\nstopped: {reason}\n")
-    print(table(progress, args.mdp, terminals))
+    shift_seed = args.shift_seed if args.shift_at is not None else None
+    print(table(progress, args.mdp, terminals, shift_seed))
     bad = {name: code for name, code in codes.items() if code not in (0, -2)}
     if bad:
         print(f"\nprocesses that did not exit cleanly: {bad}; see {logs}/", file=sys.stderr)
@@ -424,7 +587,7 @@ def main(argv=None) -> int:
     for ns, _, label in AGENTS:
         writer.writerows((label, *e) for e in progress[ns].episodes)
     write_text(args.out / "episodes.csv", out.getvalue())
-    learning_curve(progress, terminals, args.out / "learning_curve.png")
+    learning_curve(progress, terminals, args.out / "learning_curve.png", shift_seed)
     print(f"\nwrote {args.out}/learning_curve.png and episodes.csv")
     for ns, bag in args.bags.items():
         if bag.is_dir():
