@@ -29,7 +29,7 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from tlearn_core import models, sizes
 from tlearn_core.lockstep import IGNORED_KINDS
-from tlearn_core.models.changes import MAX_SEED, check_seed
+from tlearn_core.models.shifts import MAX_SEED, check_seed
 from tlearn_msgs.msg import ConvergenceReference, EnvSpec, EnvStats
 from tlearn_ros import fault_log, messages, parameters, qos, spinning
 

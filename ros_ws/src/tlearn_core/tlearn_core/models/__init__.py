@@ -1,7 +1,7 @@
 """MDP models: the T-learning report's, Gymnasium's toy_text, P tables from files and the
 user's own (``make_model``), and their exact solutions. No ROS in here."""
 
-from .changes import skill_shift
+from .shifts import skill_shift
 from .mdp import CompiledTable, Outcome, TabularMDP, draw_start, sample_outcome, start_at
 from .report_mdps import MODELS, balance_beam, make, two_path, two_path_no_a_star
 from .solver import (

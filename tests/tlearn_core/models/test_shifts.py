@@ -20,7 +20,7 @@ from tlearn_core.models import (
     skill_shift,
     two_path,
 )
-from tlearn_core.models.changes import MAX_SEED, permutation
+from tlearn_core.models.shifts import MAX_SEED, permutation
 
 # -- the permuted world -------------------------------------------------------------------
 
