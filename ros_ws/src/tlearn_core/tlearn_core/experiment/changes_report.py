@@ -270,16 +270,12 @@ def render(summary: dict, setup, pictures: list[tuple[str, str]]) -> str:
 def run_experiment(args, command: str) -> int:
     """``scripts/reproduce --experiment transfer|shift``: run, write trials.csv,
     summary.json, REPORT.md and the figures into ``args.out``."""
-    import csv
-    import io
     import json
     import time
 
-    from tqdm import tqdm
-
     from ..storage import atomic_write, write_text
     from . import changes
-    from .reproduce import _machine
+    from .reproduce import PARTIAL, _machine, as_they_finish, csv_text
 
     setup = changes.Setup(
         experiment=args.experiment, base_seed=args.seed, max_steps=args.max_steps,
@@ -291,30 +287,13 @@ def run_experiment(args, command: str) -> int:
           f"actions {','.join(map(str, args.actions))}, {args.trials} each), {args.workers} "
           f"workers, output {args.out}/", flush=True)
     started = time.perf_counter()
-    outcomes: list[Outcome] = []
-    partial = args.out / "trials.partial.csv"
-    with partial.open("w", newline="") as handle, \
-            tqdm(total=len(jobs), unit="trial", dynamic_ncols=True) as bar:
-        writer = csv.DictWriter(handle, fieldnames=COLUMNS)
-        writer.writeheader()
-        for found in changes.run_all(jobs, setup, args.workers):
-            for o in found:
-                outcomes.append(o)
-                writer.writerow(o.row())
-            handle.flush()
-            if found:
-                last = found[-1]
-                bar.set_postfix_str(f"last {last.algorithm}/{last.n_actions}: "
-                                    f"{last.condition} {last.steps:,} steps")
-            bar.update()
+    outcomes: list[Outcome] = as_they_finish(
+        args.out, COLUMNS, len(jobs), lambda bar: changes.run_all(jobs, setup, args.workers),
+        lambda o: f"last {o.algorithm}/{o.n_actions}: {o.condition} {o.steps:,} steps")
     wall = time.perf_counter() - started
     outcomes.sort(key=lambda o: (o.world, o.n_actions, _order(o.condition), o.trial))
-    text = io.StringIO()
-    writer = csv.DictWriter(text, fieldnames=COLUMNS)
-    writer.writeheader()
-    writer.writerows(o.row() for o in outcomes)
-    write_text(args.out / "trials.csv", text.getvalue())
-    partial.unlink()
+    write_text(args.out / "trials.csv", csv_text(COLUMNS, [o.row() for o in outcomes]))
+    (args.out / PARTIAL).unlink()
     summary = summarise(outcomes, seed=args.seed,
                         shift_after=setup.shift_after if args.experiment == "shift" else 0)
     summary.update({"experiment": args.experiment, "command": command,

@@ -249,12 +249,38 @@ def _without_suite(argv) -> list[str]:
     return kept
 
 
-def _csv(rows: list[dict]) -> str:
+#: Where rows go as trials finish (removed once trials.csv is written).
+PARTIAL = "trials.partial.csv"
+
+
+def csv_text(columns, rows) -> str:
+    """``rows`` (dicts) as CSV text with the header ``columns`` (other keys left out)."""
     out = io.StringIO()
-    writer = csv.DictWriter(out, fieldnames=COLUMNS, extrasaction="ignore")
+    writer = csv.DictWriter(out, fieldnames=columns, extrasaction="ignore")
     writer.writeheader()
     writer.writerows(rows)
     return out.getvalue()
+
+
+def as_they_finish(out: Path, columns, total: int, batches, postfix) -> list:
+    """Collect the results of ``batches(bar)`` (an iterator of lists of results, one list a
+    finished trial) under a progress bar of ``total`` trials, appending each result's
+    ``row()`` to ``out/trials.partial.csv`` as it comes, so an interrupted run keeps what it
+    measured; ``postfix(result)`` describes the last one on the bar."""
+    results = []
+    with (out / PARTIAL).open("w", newline="") as handle, \
+            tqdm(total=total, unit="trial", dynamic_ncols=True) as bar:
+        writer = csv.DictWriter(handle, fieldnames=columns, extrasaction="ignore")
+        writer.writeheader()
+        for batch in batches(bar):
+            for result in batch:
+                results.append(result)
+                writer.writerow(result.row())
+            handle.flush()
+            if batch:
+                bar.set_postfix_str(postfix(batch[-1]))
+            bar.update()
+    return results
 
 
 def _machine() -> dict:
@@ -273,8 +299,10 @@ def _over_ros(args, bar, run_group):
             def progress(done, steps, a=algorithm, n=n_actions):
                 bar.set_postfix_str(f"{a}/{n} over ROS: {done}/{args.trials} done, "
                                     f"{steps:,} steps", refresh=True)
-            yield from run_group(algorithm, n_actions, args.trials, args.seed, args.max_steps,
-                                 args.executor, logs=logs, on_progress=progress)
+            for result in run_group(algorithm, n_actions, args.trials, args.seed,
+                                    args.max_steps, args.executor, logs=logs,
+                                    on_progress=progress):
+                yield [result]
 
 
 def main(argv=None, run_group=None) -> int:
@@ -307,25 +335,15 @@ def main(argv=None, run_group=None) -> int:
           f"actions {','.join(map(str, args.actions))}, {args.trials} each, {args.workers} "
           f"workers, output {args.out}/", flush=True)
     started = time.perf_counter()
-    results: list[TrialResult] = []
-    partial = args.out / "trials.partial.csv"
-    with partial.open("w", newline="") as handle, \
-            tqdm(total=len(specs), unit="trial", dynamic_ncols=True) as bar:
-        writer = csv.DictWriter(handle, fieldnames=COLUMNS, extrasaction="ignore")
-        writer.writeheader()
-        trials = (_over_ros(args, bar, run_group) if args.over_ros
-                  else run_all(specs, args.workers))
-        for result in trials:
-            results.append(result)
-            writer.writerow(result.row())
-            handle.flush()
-            bar.set_postfix_str(f"last {result.algorithm}/{result.n_actions}: "
-                                f"{result.steps:,} steps")
-            bar.update()
+    results: list[TrialResult] = as_they_finish(
+        args.out, COLUMNS, len(specs),
+        lambda bar: (_over_ros(args, bar, run_group) if args.over_ros
+                     else ([r] for r in run_all(specs, args.workers))),
+        lambda r: f"last {r.algorithm}/{r.n_actions}: {r.steps:,} steps")
     wall = time.perf_counter() - started
     results.sort(key=lambda r: (r.n_actions, list(ALGORITHMS).index(r.algorithm), r.trial))
-    write_text(args.out / "trials.csv", _csv([r.row() for r in results]))
-    partial.unlink()
+    write_text(args.out / "trials.csv", csv_text(COLUMNS, [r.row() for r in results]))
+    (args.out / PARTIAL).unlink()
 
     summary = summarise(results, seed=args.seed, report_model=args.model == "balance_beam")
     summary.update({
