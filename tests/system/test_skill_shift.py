@@ -50,7 +50,10 @@ def test_a_skill_shift_under_a_converged_t_learner_and_it_re_converges(ros, proc
     ros.spin_until(lambda: alive() and any(m.policy_converged == EpisodeStats.CONVERGED
                                            for m in stats), 45.0, "the T-learner converged")
     converged = time.monotonic()
-    assert references and references[-1].skill_shift == 0
+    # latched: a late subscriber gets it once discovery has matched it (not ordered with
+    # the episode stats)
+    ros.spin_until(lambda: references, 10.0, "the latched convergence_reference")
+    assert references[-1].skill_shift == 0
     before = beam_row(references[-1])
     params = ParamClient(ros, probe, "/env")
     result = params.set(skill_shift=SEED)[0]
