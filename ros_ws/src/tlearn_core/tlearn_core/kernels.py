@@ -63,10 +63,36 @@ def nth_best(values, first, pick):
     return first  # unreachable
 
 
+@_jit_inline
+def row_max(table, s):
+    """max of the row ``table[s]`` (a loop: numba's ``table[s].max()`` costs several times
+    more on a row of a hundred values; the same value)."""
+    best = table[s, 0]
+    for a in range(1, table.shape[1]):
+        if table[s, a] > best:
+            best = table[s, a]
+    return best
+
+
+@_jit_inline
+def max_at(values, indices):
+    """max of ``values[indices]`` without making that array (-inf for no indices)."""
+    if indices.shape[0] == 0:
+        return -np.inf
+    best = values[indices[0]]
+    for i in range(1, indices.shape[0]):
+        if values[indices[i]] > best:
+            best = values[indices[i]]
+    return best
+
+
 @_jit
 def greedy_within(values, allowed):
     """True if every tied-best action of ``values`` is ``allowed`` (a boolean mask)."""
-    best = values.max()
+    best = values[0]
+    for a in range(1, values.shape[0]):
+        if values[a] > best:
+            best = values[a]
     for a in range(values.shape[0]):
         if values[a] == best and not allowed[a]:
             return False
@@ -290,7 +316,7 @@ def skill_action_values(succ, n_succ, c_sas, c_sa, goals, s, kappa, out):
 def q_learn(q_values, s, a, s2, r, terminal, alpha, gamma):
     """Q(s, a) <- Q(s, a) + alpha [r + gamma max_a' Q(s', a') - Q(s, a)]; target r at a
     terminal state."""
-    target = r if terminal else r + gamma * q_values[s2].max()
+    target = r if terminal else r + gamma * row_max(q_values, s2)
     q_values[s, a] += alpha * (target - q_values[s, a])
 
 
@@ -469,7 +495,9 @@ def action_values(algo, tables, s, kappa, gamma, out):
         skill_action_values(tables.succ, tables.n_succ, tables.c_sas, tables.c_sa,
                             tables.goals, s, kappa, out)
     else:
-        out[:] = tables.q_values[s]
+        q_values = tables.q_values
+        for a in range(out.shape[0]):
+            out[a] = q_values[s, a]
 
 
 @_jit_inline
@@ -585,4 +613,4 @@ def prefers(algo, tables, shift_s, shift_to, shift_alt, to_actions, alt_actions,
         return (slot_value(tables.succ, tables.n_succ, tables.t_values, shift_s, shift_to)
                 > slot_value(tables.succ, tables.n_succ, tables.t_values, shift_s, shift_alt))
     action_values(algo, tables, shift_s, kappa, gamma, values)
-    return values[to_actions].max() > values[alt_actions].max()
+    return max_at(values, to_actions) > max_at(values, alt_actions)

@@ -39,6 +39,7 @@ from .kernels import (
     prefers,
     widen,
 )
+from .draws import draws_of
 from .learners import compact
 from .models import TabularMDP, draw_start, sample_outcome
 
@@ -252,11 +253,14 @@ def run_trial(algorithm: str, mdp: TabularMDP, solution, config=None, seed: int 
     t = mdp.table
     code = ALGORITHMS[algorithm]
     rng = np.random.default_rng(seed)
+    # the draws through the addresses of rng's bit generator: the same draws as rng's own
+    # random() and integers(0, n), cheaper in compiled code than numba's generator methods
+    draws = draws_of(rng)
     started = time.perf_counter()
     (total_steps, total_episodes, shift, steps, episodes, row_full, visits, greedy,
      correct) = _run(
         code, t.out_prob, t.out_next, t.out_reward, t.out_terminal, t.n_out,
-        mdp.start_states, mdp.start_cdf, params_of(config), start, rng,
+        mdp.start_states, mdp.start_cdf, params_of(config), start, draws,
         int(max_steps), int(max_episode_steps), solution.check_states, solution.optimal,
         shift_s, shift_to, shift_alt, to_actions, alt_actions, int(window), visit,
         int(after), bool(record))

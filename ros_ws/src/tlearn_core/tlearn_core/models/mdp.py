@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import numba
 import numpy as np
 
-from ..draws import compiled_for, draw_addresses, next_double
+from ..draws import compiled_for, draw_addresses, next_double, uniform
 
 #: One outcome of taking an action: (probability, next_state, reward, terminated).
 Outcome = tuple[float, int, float, bool]
@@ -43,10 +43,11 @@ def outcome_at(out_prob, n_out, s, a, u):
 
 @numba.njit(cache=True, nogil=True, inline="always")
 def sample_outcome(out_prob, n_out, s, a, rng):
-    """Index k of the outcome of action ``a`` in state ``s``, drawn from ``rng``."""
+    """Index k of the outcome of action ``a`` in state ``s``, drawn from ``rng`` (a
+    generator or its ``draws.Draws``)."""
     if n_out[s, a] == 1:
         return 0
-    return outcome_at(out_prob, n_out, s, a, rng.random())
+    return outcome_at(out_prob, n_out, s, a, uniform(rng))
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
@@ -66,7 +67,7 @@ def draw_start(start_states, start_cdf, rng):
     ``rng.random()`` (as ``TabularMDP.reset`` draws it)."""
     if start_states.shape[0] == 1:
         return start_states[0]
-    return start_at(start_states, start_cdf, rng.random())
+    return start_at(start_states, start_cdf, uniform(rng))
 
 
 @numba.njit(cache=True, nogil=True)
