@@ -14,7 +14,8 @@
 - our own code per step: the env's and the learners' callbacks in one process, no transport;
 - the in-process core: steps a second of the compiled trial loop per learner on the beam
   (101 actions), and T's on Taxi and on the tests' 100 x 100 gridworld (10,000 states), and
-  the wall time of ``scripts/reproduce --actions 101 --trials 50``.
+  the wall time of ``scripts/reproduce --actions 101 --trials 50`` (on every core, in the
+  bench's process; and with ``--workers 1`` as a command of its own).
 
 The ping-pongs and the loops are measured interleaved: all of their processes start at once,
 each pair in its own namespace, and in each round every pair runs in turn while the others
@@ -243,6 +244,9 @@ def measure(args: argparse.Namespace) -> dict:
     if not args.skip_reproduce:
         r["reproduce_101_seconds"] = in_process.reproduce_seconds()
         print(f"  reproduce 101 x 50 (T+Q)  {r['reproduce_101_seconds']:9.1f} s", flush=True)
+        r["reproduce_101_one_worker_seconds"] = in_process.reproduce_one_worker_seconds()
+        print(f"  the same, --workers 1     {r['reproduce_101_one_worker_seconds']:9.1f} s "
+              "(scripts/reproduce as a command)", flush=True)
     return r
 
 

@@ -98,3 +98,21 @@ def reproduce_seconds() -> float:
         start = time.monotonic()
         reproduce.main(["--actions", "101", "--trials", "50", "--out", out, "--no-figures"])
         return time.monotonic() - start
+
+
+#: ``scripts/reproduce``'s work that ``reproduce_one_worker_seconds`` times (the issue's
+#: figure: 101 actions, 50 trials of T and Q, one worker, no figures).
+ONE_WORKER = ("--actions", "101", "--trials", "50", "--algorithms", "t,q", "--workers", "1",
+              "--no-figures")
+
+
+def reproduce_one_worker_seconds() -> float:
+    """Wall seconds of ``scripts/reproduce`` on ``ONE_WORKER``'s work as a command (its own
+    process: the start-up, imports and cached compiled code counted, as a user waits)."""
+    import subprocess
+
+    with tempfile.TemporaryDirectory() as out:
+        start = time.monotonic()
+        subprocess.run([sys.executable, "-m", "tlearn_agent.reproduce", *ONE_WORKER,
+                        "--out", out], check=True, stdout=subprocess.DEVNULL, timeout=600)
+        return time.monotonic() - start

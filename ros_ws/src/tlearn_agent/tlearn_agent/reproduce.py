@@ -7,7 +7,13 @@ import sys
 
 from tlearn_core.experiment import reproduce
 
-from .over_ros import run_group
+
+def run_group(*args, **kwargs):
+    """``over_ros.run_group``, imported when ``--over-ros`` needs it (rclpy costs a run in
+    process alone a second of start-up)."""
+    from .over_ros import run_group as through_the_nodes
+
+    return through_the_nodes(*args, **kwargs)
 
 
 def main(argv=None) -> int:
