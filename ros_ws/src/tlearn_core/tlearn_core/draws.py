@@ -92,6 +92,23 @@ else:
         "``next_uint32(state)``.")
 
 
+if numba.config.DISABLE_JIT:
+    def voidptr(address):
+        """The address as a pointer (compiled code only; here the address itself)."""
+        return address
+else:
+    @intrinsic
+    def voidptr(typingctx, address):
+        """The integer ``address`` as a ``void *`` (for ``numba.carray``)."""
+        if not isinstance(address, numba.types.Integer):
+            return None
+
+        def codegen(context, builder, signature, args):
+            return builder.inttoptr(args[0], ir.IntType(8).as_pointer())
+
+        return numba.types.voidptr(address), codegen
+
+
 @numba.njit(cache=True, nogil=True, inline="always")
 def integer_below(n, fn32_address, state_address):
     """``rng.integers(0, n)`` for 1 <= n <= 2**31, drawn here from the generator of

@@ -25,7 +25,7 @@ from collections import namedtuple
 import numba
 import numpy as np
 
-from .draws import integer, integer_in_loop, uniform
+from .draws import integer, integer_in_loop, uniform, voidptr
 
 _jit = numba.njit(cache=True, nogil=True)
 #: For the small pieces the compiled loops call every step: inlined there (numba does not
@@ -464,6 +464,29 @@ def new_tables(algo, n_states1, n_actions, q_init, successors):
                   np.zeros((m_rows * m_acts, 2), dtype=np.int64),
                   np.zeros(1, dtype=np.int64),
                   np.full(n_states1 if algo == SKILL else 1, -1, dtype=np.int64))
+
+
+@_jit_inline
+def _view(a):
+    """``a`` as a view its caller owns: the same memory, shape and type, with no reference
+    count of its own. Compiled code counts the references of every array it binds, with
+    atomic increments that cost a step of the trial loop most of its time (perf, issue #20);
+    a view skips them. Only for arrays that live, in the caller, as long as the view."""
+    return numba.carray(voidptr(a.ctypes.data), a.shape, a.dtype)
+
+
+#: ``_view``; with compilation off (``NUMBA_DISABLE_JIT``) the array itself.
+view = (lambda a: a) if numba.config.DISABLE_JIT else _view
+
+
+@_jit
+def borrowed(tables):
+    """``tables`` as ``view``s (the caller keeps ``tables`` alive while they are used)."""
+    return Tables(view(tables.succ), view(tables.n_succ), view(tables.t_values),
+                  view(tables.c_sas), view(tables.c_sa), view(tables.pending),
+                  view(tables.pending_reward), view(tables.q_values), view(tables.v_values),
+                  view(tables.r_sas), view(tables.terminal_seen), view(tables.pairs),
+                  view(tables.n_pairs), view(tables.goals))
 
 
 def widen(tables: dict, successors: int) -> dict:

@@ -27,8 +27,9 @@ from .config import DynaQConfig, QConfig, TConfig, TD0Config
 from .kernels import (
     ALGORITHMS,
     TABLES_OF,
-    action_values,
     Tables,
+    action_values,
+    borrowed,
     converged,
     correct_states,
     end_episode,
@@ -37,6 +38,7 @@ from .kernels import (
     new_tables,
     params_of,
     prefers,
+    view,
     widen,
 )
 from .draws import draws_of
@@ -52,13 +54,20 @@ CONFIGS = {"t": TConfig, "q": QConfig, "dyna": DynaQConfig, "td0": TD0Config}
 def _run(algo, out_prob, out_next, out_reward, out_terminal, n_out, start_states, start_cdf,
          params, tables, rng, max_steps, max_episode_steps, check_states, optimal,
          shift_s, shift_to, shift_alt, to_actions, alt_actions, window, visit_states,
-         after, record):
+         after, record, values, visited):
+    # every array the loop reads or writes at each step as a view (``kernels.view``: no
+    # reference counting; the caller holds them): the same loop, more than twice as fast
+    tables = borrowed(tables)
+    out_prob, out_next, out_reward = view(out_prob), view(out_next), view(out_reward)
+    out_terminal, n_out = view(out_terminal), view(n_out)
+    start_states, start_cdf = view(start_states), view(start_cdf)
+    check_states, optimal = view(check_states), view(optimal)
+    to_actions, alt_actions, visit_states = view(to_actions), view(alt_actions), view(visit_states)
+    values, visited = view(values), view(visited)
     n_actions = n_out.shape[1]
     epsilon, kappa, gamma = params.epsilon, params.kappa, params.gamma
-    values = np.zeros(n_actions)
     n_visit = visit_states.shape[0]
     visits = np.zeros((64, n_visit), dtype=np.int64)
-    visited = np.zeros(n_visit, dtype=np.bool_)
     n_check = check_states.shape[0]
     right = np.zeros(64 if record else 0, dtype=np.float32)
 
@@ -263,7 +272,7 @@ def run_trial(algorithm: str, mdp: TabularMDP, solution, config=None, seed: int 
         mdp.start_states, mdp.start_cdf, params_of(config), start, draws,
         int(max_steps), int(max_episode_steps), solution.check_states, solution.optimal,
         shift_s, shift_to, shift_alt, to_actions, alt_actions, int(window), visit,
-        int(after), bool(record))
+        int(after), bool(record), np.zeros(mdp.n_actions), np.zeros(visit.size, dtype=np.bool_))
     seconds = time.perf_counter() - started
     converged = steps >= 0
     if not converged:
