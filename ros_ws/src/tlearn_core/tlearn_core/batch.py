@@ -17,6 +17,7 @@ from .kernels import (
     ALGORITHMS,
     TABLES_OF,
     Tables,
+    borrowed,
     converged,
     end_episode,
     epsilon_greedy,
@@ -24,6 +25,7 @@ from .kernels import (
     new_tables,
     params_of,
     prefers,
+    view,
     widen,
 )
 from .sizes import INITIAL_SUCCESSORS
@@ -57,6 +59,11 @@ def _round(algo, n_states, tables, params, step, previous_state, action, state, 
     its transition as a non-terminal one, then is answered and ended as a terminal one.
     Returns 0, a fault code, or ``ROW_FULL`` (with ``resume[0]`` the copy whose row of its
     previous state was full)."""
+    # the tables and the answer's arrays as views (``kernels.view``: no reference counting;
+    # the caller holds them), each copy's slices views too
+    tables = borrowed(tables)
+    values, out_action = view(values), view(out_action)
+    check_states, optimal = view(check_states), view(optimal)
     n_actions = values.shape[0]
     epsilon, kappa, gamma = params.epsilon, params.kappa, params.gamma
     k = state.shape[0]
