@@ -113,6 +113,11 @@ def reproduce_one_worker_seconds() -> float:
 
     with tempfile.TemporaryDirectory() as out:
         start = time.monotonic()
-        subprocess.run([sys.executable, "-m", "tlearn_agent.reproduce", *ONE_WORKER,
-                        "--out", out], check=True, stdout=subprocess.DEVNULL, timeout=600)
-        return time.monotonic() - start
+        done = subprocess.run([sys.executable, "-m", "tlearn_agent.reproduce", *ONE_WORKER,
+                               "--out", out], stdout=subprocess.DEVNULL,
+                              stderr=subprocess.PIPE, text=True, timeout=600)
+        seconds = time.monotonic() - start
+    if done.returncode != 0:
+        raise RuntimeError(f"scripts/reproduce {' '.join(ONE_WORKER)} exited with "
+                           f"{done.returncode}: {done.stderr.strip().splitlines()[-1:]}")
+    return seconds
