@@ -319,3 +319,33 @@ def test_a_widened_row_keeps_its_successors_and_takes_new_ones_in_ascending_orde
         assert tables.t_values[2, i] == (0.75 if s2 == 3 else 0.5) * s2
         assert tables.c_sas[2, s2 % 3, i] == order.count(s2)
     assert not tables.t_values[2, n:].any() and not tables.c_sas[2, :, n:].any()
+
+
+# -- views without reference counts --------------------------------------------------------
+
+
+def test_a_view_is_the_same_memory_and_refuses_a_strided_array():
+    import numba
+    from tlearn_core.kernels import view
+
+    @numba.njit
+    def write_through(a):
+        v = view(a)
+        v[1, 2] = 7.0
+        return v.shape[0] * 10 + v.shape[1], v[0, 0]
+
+    a = np.zeros((3, 4))
+    a[0, 0] = 5.0
+    assert write_through(a) == (34, 5.0) and a[1, 2] == 7.0
+    with pytest.raises(ValueError, match="C-contiguous arrays only"):
+        write_through(np.zeros((3, 8))[:, ::2])
+
+
+def test_borrowed_tables_are_views_of_every_table():
+    tables = k.new_tables(k.T_LEARNING, 5, 3, 0.0, 2)
+    views = k.borrowed(tables)
+    for name in k.Tables._fields:
+        mine, theirs = getattr(tables, name), getattr(views, name)
+        assert theirs.shape == mine.shape and theirs.dtype == mine.dtype, name
+    views.t_values[2, 1] = 0.25
+    assert tables.t_values[2, 1] == 0.25

@@ -471,7 +471,10 @@ def _view(a):
     """``a`` as a view its caller owns: the same memory, shape and type, with no reference
     count of its own. Compiled code counts the references of every array it binds, with
     atomic increments that cost a step of the trial loop most of its time (perf, issue #20);
-    a view skips them. Only for arrays that live, in the caller, as long as the view."""
+    a view skips them. Only for C-contiguous arrays (others are refused) that live, in the
+    caller, as long as the view."""
+    if not a.flags.c_contiguous:  # a view reads the memory in C order
+        raise ValueError("kernels.view takes C-contiguous arrays only")
     return numba.carray(voidptr(a.ctypes.data), a.shape, a.dtype)
 
 
