@@ -54,9 +54,9 @@ def test_a_transfer_row_is_the_trial_its_seeds_say(tmp_path):
     first = run_trial("t", a, reference(a), seed=int(row["seed_a"]), visit_states=())
     assert first.steps == int(row["steps_a"])
     again = run_trial("t", b, reference(b), seed=int(row["seed_b"]), visit_states=(),
-                      tables=carried(first.tables, "values"))
+                      tables=carried("t", first.tables, "values"))
     assert again.steps == int(row["steps"])
-    fresh = carried(first.tables, "values")
+    fresh = carried("t", first.tables, "values")
     assert fresh["c_sas"].sum() == 0 and np.array_equal(fresh["t_values"],
                                                         first.tables["t_values"])
 

@@ -143,14 +143,10 @@ def test_a_bad_count_window_is_refused(bad):
 
 def test_count_window_0_changes_nothing():
     mdp = balance_beam(4)
-    sol = solve_beam(mdp)
+    sol = reference(mdp)
     a = run_trial("t", mdp, sol, seed=3)
     b = run_trial("t", mdp, sol, TConfig(count_window=0), seed=3)
     assert (a.steps, a.episodes, a.shift_episode) == (b.steps, b.episodes, b.shift_episode)
-
-
-def solve_beam(mdp):
-    return reference(mdp)
 
 
 # -- trials from carried tables, past convergence, recorded -------------------------------

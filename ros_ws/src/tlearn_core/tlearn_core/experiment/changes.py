@@ -37,6 +37,7 @@ import numpy as np
 
 from ..config import TConfig
 from ..models import make_model, reference, skill_shift
+from ..storage import ALL, PARTS, select_tables
 from ..trial import CONFIGS, run_trial
 
 EXPERIMENTS = ("transfer", "shift")
@@ -122,15 +123,13 @@ def shift_conditions(family: str, setup: Setup) -> list[tuple[str, object]]:
     return [(family, CONFIGS[family]())]
 
 
-def carried(tables: dict, what: str | None) -> dict | None:
-    """What a condition starts B from: nothing, A's values with fresh counts (T: the rows of
-    successors and T kept, C zero), or everything."""
+def carried(algorithm: str, tables: dict, what: str | None) -> dict | None:
+    """What a condition starts B from: nothing, A's values alone (what loading a table's
+    part installs, ``storage.select_tables``: for T the rows of successors and T kept, the
+    counts fresh), or everything."""
     if what is None:
         return None
-    if what == "values" and "c_sas" in tables:
-        return {name: (np.zeros_like(table) if name in ("c_sas", "c_sa") else table)
-                for name, table in tables.items()}
-    return tables
+    return select_tables(algorithm, tables, PARTS[algorithm] if what == "values" else ALL)
 
 
 def worlds(n_actions: int, setup: Setup, trial: int):
@@ -172,7 +171,7 @@ def run_transfer_job(job: Job, setup: Setup) -> list[Outcome]:
             if what is not None and not first.converged:
                 continue  # nothing learned to carry
             r = run_trial(job.family, b, ref, config, seed=seed_b, max_steps=setup.max_steps,
-                          visit_states=(), tables=carried(first.tables, what))
+                          visit_states=(), tables=carried(job.family, first.tables, what))
             out.append(Outcome("transfer", world, condition, job.family, job.n_actions,
                                job.trial, seed_a, seed_b, shift_seed,
                                first.steps if first.converged else -1, r.steps, r.episodes,
