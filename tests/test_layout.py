@@ -79,6 +79,12 @@ def imported_modules(path: Path) -> list[str]:
     return names
 
 
+#: The one module of tlearn_agent that builds env nodes: the composed executable, which runs
+#: an env and its learners in one process (tlearn_agent's package.xml depends on tlearn_env
+#: for it). No other learner module may reach the env's package.
+COMPOSERS = {"tlearn_agent": {"composed.py"}}
+
+
 @pytest.mark.parametrize("package,forbidden", [
     ("tlearn_agent", ("tlearn_env", "bench")),
     ("tlearn_env", ("tlearn_agent", "bench")),
@@ -87,8 +93,10 @@ def imported_modules(path: Path) -> list[str]:
 ])
 def test_packages_import_only_the_layers_below(package, forbidden):
     bad = [f"{p.relative_to(REPO)}: {m}" for p in sorted((SRC / package).rglob("*.py"))
-           for m in imported_modules(p) if m.split(".")[0] in forbidden]
+           for m in imported_modules(p) if m.split(".")[0] in forbidden
+           and not (p.name in COMPOSERS.get(package, ()) and m.split(".")[0] == "tlearn_env")]
     assert bad == []
+
 
 
 #: The command-line tools of tlearn_agent that start envs themselves (and so may build the

@@ -25,7 +25,8 @@ REQUIRE = "TLEARN_REQUIRE_ROS_TOOLS"
 #: Every executable of the project's packages, as ``ros2 pkg executables`` lists them
 EXECUTABLES = {
     "tlearn_env": {"env_node", "batch_env"},
-    "tlearn_agent": {"t_learner", "q_learner", "skill_controller", "batch_learner"},
+    "tlearn_agent": {"t_learner", "q_learner", "skill_controller", "batch_learner",
+                     "composed"},
     "tlearn_ros": {"recorder"},
 }
 

@@ -166,6 +166,60 @@ def test_skill_decomposition_with_the_cli(procs, tmp_path):
     stop_cleanly(env, t_learner, skill)
 
 
+def graph(namespace: str, nodes: tuple[str, ...]) -> dict:
+    """What the CLI shows of ``nodes`` in ``namespace``: the node list, each node's
+    ``ros2 node info`` (its publishers, subscribers, services, with types) and ``ros2 param
+    list``; waits until every node is listed."""
+    names = {f"{namespace}/{node}" for node in nodes}
+    for _ in range(10):
+        listed = set(ros2("node", "list", "--no-daemon", "--spin-time", "3").stdout.split())
+        if names <= listed:
+            break
+    shown = {"nodes": sorted(n for n in listed if n.startswith(f"{namespace}/"))}
+    for name in sorted(names):
+        shown[name] = _discovered("node", "info", name)
+    # every node's parameters in one command: "/ns/node:" and its names, indented, in turn
+    shown["params"] = _discovered("param", "list", complete=lambda out: all(
+        f"{name}:" in out.split() for name in names))
+    return shown
+
+
+def _discovered(*args: str, tries: int = 3, complete=lambda out: True) -> str:
+    """What ``ros2 ARGS --no-daemon`` prints, tried again while it fails (does not find a
+    node) or ``complete(output)`` is false: each try discovers the graph anew, within its
+    spin time."""
+    for _ in range(tries - 1):
+        done = ros2(*args, "--no-daemon", "--spin-time", "3", check=False)
+        if done.returncode == 0 and complete(done.stdout):
+            return done.stdout
+    out = ros2(*args, "--no-daemon", "--spin-time", "3").stdout
+    assert complete(out), out
+    return out
+
+
+def test_composed_nodes_show_the_cli_the_graph_they_show_apart(procs, tmp_path):
+    ns, nodes = "/cli_composed", ("env", "t_learner", "skill_controller")
+    apart = [run(procs, "tlearn_env", "env_node", ns, n=2, seed=2),
+             run(procs, "tlearn_agent", "t_learner", ns, seed=2, act=False, table_dir=tmp_path),
+             run(procs, "tlearn_agent", "skill_controller", ns, seed=2, table_dir=tmp_path)]
+    assert echo_once(f"{ns}/action")["agent"] == "skill_controller"
+    seen_apart = graph(ns, nodes)
+    stop_cleanly(*apart)
+    composed = start(procs, "run", "tlearn_agent", "composed", "env_node", "t_learner",
+                     "skill_controller", "--ros-args", "-r", f"__ns:={ns}", "-p", "n:=2",
+                     "-p", "seed:=2", "-p", "t_learner:act:=false", "-p",
+                     f"table_dir:={tmp_path}", label="composed")
+    assert echo_once(f"{ns}/action")["agent"] == "skill_controller"
+    seen_composed = graph(ns, nodes)
+    assert seen_composed["nodes"] == seen_apart["nodes"] == sorted(f"{ns}/{n}" for n in nodes)
+    for name in seen_apart:
+        assert seen_composed[name] == seen_apart[name], name
+    assert_param(f"{ns}/t_learner", "act", "Boolean value is: False")
+    assert "Set parameter successful" in set_param(f"{ns}/skill_controller", "kappa", "1")
+    save_and_load(f"{ns}/skill_controller", tmp_path / "composed.npz")
+    stop_cleanly(composed)
+
+
 def test_batch_nodes_with_the_cli(procs):
     ns = "/cli_batch"
     env = run(procs, "tlearn_env", "batch_env", ns, n=2, batch=3, seed=1)

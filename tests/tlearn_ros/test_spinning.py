@@ -208,3 +208,57 @@ def test_spin_of_an_idle_node_returns_when_stopping(ros, polls):
     ros.spin_until(lambda: served.ticks >= 10, 5.0, "timer ticks of an idle node")
     served.close()  # asserts the spin thread ended
     assert not polls, "an idle node polled for step messages when its timer woke it"
+
+
+def test_nodes_composed_in_one_process_hand_each_other_their_steps_in_one_serve(
+        ros, monkeypatch):
+    """Two nodes of one context spun together (``spin([a, b])``): a ping-pong between them
+    runs to its end through one waiter, in order, none lost or doubled; the waiter is built
+    once, at the first round, and closed at the end."""
+    monkeypatch.setattr(CountingWaiter, "made", [])
+    context = Context()
+    rclpy.init(context=context, domain_id=ros.domain_id,
+               signal_handler_options=SignalHandlerOptions.NO)
+    ping_node = rclpy.create_node("composed_ping", context=context)
+    pong_node = rclpy.create_node("composed_pong", context=context)
+    ping = ping_node.create_publisher(Observation, "ping", qos.STEP_QOS)
+    pong = pong_node.create_publisher(Action, "pong", qos.STEP_QOS)
+    pinged, answers, done = [], [], threading.Event()
+
+    def on_ping(msg: Observation) -> None:
+        pinged.append(msg.step)
+        pong.publish(Action(episode=1, step=msg.step, action=0, agent="composed_pong"))
+
+    def on_pong(msg: Action) -> None:
+        if answers and msg.step == answers[-1]:
+            return  # the answer to a re-sent first ping
+        answers.append(msg.step)
+        if msg.step < ROUND_TRIPS:
+            ping.publish(Observation(episode=1, step=msg.step + 1, state=1))
+        else:
+            done.set()
+
+    spinning.step_subscription(pong_node, pong_node.create_subscription(
+        Observation, "ping", on_ping, qos.STEP_QOS))
+    spinning.step_subscription(ping_node, ping_node.create_subscription(
+        Action, "pong", on_pong, qos.STEP_QOS))
+    # until the first answer (the two may match after the first ping)
+    ping_node.create_timer(0.2, lambda: None if answers else ping.publish(
+        Observation(episode=1, step=1, state=1)))
+    thread = threading.Thread(target=spinning.spin, args=(
+        [ping_node, pong_node], "single", done.is_set, 0.0, CountingWaiter), daemon=True)
+    thread.start()
+    try:
+        assert done.wait(60.0), f"{len(answers)} of {ROUND_TRIPS} round trips in 60 s"
+        thread.join(5.0)
+        assert not thread.is_alive(), "spin did not return within 5 s of stopping()"
+    finally:
+        done.set()
+        thread.join(5.0)
+        ping_node.destroy_node()
+        pong_node.destroy_node()
+        context.try_shutdown()
+    assert answers == list(range(1, ROUND_TRIPS + 1))
+    assert pinged[-ROUND_TRIPS:] == answers
+    waiter, = CountingWaiter.made  # one for both nodes; the executor's own rounds take
+    assert waiter.taken > 1.9 * ROUND_TRIPS and waiter.closed  # the few messages between

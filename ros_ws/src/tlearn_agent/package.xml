@@ -11,6 +11,7 @@
   <exec_depend>rclpy</exec_depend>
   <exec_depend>tlearn_msgs</exec_depend>
   <exec_depend>tlearn_core</exec_depend>
+  <exec_depend>tlearn_env</exec_depend>
   <exec_depend>tlearn_ros</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>launch</exec_depend>

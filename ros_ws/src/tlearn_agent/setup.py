@@ -14,12 +14,12 @@ setup(
         ("share/" + package_name + "/launch", sorted(glob("launch/*.py"))),
         ("share/" + package_name + "/config", sorted(glob("config/*.yaml"))),
     ],
-    install_requires=["setuptools", "numpy", "matplotlib", "tqdm", "tlearn_core", "tlearn_ros"],
+    install_requires=["setuptools", "numpy", "matplotlib", "tqdm", "tlearn_core", "tlearn_env", "tlearn_ros"],
     zip_safe=True,
     maintainer="tlearn maintainers",
     maintainer_email="tlearn-maintainers@example.com",
     description="The ROS 2 learner nodes: t_learner, q_learner, skill_controller, "
-                "batch_learner.",
+                "batch_learner; composed (an env and its learners in one process).",
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
@@ -27,6 +27,7 @@ setup(
             "q_learner = tlearn_agent.q_learner_node:main",
             "skill_controller = tlearn_agent.skill_controller_node:main",
             "batch_learner = tlearn_agent.batch_learner:main",
+            "composed = tlearn_agent.composed:main",
         ],
     },
 )

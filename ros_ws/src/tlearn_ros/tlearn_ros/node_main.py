@@ -66,7 +66,9 @@ def _init(args) -> None:
                                            "-r from:=to, --params-file FILE") from None
 
 
-def run(make_node: Callable[[], Node], args=None, waiter_class: type = StepWaiter) -> int:
+def run(make_node: Callable[[], Node] | list[Callable[[], Node]], args=None,
+        waiter_class: type = StepWaiter,
+        check: Callable[[list[Node]], None] | None = None) -> int:
     """``main()`` of every executable, after ros2/examples' talker: init, build the node,
     spin, and tear down on Ctrl-C or SIGTERM without a traceback, exit status 0 (or the
     node's ``exit_status`` after its ``destroy_node``: 1 when a learner's save at shutdown
@@ -88,9 +90,17 @@ def run(make_node: Callable[[], Node], args=None, waiter_class: type = StepWaite
     executor would log a traceback): the spin ends, the same one line, exit status 2.
 
     ``waiter_class``: what serves the node's lock-step subscriptions (see ``spin``); a
-    profiler passes a subclass of ``StepWaiter`` that times them."""
+    profiler passes a subclass of ``StepWaiter`` that times them.
+
+    ``make_node`` may be a list: the nodes composed in one process (``composed``), built in
+    that order in one context and spun on one executor (the one they all name: nodes that
+    name different ones stop the start-up), polling for the longest ``busy_wait`` any of
+    them has; ``check`` given the nodes (it raises ``StartupError`` for a composition that
+    cannot work), then the overrides checked together (``parameters.check_group``); torn
+    down in the reverse order; the exit status is the highest any of them gives."""
+    makers = make_node if isinstance(make_node, (list, tuple)) else [make_node]
     stop = []
-    starting = [True]  # until the node is built, a signal stops the start-up at once
+    starting = [True]  # until the nodes are built, a signal stops the start-up at once
 
     def on_signal(number, frame):
         stop.append(number)
@@ -100,17 +110,27 @@ def run(make_node: Callable[[], Node], args=None, waiter_class: type = StepWaite
 
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, on_signal)
-    node = None
+    nodes: list[Node] = []
     try:
         _init(args)
-        node = make_node()
+        if len(makers) == 1:
+            nodes.append(makers[0]())
+            parameters.check_overrides(nodes[0], args)
+        else:
+            with parameters.deferred_checks():
+                for make in makers:
+                    nodes.append(make())
+            if check is not None:
+                check(nodes)
+            parameters.check_group(nodes, args)
         starting[0] = False
-        parameters.check_overrides(node, args)
-        refusals = getattr(node, "refusals", [])
-        spin(node, node.executor_name, lambda: bool(stop or refusals),
-             getattr(node, "busy_wait", 0.0), waiter_class)
-        if refusals and not stop:
-            raise refusals[0]
+        executor_name = _one_executor(nodes)
+        refusals = [getattr(node, "refusals", []) for node in nodes]
+        spin(nodes, executor_name, lambda: bool(stop or any(refusals)),
+             max(getattr(node, "busy_wait", 0.0) for node in nodes), waiter_class)
+        for refused in refusals:
+            if refused and not stop:
+                raise refused[0]
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except StartupInterrupted as err:
@@ -123,7 +143,7 @@ def run(make_node: Callable[[], Node], args=None, waiter_class: type = StepWaite
         return 2
     finally:
         starting[0] = False
-        if node is not None:
+        for node in reversed(nodes):
             node.destroy_node()
         rclpy.try_shutdown()
         # Torn down: a signal from now on finds nothing to stop. Ignored, not left to the
@@ -133,4 +153,16 @@ def run(make_node: Callable[[], Node], args=None, waiter_class: type = StepWaite
         for signum in (signal.SIGINT, signal.SIGTERM):
             signal.signal(signum, signal.SIG_IGN)
     # a node whose teardown failed (a learner's last checkpoint) says so with its exit status
-    return getattr(node, "exit_status", 0)
+    return max((getattr(node, "exit_status", 0) for node in nodes), default=0)
+
+
+def _one_executor(nodes: list[Node]) -> str:
+    """The executor every node names (its ``executor`` parameter); nodes composed in one
+    process that name different ones cannot share it (``StartupError``)."""
+    names = {node.get_name(): getattr(node, "executor_name", "single") for node in nodes}
+    if len(set(names.values())) > 1:
+        given = ", ".join(f"{node} {name}" for node, name in names.items())
+        raise StartupError(nodes[0].get_name(), f"parameter executor: nodes composed in one "
+                           f"process spin on one executor, but they name different ones "
+                           f"({given}); give one to all: -p executor:=single or events")
+    return next(iter(names.values()))

@@ -4,6 +4,7 @@ descriptions), validated as a batch; a bad value at start-up stops the node with
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import difflib
 import sys
@@ -162,15 +163,16 @@ def text_rules(args, names) -> list[str]:
     return argv
 
 
-def _command_line_names(node: Node, args) -> list[str]:
-    """The names of the ``-p`` rules of the command line that reach this node."""
+def _command_line_names(node: Node, args, aimed_only: bool = False) -> list[str]:
+    """The names of the ``-p`` rules of the command line that reach this node (with
+    ``aimed_only``: of those aimed at it by name, ``-p NODE:name:=value``)."""
     argv = list(sys.argv if args is None else args)
     names = []
     for flag, rule in zip(argv, argv[1:]):
         if flag in ("-p", "--param") and ":=" in rule:
             name = rule.split(":=", 1)[0]
             target, _, name = name.rpartition(":")
-            if not target or target.lstrip("/") == node.get_name():
+            if (not target and not aimed_only) or target.lstrip("/") == node.get_name():
                 names.append(name)
     return names
 
@@ -185,18 +187,69 @@ def _override_names(node: Node, cli: list[str]) -> list[str]:
 _checked: weakref.WeakSet = weakref.WeakSet()  # the nodes check_overrides has seen
 
 
+def _nearest(name: str, own: list[str]) -> str:
+    """``name`` with the nearest of the names ``own``, for a refusal."""
+    near = difflib.get_close_matches(name, own, n=3)
+    return f"{name} (nearest: {', '.join(near)})" if near else name
+
+
 def _unknown(node: Node, names, own: list[str]) -> list[str]:
     """``names`` the node did not declare, each with its nearest declared names."""
-    parts = []
-    for name in names:
-        if node.has_parameter(name) or name.startswith("qos_overrides."):
-            continue
-        near = difflib.get_close_matches(name, own, n=3)
-        parts.append(f"{name} (nearest: {', '.join(near)})" if near else name)
-    return parts
+    return [_nearest(name, own) for name in names
+            if not node.has_parameter(name) and not name.startswith("qos_overrides.")]
 
 
-def check_overrides(node: Node, args=None) -> None:
+#: While true (``deferred_checks``), ``check_overrides`` checks nothing: nodes composed in
+#: one process are checked together once all are built (``check_group``).
+_deferred = [False]
+
+
+@contextlib.contextmanager
+def deferred_checks():
+    """A context in which ``check_overrides`` checks nothing (the nodes built in it are
+    checked with ``check_group`` afterwards)."""
+    _deferred[0] = True
+    try:
+        yield
+    finally:
+        _deferred[0] = False
+
+
+def check_group(nodes, args=None) -> None:
+    """``check_overrides`` for nodes composed in one process: a rule every node gets
+    (``-p name:=value``, a file's ``/**``) is refused (or warned about) only if none of them
+    declared it; one aimed at a node (a file's ``env:`` entry) is checked against that
+    node."""
+    names = sorted({name for node in nodes for name in node.list_parameters([], 0).names
+                    if not name.startswith("qos_overrides.")})
+    argv = list(sys.argv if args is None else args)
+    everyone = [rule.split(":=", 1)[0] for flag, rule in zip(argv, argv[1:])
+                if flag in ("-p", "--param") and ":=" in rule
+                and ":" not in rule.split(":=", 1)[0]]
+    parts = [_nearest(name, names) for name in everyone
+             if name not in names and not name.startswith("qos_overrides.")]
+    if parts:
+        raise StartupError(", ".join(node.get_name() for node in nodes),
+                           f"no such parameter in any node of this process: "
+                           f"{'; '.join(parts)}")
+    for node in nodes:
+        check_overrides(node, args, others=[other for other in nodes if other is not node])
+
+
+def refuse_unknown(node: Node, names) -> None:
+    """Refuse (``StartupError``, one line with the nearest declared names) the ``names``
+    given to ``node`` that it did not declare."""
+    own = [name for name in sorted(node.list_parameters([], 0).names)
+           if not name.startswith("qos_overrides.")]
+    parts = _unknown(node, names, own)
+    if not parts:
+        return
+    listed = "" if len(parts) == 1 and "nearest" in parts[0] else \
+        f"; the parameters of {node.get_name()}: {', '.join(own)}"
+    raise StartupError(node.get_name(), f"no such parameter: {'; '.join(parts)}{listed}")
+
+
+def check_overrides(node: Node, args=None, others=()) -> None:
     """Refuse a ``-p`` override of the command line that names no parameter the node
     declared (a misspelled name would otherwise be ignored in silence): one line naming it
     and the nearest declared names. An unknown name that comes only from a parameter file
@@ -204,22 +257,22 @@ def check_overrides(node: Node, args=None) -> None:
     rclpy's own parameters (``use_sim_time``, ...) are declared ones too; QoS overrides
     (``qos_overrides.*``) are left to rclpy. ``node_main.run`` calls it once the node is
     built; a node that logs while it is being built calls it before, once all its
-    parameters are declared, so that a refusal is the only line. Checks a node once."""
-    if node in _checked:
+    parameters are declared, so that a refusal is the only line. Checks a node once.
+    ``others``: the nodes composed with it in one process (see ``check_group``); a name
+    one of them declared is not this node's to refuse unless the rule was aimed at this
+    node."""
+    if _deferred[0] or node in _checked:
         return
     _checked.add(node)
     own = [name for name in sorted(node.list_parameters([], 0).names)
            if not name.startswith("qos_overrides.")]
+    elsewhere = {name for other in others for name in other.list_parameters([], 0).names}
+    aimed = _command_line_names(node, args, aimed_only=True)
     cli = _command_line_names(node, args)
-    from_files = [n for n in _override_names(node, cli) if n not in cli]
+    from_files = [n for n in _override_names(node, cli) if n not in cli and n not in elsewhere]
     ignored = _unknown(node, from_files, own)
     if ignored:
         node.get_logger().warning(
             f"parameter file entries that name no parameter of {node.get_name()}, ignored: "
             f"{'; '.join(ignored)}")
-    parts = _unknown(node, cli, own)
-    if not parts:
-        return
-    listed = "" if len(parts) == 1 and "nearest" in parts[0] else \
-        f"; the parameters of {node.get_name()}: {', '.join(own)}"
-    raise StartupError(node.get_name(), f"no such parameter: {'; '.join(parts)}{listed}")
+    refuse_unknown(node, [n for n in cli if n in aimed or n not in elsewhere])

@@ -184,12 +184,17 @@ class StepWaiter:
 
 
 class LockStepExecutor(SingleThreadedExecutor):
-    """rclpy's single-threaded executor, and after each of its rounds, for each node added
-    that has lock-step subscriptions (``step_subscription``, marked before ``add_node``),
-    a ``serve`` of its ``StepWaiter`` (``waiter_class``, a subclass, if given) while step
-    messages keep coming. ``stopping()`` ends a serve early; ``busy_wait`` goes to each
-    waiter. A node whose waiter cannot be made on this rclpy (``FastPathUnavailable``) is
-    served as by the plain executor, and its logger says so once."""
+    """rclpy's single-threaded executor, and after each of its rounds a ``serve`` of one
+    ``StepWaiter`` (``waiter_class``, a subclass, if given) over the lock-step subscriptions
+    (``step_subscription``, marked before ``add_node``) of every node added, while step
+    messages keep coming. One waiter for all: nodes composed in one process (an env and its
+    learner) hand each other their step messages inside one serve, where a waiter each
+    would serve one node until the other's silence ended it. The waiter is built at the
+    first round after a node was added or removed, from the first of those nodes (its
+    context; a profiling subclass also takes its name and publishers). ``stopping()`` ends
+    a serve early; ``busy_wait`` goes to the waiter. If the waiter cannot be made on this
+    rclpy (``FastPathUnavailable``), the step subscriptions are served as by the plain
+    executor, and the first node's logger says so once."""
 
     def __init__(self, *, context=None, stopping: Callable[[], bool] | None = None,
                  busy_wait: float = 0.0, waiter_class: type | None = None) -> None:
@@ -197,40 +202,66 @@ class LockStepExecutor(SingleThreadedExecutor):
         self.stopping = stopping or (lambda: False)
         self.busy_wait = busy_wait
         self.waiter_class = waiter_class or StepWaiter
-        self._waiters: dict[Node, StepWaiter] = {}
+        self._step_nodes: list[Node] = []  # the nodes added that have step subscriptions
+        self._waiter: StepWaiter | None = None
+        self._stale = False  # nodes came or went since the waiter was built
+        self._warned = False
 
     def add_node(self, node: Node) -> bool:
         added = super().add_node(node)
-        steps = step_subscriptions(node)
-        if added and steps:
-            try:
-                self._waiters[node] = self.waiter_class(node, steps, busy_wait=self.busy_wait)
-            except FastPathUnavailable as err:
-                node.get_logger().warning(
-                    f"lock-step fast path off, the plain executor serves the step "
-                    f"subscriptions: this rclpy lacks what it needs ({err})")
+        if added and step_subscriptions(node):
+            self._step_nodes.append(node)
+            self._stale = True
         return added
 
     def remove_node(self, node: Node) -> None:
         super().remove_node(node)
-        waiter = self._waiters.pop(node, None)
+        if node in self._step_nodes:
+            self._step_nodes.remove(node)
+            self._close_waiter()
+            self._stale = True
+
+    def _close_waiter(self) -> None:
+        waiter, self._waiter = self._waiter, None
         if waiter is not None:
             waiter.close()
 
+    def _build_waiter(self) -> None:
+        self._stale = False
+        if not self._step_nodes:
+            return
+        steps = [sub for node in self._step_nodes for sub in step_subscriptions(node)]
+        try:
+            self._waiter = self.waiter_class(self._step_nodes[0], steps,
+                                             busy_wait=self.busy_wait)
+        except FastPathUnavailable as err:
+            if not self._warned:
+                self._warned = True
+                self._step_nodes[0].get_logger().warning(
+                    f"lock-step fast path off, the plain executor serves the step "
+                    f"subscriptions: this rclpy lacks what it needs ({err})")
+
     def waiter(self, node: Node) -> StepWaiter | None:
-        """What serves ``node``'s lock-step subscriptions; None: the plain executor does."""
-        return self._waiters.get(node)
+        """What serves ``node``'s lock-step subscriptions (built at the first round after
+        it was added); None: the plain executor does."""
+        if self._stale:
+            self._close_waiter()
+            self._build_waiter()
+        return self._waiter if node in self._step_nodes else None
 
     def spin_once(self, timeout_sec: float | None = None) -> None:
         super().spin_once(timeout_sec)
-        for waiter in list(self._waiters.values()):
-            # the node's other work meanwhile: the plain round, not this one
-            waiter.serve(super(), self.stopping)
+        if self._stale:
+            self._close_waiter()
+            self._build_waiter()
+        if self._waiter is not None:
+            # the nodes' other work meanwhile: the plain round, not this one
+            self._waiter.serve(super(), self.stopping)
 
     def shutdown(self, timeout_sec: float | None = None) -> bool:
         done = super().shutdown(timeout_sec)
-        while self._waiters:
-            self._waiters.popitem()[1].close()
+        self._close_waiter()
+        self._step_nodes.clear()
         return done
 
 
@@ -260,21 +291,26 @@ def make_executor(name: str, context=None, *, stopping: Callable[[], bool] | Non
     raise ValueError(f"executor must be one of {', '.join(EXECUTORS)}, got {name!r}")
 
 
-def spin(node: Node, executor_name: str = "single", stopping=lambda: False,
+def spin(nodes: Node | list[Node], executor_name: str = "single", stopping=lambda: False,
          busy_wait: float = 0.0, waiter_class: type | None = None) -> None:
-    """Spin until shutdown or ``stopping()``. A loop of ``spin_once`` with a timeout, not
-    ``spin()``: the EventsExecutor's ``spin()`` in the PyPI wheels busy-waits and ignores
-    SIGINT/SIGTERM; this loop idles and stops on a signal with either executor. With the
-    single-threaded executor (a ``LockStepExecutor``) the node's step subscriptions are
-    served by a ``StepWaiter`` (or ``waiter_class``, a subclass), polling up to
-    ``busy_wait`` seconds for each next message; the waiter's ``close()`` is called at the
-    end."""
-    executor = make_executor(executor_name, node.context, stopping=stopping,
+    """Spin ``nodes`` (one node, or several composed in one process, all in one context) on
+    one executor until shutdown or ``stopping()``. A loop of ``spin_once`` with a timeout,
+    not ``spin()``: the EventsExecutor's ``spin()`` in the PyPI wheels busy-waits and
+    ignores SIGINT/SIGTERM; this loop idles and stops on a signal with either executor.
+    With the single-threaded executor (a ``LockStepExecutor``) the nodes' step
+    subscriptions are served by one ``StepWaiter`` (or ``waiter_class``, a subclass),
+    polling up to ``busy_wait`` seconds for each next message; the waiter's ``close()`` is
+    called at the end."""
+    nodes = [nodes] if isinstance(nodes, Node) else list(nodes)
+    context = nodes[0].context
+    executor = make_executor(executor_name, context, stopping=stopping,
                              busy_wait=busy_wait, waiter_class=waiter_class)
-    executor.add_node(node)
+    for node in nodes:
+        executor.add_node(node)
     try:
-        while rclpy.ok(context=node.context) and not stopping():
+        while rclpy.ok(context=context) and not stopping():
             executor.spin_once(timeout_sec=0.2)
     finally:
-        executor.remove_node(node)
+        for node in nodes:
+            executor.remove_node(node)
         executor.shutdown()
