@@ -370,3 +370,91 @@ def test_convergence_is_unknown_until_a_reference_comes():
         agent.set_reference(sol.optimal[1:], sol.check_states)
     with pytest.raises(ValueError, match="check states"):
         agent.set_reference(sol.optimal, [0])
+
+
+@pytest.mark.parametrize("kwargs", [{"answers": False}, {"defer": True}])
+@pytest.mark.parametrize("first", ["start", None])
+@pytest.mark.parametrize("learner_class", [TLearner, QLearner])
+def test_the_short_path_of_an_agent_that_does_not_answer_at_once_changes_nothing(
+        learner_class, first, kwargs):
+    """With ``on_learned`` (a T-learner with act:=false naming goals, a skill controller that
+    acts when its goal came first), the next step of an episode under way takes a short
+    path: the same stream into it and into the loop without it gives the same verdicts,
+    replies, sends, calls of on_learned (with what the loop has learned at each, not its
+    books: they are kept after), tables and
+    state after each observation."""
+    mdp = balance_beam(3, rng=np.random.default_rng(4))
+    start = mdp.start_state if first else None
+    sent = {"short": [], "every": []}
+    learned = {"short": [], "every": []}
+    loops = {}
+    acts = np.random.default_rng(5)
+    act_at = set(int(i) for i in np.nonzero(acts.random(9000) < 0.3)[0])  # acts on learning
+    index = [0]
+
+    def hook(name):
+        def on_learned(obs):
+            loop = loops[name]
+            learned[name].append((obs, loop.current, loop.last_key, loop.last_reply,
+                                  sum(float(t.sum()) for t in loop.learner.tables.values())))
+            if kwargs.get("defer") and index[0] in act_at:
+                loop.act_now()
+        return on_learned
+
+    for name, cls in (("short", AgentLoop), ("every", EveryCaseLoop)):
+        loops[name] = cls(learner_class(mdp.n_states, mdp.n_actions,
+                                        rng=np.random.default_rng(1)),
+                          start_state=start, send=sent[name].append, on_learned=hook(name),
+                          **kwargs)
+    general = []
+    every_case = loops["short"]._on_any_observation
+    loops["short"]._on_any_observation = lambda obs: general.append(obs) or every_case(obs)
+    env, stray_rng = LockStepEnv(mdp, max_episode_steps=5, incarnation=1), \
+        np.random.default_rng(9)
+    seen, outputs, stray = [], {name: [] for name in loops}, None
+    for i in range(8000):
+        index[0] = i
+        obs = env.current
+        draw = stray_rng.random()
+        if draw < 0.02 and stray is not None:  # the last stray again
+            obs = stray
+        elif draw < 0.05 and seen:
+            obs = stray = seen[int(stray_rng.integers(0, len(seen)))]
+        elif draw < 0.07:
+            obs = obs._replace(state=mdp.n_states + 1)
+        elif draw < 0.08:
+            obs = obs._replace(reward=float("nan"))
+        elif draw < 0.15:
+            obs = obs._replace(stamp=i)
+        if i in (3000, 6000):
+            env = LockStepEnv(mdp, max_episode_steps=5, incarnation=i)
+            obs = env.current
+            if i == 3000:
+                for loop in loops.values():
+                    loop.env_restarted()
+        seen.append(obs)
+        replies = {}
+        for name, loop in loops.items():
+            out = loop.on_observation(obs)
+            if kwargs.get("defer") and loop.last_reply is None and i % 3 == 0:
+                loop.act_now()  # its goal came later
+            outputs[name].append((out, loop.started, loop._stale, loop.last_key, loop.current,
+                                  loop.last_reply, loop._steps, loop._return, loop._episode,
+                                  list(loop.recent.items())))
+            replies[name] = loop.last_reply
+        assert replies["short"] == replies["every"]
+        reply = replies["short"]
+        if reply is None or (reply.episode, reply.step) != env.current.key:
+            # not answered (yet): the env moves on as if answered (one agent, lock-step)
+            env.answer(env.current.episode, env.current.step,
+                       END_OF_EPISODE if env.current.ended else 0, "agent")
+        elif stray_rng.random() > 0.1:  # else lost: the env re-sends
+            env.answer(reply.episode, reply.step, reply.action, "agent")
+    assert outputs["short"] == outputs["every"]
+    assert sent["short"] == sent["every"]
+    assert learned["short"] == learned["every"] and len(learned["short"]) > 2000
+    short, every = loops["short"], loops["every"]
+    assert short.counts == every.counts and short.total_steps == every.total_steps
+    assert len(general) < 8000 - 2000  # the short path took most steps
+    for name, table in short.learner.tables.items():
+        assert np.array_equal(table, every.learner.tables[name]), name

@@ -129,6 +129,12 @@ class LearnerNode(LearnerBase):
     def after_observation(self, obs) -> None:
         """Called after each new observation was taken (the T-learner names goals here)."""
 
+    #: For a node that does not answer at once (a T-learner with act:=false, the skill
+    #: controller): a method called with each new observation whose episode goes on, the
+    #: moment it is learned from, before the loop keeps its books (``AgentLoop``'s
+    #: ``on_learned``): where such a node does what the others wait for. None: nothing.
+    on_learned = None
+
     # -- the learner ----------------------------------------------------------------------------
 
     def declare_learner(self) -> type:
@@ -175,7 +181,8 @@ class LearnerNode(LearnerBase):
         self.loop = AgentLoop(self.learner, answers=self.answers, defer=self.defer,
                               start_state=self._start_state(msg),
                               send=lambda reply: self.send(reply),  # as self.send is now
-                              wants_summary=self._wants_summary)
+                              wants_summary=self._wants_summary,
+                              on_learned=self.on_learned)
         self.get_logger().info(f"env {self.spec_text}: {msg.n_states} states, "
                                f"{msg.n_actions} actions; "
                                f"{'answering' if self.answers else 'not answering'}")

@@ -34,6 +34,12 @@ class SkillControllerNode(LearnerNode):
         self.waiting_since = None
         self.goal_key = (0, -1)  # (episode, step) of the last goal_state received
 
+    def on_learned(self, obs) -> None:
+        # the observation learned from: if its goal came first, the answer goes now, before
+        # the loop keeps its books
+        if self.goal_key == obs.key:
+            self._act()
+
     def after_observation(self, obs) -> None:
         if self.loop.last_reply is not None or obs.terminal or obs.truncated:
             return

@@ -31,6 +31,7 @@ class TLearnerNode(LearnerNode):
             event_callbacks=PublisherEventCallbacks(matched=self._on_goal_matched))
         self.goal_listeners = self.goal_pub.get_subscription_count()
         self._goal_msg = GoalState()  # one message object, refilled: publish copies it out
+        self._goal_named = None  # the observation whose goal went out from on_learned
 
     def _on_goal_matched(self, info) -> None:
         self.goal_listeners = info.current_count
@@ -40,7 +41,19 @@ class TLearnerNode(LearnerNode):
             "answer observations with actions; false: only learn and publish goal_state",
             read_only=True), "true or false")
 
+    def on_learned(self, obs) -> None:
+        # act:=false: the goal is this node's answer, named once the observation is learned
+        # from (as an action would be chosen), before the loop keeps its books
+        self._goal_named = obs
+        self._name_goal(obs)
+
     def after_observation(self, obs) -> None:
+        if obs is self._goal_named:  # named already (on_learned)
+            self._goal_named = None
+            return
+        self._name_goal(obs)
+
+    def _name_goal(self, obs) -> None:
         # nobody listening (no skill controller, no topic echo): the goal row is neither
         # read from the table nor converted into a message
         if not self.publish_goals or not self.goal_listeners:

@@ -78,13 +78,21 @@ class AgentLoop:
         wants_summary: asked at each episode's end, after the answer went, whether to sum
             the episode up (its convergence check is a compiled call over the check states);
             a learner node with nobody to report to says no. None: always.
+        on_learned: for an agent that does not answer at once (``answers`` false, or
+            ``defer``): called with each new observation whose episode goes on, the moment
+            it is learned from, before the books are kept (what a step's answer is to the
+            others: a T-learner with act:=false names its goal there, a skill controller
+            whose goal came first acts there with ``act_now``). With it, the next step of
+            the episode under way takes a short path as an answered one does. None: no
+            call, every observation of such an agent takes the general path.
     """
 
     def __init__(self, learner: Learner, answers: bool = True, defer: bool = False,
                  optimal: np.ndarray | None = None, check_states=None,
                  start_state: int | None = None,
                  send: Callable[[Reply], None] | None = None,
-                 wants_summary: Callable[[], bool] | None = None):
+                 wants_summary: Callable[[], bool] | None = None,
+                 on_learned: Callable[[Obs], None] | None = None):
         self.learner = learner
         self.start_state = start_state
         self.started: Obs | None = None  # the next episode's start, begun at a terminal
@@ -94,6 +102,7 @@ class AgentLoop:
         self.set_reference(optimal, check_states)
         self.send = send
         self.wants_summary = wants_summary
+        self.on_learned = on_learned
         self._n_states, self._n_actions = learner.n_states, learner.n_actions
         self.counts: Counter[str] = Counter()
         self.last_key: tuple[int, int] = (0, -1)
@@ -193,15 +202,32 @@ class AgentLoop:
         episode, step, state, reward, terminal, previous_state, action, truncated, \
             incarnation, _ = obs
         ident = (incarnation, episode, step)
+        answering = self.answers and not self.defer
         if not (step > 0 and episode == self._episode and incarnation == self._incarnation
-                and self.answers and not self.defer
+                and (answering or self.on_learned is not None)
                 and (episode, step) > self.last_key and 1 <= state <= self._n_states
                 and 1 <= previous_state <= self._n_states and 0 <= action < self._n_actions
                 and -math.inf < reward < math.inf and ident not in self.recent):
             return self._on_any_observation(obs)
-        # the next step of the episode under way, valid, answered at once: on a short path,
-        # what _on_any_observation does for it, without the other cases (a test checks that
-        # both give the same verdicts, replies, counts and tables)
+        # the next step of the episode under way, valid: on a short path, what
+        # _on_any_observation does for it, without the other cases (a test checks that both
+        # give the same verdicts, replies, counts and tables)
+        if not answering:  # learned from, handed to on_learned, answered later (or never)
+            if terminal or truncated:
+                return self._on_any_observation(obs)
+            self.started = None
+            self.last_key = (episode, step)
+            self.last_reply = None
+            self.current = obs
+            self.learner.step(previous_state, action, state, reward, False, False)
+            self.on_learned(obs)
+            self._remember(ident, obs, self.last_reply)  # (an act_now in there answered it)
+            self._steps += 1
+            self.total_steps += 1
+            self._return += reward
+            self.counts["taken"] += 1
+            self._stale = None
+            return "new", self.last_reply, None
         if not (terminal or truncated):  # the common case, first
             self.started = None
             self.last_key = (episode, step)
@@ -256,7 +282,10 @@ class AgentLoop:
             return verdict, reply, None
         self.started = None
         ended = obs.terminal or obs.truncated
-        self._take(obs, self.answers and not self.defer)
+        answering = self.answers and not self.defer
+        self._take(obs, answering)
+        if not (ended or answering) and self.on_learned is not None:
+            self.on_learned(obs)  # (an act_now in there answers and remembers the reply)
         if ended and self.answers:
             if not self.defer and self.start_state is not None:
                 # the first action of the next episode (the env starts every episode in
