@@ -141,6 +141,7 @@ class CountingWaiter(spinning.StepWaiter):
         super().__init__(node, subscriptions, **kwargs)
         self.taken = 0
         self.closed = False
+        self.linked = len(self._links)
         self.made.append(self)
 
     def _take(self) -> int:
@@ -210,12 +211,20 @@ def test_spin_of_an_idle_node_returns_when_stopping(ros, polls):
     assert not polls, "an idle node polled for step messages when its timer woke it"
 
 
+@pytest.mark.parametrize("outside", [False, True])
 def test_nodes_composed_in_one_process_hand_each_other_their_steps_in_one_serve(
-        ros, monkeypatch):
+        ros, monkeypatch, outside):
     """Two nodes of one context spun together (``spin([a, b])``): a ping-pong between them
     runs to its end through one waiter, in order, none lost or doubled; the waiter is built
-    once, at the first round, and closed at the end."""
+    once, at the first round, and closed at the end. Its messages are handed over in the
+    process; with a subscriber of ``ping`` outside the process (another context: another
+    DDS participant) the pings go through DDS, and that subscriber gets them too."""
     monkeypatch.setattr(CountingWaiter, "made", [])
+    seen_outside = []
+    if outside:
+        ros.node("outside").create_subscription(Observation, "ping",
+                                                lambda m: seen_outside.append(m.step),
+                                                qos.STEP_QOS)
     context = Context()
     rclpy.init(context=context, domain_id=ros.domain_id,
                signal_handler_options=SignalHandlerOptions.NO)
@@ -242,6 +251,8 @@ def test_nodes_composed_in_one_process_hand_each_other_their_steps_in_one_serve(
         Observation, "ping", on_ping, qos.STEP_QOS))
     spinning.step_subscription(ping_node, ping_node.create_subscription(
         Action, "pong", on_pong, qos.STEP_QOS))
+    if outside:  # matched before the loop starts: the waiter sees it from the first serve
+        ros.spin_until(lambda: ping.get_subscription_count() == 2, 15.0, "the outside ping")
     # until the first answer (the two may match after the first ping)
     ping_node.create_timer(0.2, lambda: None if answers else ping.publish(
         Observation(episode=1, step=1, state=1)))
@@ -249,7 +260,8 @@ def test_nodes_composed_in_one_process_hand_each_other_their_steps_in_one_serve(
         [ping_node, pong_node], "single", done.is_set, 0.0, CountingWaiter), daemon=True)
     thread.start()
     try:
-        assert done.wait(60.0), f"{len(answers)} of {ROUND_TRIPS} round trips in 60 s"
+        # (spinning this process's own context: the outside subscriber takes the pings)
+        ros.spin_until(done.is_set, 60.0, f"{ROUND_TRIPS} round trips")
         thread.join(5.0)
         assert not thread.is_alive(), "spin did not return within 5 s of stopping()"
     finally:
@@ -262,3 +274,9 @@ def test_nodes_composed_in_one_process_hand_each_other_their_steps_in_one_serve(
     assert pinged[-ROUND_TRIPS:] == answers
     waiter, = CountingWaiter.made  # one for both nodes; the executor's own rounds take
     assert waiter.taken > 1.9 * ROUND_TRIPS and waiter.closed  # the few messages between
+    assert waiter.linked == 2  # ping and pong handed over in the process
+    if outside:
+        # taken while the loop ran (more than the writer's history of 10 keeps for a slow
+        # reader: this process spins the outside node beside the loop's thread), in order
+        ros.spin_until(lambda: len(seen_outside) > 50, 15.0, "the pings outside")
+        assert seen_outside == sorted(seen_outside)

@@ -8,6 +8,7 @@ and runs as rclpy's plain single-threaded executor."""
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import functools
 import inspect
@@ -127,9 +128,24 @@ class StepWaiter:
     does not poll), ends at the next message or after ``busy_wait``, and yields the core
     between tries to any thread that has work.
 
+    ``nodes``: the nodes composed with ``node`` in one process, all of whose step
+    subscriptions this waiter serves (``LockStepExecutor`` gives them when it holds more
+    than one). A step message one of them publishes to another (the env's observation to
+    its learners, an action back) is then handed over in the process, rclcpp's
+    intra-process way: the publisher's ``publish`` puts it on this waiter's queue for the
+    subscriptions of its topic, and the next take runs their callbacks with it (with no
+    MessageInfo: it comes from this process); nothing goes through DDS while nobody outside
+    the process subscribes. Each ``period`` the waiter asks each such publisher how many
+    subscriptions it has; with one from outside (``ros2 topic echo``, a recorder of the
+    step topics, another process's node) the topic goes through DDS as it would apart,
+    for every subscription, until that one is gone. A topic that another node of the
+    process subscribes to outside the step subscriptions always goes through DDS.
+    ``unlink()`` gives the publishers back their own ``publish``.
+
     Raises ``FastPathUnavailable`` if this rclpy lacks what ``StepWaitSet`` needs."""
 
-    def __init__(self, node: Node, subscriptions, period: float = 0.02, busy_wait: float = 0.0):
+    def __init__(self, node: Node, subscriptions, period: float = 0.02, busy_wait: float = 0.0,
+                 nodes=()):
         self.context = node.context
         self.subscriptions = list(subscriptions)
         self.period = period
@@ -137,11 +153,43 @@ class StepWaiter:
         self.wait_set = StepWaitSet(self.context, self.subscriptions)
         self._steps = [(sub, take, wants_message_info(sub.callback))
                        for sub, take in zip(self.subscriptions, self.wait_set.takes)]
+        self._queue: collections.deque = collections.deque()
+        self._links: list[_InProcess] = []
+        if len(nodes) > 1:
+            self._link(list(nodes))
+
+    def _link(self, nodes: list[Node]) -> None:
+        """Hand the step messages between ``nodes`` over in the process (see the class)."""
+        served = {id(sub) for sub in self.subscriptions}
+        by_topic: dict[str, list] = {}
+        for node in nodes:
+            for sub in node.subscriptions:
+                by_topic.setdefault(sub.topic_name, []).append(sub)
+        for node in nodes:
+            for pub in node.publishers:
+                subs = by_topic.get(pub.topic_name, [])
+                if subs and all(id(sub) in served and sub.msg_type is pub.msg_type
+                                for sub in subs):
+                    self._links.append(_InProcess(pub, [
+                        (sub, wants_message_info(sub.callback)) for sub in subs], self._queue))
+
+    def _check_outside(self) -> None:
+        """For each linked publisher: whether a subscription outside the process listens."""
+        for link in self._links:
+            link.check_outside()
+
+    def unlink(self) -> None:
+        """The linked publishers' own ``publish`` back (what ``_link`` replaced)."""
+        for link in self._links:
+            link.undo()
+        self._links.clear()
+        self._queue.clear()
 
     def _take(self) -> int:
         """Take the next message of each step subscription that has one, and run its
         callback: with the message, and its MessageInfo too if the callback takes two
-        arguments (as rclpy's executor does); returns how many."""
+        arguments (as rclpy's executor does); then the messages handed over in the process,
+        in the order they were published; returns how many."""
         taken = 0
         for sub, take, with_info in self._steps:
             msg_info = take()
@@ -151,6 +199,14 @@ class StepWaiter:
                     sub.callback(*msg_info)
                 else:
                     sub.callback(msg_info[0])
+        queue = self._queue
+        for _ in range(len(queue)):  # those there now: what their callbacks publish, next time
+            callback, msg, with_info = queue.popleft()
+            taken += 1
+            if with_info:
+                callback(msg, None)
+            else:
+                callback(msg)
         return taken
 
     def _poll(self) -> int:
@@ -167,20 +223,55 @@ class StepWaiter:
         others_due = time.monotonic() + self.period
         timeout = int(self.period * 1e9)
         wait_set = self.wait_set
+        queue = self._queue
+        if self._links:
+            self._check_outside()
         with wait_set.held():
             polling = False  # from the first step message on: the loop is running
             while not stopping():
-                if not (polling and self._poll()):
+                if not ((queue and self._take()) or (polling and self._poll())):
                     if not wait_set.wait(timeout):
                         return
                     self._take()
                     polling = self.busy_wait > 0
                 if time.monotonic() >= others_due:
                     executor.spin_once(timeout_sec=0)
+                    if self._links:
+                        self._check_outside()
                     others_due = time.monotonic() + self.period
 
     def close(self) -> None:
         """Called once the node stops spinning (a subclass may write what it measured)."""
+
+
+class _InProcess:
+    """One publisher whose step messages a ``StepWaiter`` hands over in the process to
+    ``targets`` (its topic's subscriptions there, each with whether its callback takes a
+    MessageInfo) while no subscription outside the process listens (``check_outside``)."""
+
+    def __init__(self, pub, targets: list, queue: collections.deque):
+        self.pub = pub
+        self.own_publish = pub.publish
+        self.local = len(targets)
+        self.outside = False
+        entries = [(sub.callback, with_info) for sub, with_info in targets]
+        own_publish = self.own_publish
+
+        def publish(msg) -> None:
+            if self.outside:  # DDS for every subscription, as apart
+                own_publish(msg)
+                return
+            for callback, with_info in entries:
+                queue.append((callback, msg, with_info))
+
+        pub.publish = publish
+
+    def check_outside(self) -> None:
+        self.outside = self.pub.get_subscription_count() > self.local
+
+    def undo(self) -> None:
+        if self.pub.__dict__.get("publish") is not None:
+            del self.pub.publish
 
 
 class LockStepExecutor(SingleThreadedExecutor):
@@ -224,6 +315,7 @@ class LockStepExecutor(SingleThreadedExecutor):
     def _close_waiter(self) -> None:
         waiter, self._waiter = self._waiter, None
         if waiter is not None:
+            waiter.unlink()
             waiter.close()
 
     def _build_waiter(self) -> None:
@@ -233,7 +325,8 @@ class LockStepExecutor(SingleThreadedExecutor):
         steps = [sub for node in self._step_nodes for sub in step_subscriptions(node)]
         try:
             self._waiter = self.waiter_class(self._step_nodes[0], steps,
-                                             busy_wait=self.busy_wait)
+                                             busy_wait=self.busy_wait,
+                                             nodes=list(self._step_nodes))
         except FastPathUnavailable as err:
             if not self._warned:
                 self._warned = True
