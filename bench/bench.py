@@ -10,6 +10,9 @@
 - on request (``--pairs ...,t,t_record,t_record_steps``), T with a recorder of its default
   topics, or of the step topics too, in a third process (``ros2 run tlearn_ros recorder``):
   its speed as a share of T's without, the recorder's cost (docs/bags.md);
+- the goal-state hand-off (env + T-learner with act:=false + skill controller, three
+  processes) in steps a second, against its ceiling, a ring of three processes
+  (Observation, GoalState, Action; ``pingpong``'s ping, relay_goal and relay_action);
 - the batched loop (env and T-learner with batch:=50, 101 actions), transitions a second;
 - our own code per step: the env's and the learners' callbacks in one process, no transport;
 - the in-process core: steps a second of the compiled trial loop per learner on the beam
@@ -53,11 +56,21 @@ from tlearn_core.storage import write_text
 from tlearn_ros import parameters, spinning
 
 from bench import children, in_process
-from bench.pairs import ALL_PAIRS, BATCH, PAIRS, batched, interleaved, two_cpus
+from bench.pairs import (
+    ALL_PAIRS,
+    BATCH,
+    PAIRS,
+    THIRD_ON,
+    THIRD_PLACES,
+    batched,
+    interleaved,
+    two_cpus,
+)
 from bench.profiling import STEP_PARTS
 from bench.stats import (
+    ALL_RATIO_KEYS,
+    COMPOSED_RATIO_KEYS,
     RATE_KEYS,
-    RATIO_KEYS,
     RECORD_RATIO_KEYS,
     median_ci,
     pool,
@@ -70,12 +83,14 @@ ALONE_SECONDS = 5.0
 
 def loop_rounds(ex: str, sec: float, n: int | dict, logs: Path, repeat: int,
                 cpus: tuple[int, int] | None = None, keys: tuple[str, ...] = PAIRS,
-                step_times: Path | None = None) -> tuple[list[dict], dict[str, int]]:
+                step_times: Path | None = None, busy_wait: float | None = None,
+                third_on: str = THIRD_ON) -> tuple[list[dict], dict[str, int]]:
     """The cross-process measurements of the pairs ``keys`` names, interleaved, with the
     ratios within each round, printed; and the windows measured again (by pair)."""
     rounds = []
     results, stalls = interleaved(ex, sec, n, logs, repeat, cpus=cpus, keys=keys,
-                                  step_times=step_times)
+                                  step_times=step_times, busy_wait=busy_wait,
+                                  third_on=third_on)
     for number, rates in enumerate(results, 1):
         one = round_figures(rates)
         print(f"  round {number}: " + "; ".join(
@@ -91,14 +106,14 @@ def step_times(directory: Path) -> dict[str, dict]:
     found = (json.loads(path.read_text()) for path in sorted(directory.glob("*.json")))
     times = {one.pop("node"): one for one in found if one.get("steps")}
     print("  median microseconds of a step, inside the running processes:", flush=True)
-    print(f"  {'node':<26}{'steps':>8}" + "".join(f"{part:>15}" for part in STEP_PARTS))
+    print(f"  {'node':<34}{'steps':>8}" + "".join(f"{part:>15}" for part in STEP_PARTS))
     for node, one in times.items():
-        print(f"  {node:<26}{one['steps']:>8,}"
+        print(f"  {node:<34}{one['steps']:>8,}"
               + "".join(f"{one[part]:>15.1f}" for part in STEP_PARTS), flush=True)
     print("  mean microseconds (the slow steps too; the wait left out):", flush=True)
     for node, one in times.items():
         means = one.get("mean", {})
-        print(f"  {node:<26}{one['steps']:>8,}{'':>15}"
+        print(f"  {node:<34}{one['steps']:>8,}{'':>15}"
               + "".join(f"{means.get(part, float('nan')):>15.1f}" for part in STEP_PARTS[1:]),
               flush=True)
     return times
@@ -128,11 +143,31 @@ def print_loop_medians(r: dict, repeat: int) -> None:
         low, high = r["goal_state_speed_ratio_ci95"]
         print(f"  goal_state subscriber: T at {r['goal_state_speed_ratio']:.2f} of its speed "
               f"without (95% CI {low:.2f}-{high:.2f})", flush=True)
+    if "ring3_rt_per_s" in r:
+        print(f"  ring of three processes  {r['ring3_rt_per_s']:10,.0f} round trips/s "
+              "(the hand-off's ceiling)", flush=True)
+    if "handoff_steps_per_s" in r:
+        ratio = r.get("handoff_to_ring3_ratio")
+        ci = r.get("handoff_to_ring3_ratio_ci95")
+        print(f"  hand-off env + T + skill {r['handoff_steps_per_s']:10,.0f} steps/s"
+              + ("" if ratio is None else f" ({ratio:.2f} of the ring, 95% CI "
+                                          f"{ci[0]:.2f}-{ci[1]:.2f})"), flush=True)
     for key, what in zip(RECORD_RATIO_KEYS, ("default topics", "step topics too")):
         if key in r:
             low, high = r[f"{key}_ci95"]
             print(f"  a recorder ({what}): T at {r[key]:.2f} of its speed without (95% CI "
                   f"{low:.2f}-{high:.2f})", flush=True)
+    for key, label, ratio, apart in (
+            ("composed_steps_per_s", "env + T composed", COMPOSED_RATIO_KEYS[0],
+             "env + T apart"),
+            ("composed_handoff_steps_per_s", "hand-off composed", COMPOSED_RATIO_KEYS[1],
+             "the hand-off apart")):
+        if key in r:
+            text = f"  {label:<24} {r[key]:10,.0f} steps/s (one process"
+            if ratio in r:
+                low, high = r[f"{ratio}_ci95"]
+                text += f"; {r[ratio]:.2f} times {apart}, 95% CI {low:.2f}-{high:.2f}"
+            print(text + ")", flush=True)
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -167,6 +202,16 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="leave the measured processes to the scheduler; by default each "
                         "pair's two processes are pinned to the first two CPUs, one each, "
                         "the ceiling's and the loops' alike")
+    p.add_argument("--busy-wait", type=float, metavar="SECONDS",
+                   help="the seconds every process spun as the nodes spin (the nodes, the "
+                        "ceilings' sides) polls for its next message before it blocks, with "
+                        "the single-threaded executor (the nodes' busy_wait parameter; "
+                        f"default: theirs, {parameters.BUSY_WAIT_DEFAULT:g}); 0: block at once")
+    p.add_argument("--third-on", choices=THIRD_PLACES, default=THIRD_ON,
+                   help="where the third process of the ring and of the hand-off (relay_action,"
+                        " skill_controller) runs: on the driver's CPU (the ping's, the env's), "
+                        "on the other's (relay_goal's, the T-learner's), or free (left to the "
+                        f"scheduler); default {THIRD_ON}")
     p.add_argument("--pool", type=Path, nargs="+", metavar="JSON",
                    help="measure nothing: the median and 95%% CI of each ratio over the rounds "
                         "of these earlier runs together (their --json files)")
@@ -190,6 +235,10 @@ def parse_args(argv=None) -> argparse.Namespace:
     args.model_params = {"model": args.model, "model_kwargs": json.dumps(kwargs)}
     if n is not None:
         args.model_params["n"] = n  # the env node's shorthand for the report's models
+    if args.busy_wait is not None and not (parameters.BUSY_WAIT[0] <= args.busy_wait
+                                           <= parameters.BUSY_WAIT[1]):
+        p.error(f"--busy-wait {args.busy_wait:g}: allowed {parameters.BUSY_WAIT[0]:g} .. "
+                f"{parameters.BUSY_WAIT[1]:g} s (the nodes' busy_wait range)")
     if args.profile and args.executor != "single":
         p.error("--profile times the steps the single-threaded executor's StepWaiter serves; "
                 "with --executor events there is none")
@@ -208,7 +257,9 @@ def measure(args: argparse.Namespace) -> dict:
     r: dict = {"executor": ex, "seconds_per_measurement": sec,
                "machine": {"platform": platform.platform(), "cpus": os.cpu_count(),
                            "processor": platform.processor() or platform.machine()}}
-    r["busy_wait"] = parameters.BUSY_WAIT_DEFAULT if ex == "single" else 0.0
+    busy = parameters.BUSY_WAIT_DEFAULT if args.busy_wait is None else args.busy_wait
+    r["busy_wait"] = busy if ex == "single" else 0.0
+    r["third_on"] = args.third_on
     r["repeats"] = args.repeat
     r["pinned_cpus"] = list(cpus) if cpus else []
     r["pairs"] = [key for key in ALL_PAIRS if key in args.keys]
@@ -219,13 +270,14 @@ def measure(args: argparse.Namespace) -> dict:
         step_dir.mkdir()
     r["model"] = args.model_params
     rounds, r["stalled_windows"] = loop_rounds(ex, sec, args.model_params, logs, args.repeat, cpus,
-                                               args.keys, step_dir)
+                                               args.keys, step_dir, args.busy_wait,
+                                               args.third_on)
     r["rounds"] = rounds
     if step_dir is not None:
         r["step_times_us"] = step_times(step_dir)
     for key in rounds[0]:  # medians over the rounds; ratios within each round first
         r[key] = float(np.median([one[key] for one in rounds]))
-    for key in RATIO_KEYS + RECORD_RATIO_KEYS:
+    for key in ALL_RATIO_KEYS:
         if key in rounds[0]:
             r[f"{key}_ci95"] = median_ci([one[key] for one in rounds])
     print_loop_medians(r, args.repeat)
@@ -234,6 +286,11 @@ def measure(args: argparse.Namespace) -> dict:
         r[f"callback_{name}_us_per_step"] = us
         print(f"  our code per step, {name:<10} {us:6.1f} us (in one process, no transport)",
               flush=True)
+    if "handoff" in args.keys:  # the hand-off's nodes, the same way
+        for name, us in in_process.handoff_callback_costs(args.n).items():
+            r[f"callback_{name}_us_per_step"] = us
+            print(f"  our code per step, {name:<17} {us:6.1f} us (the hand-off's, in one "
+                  "process)", flush=True)
     r["batched_transitions_per_s"] = batched(ex, ALONE_SECONDS, logs, cpus)
     print(f"  batched, K={BATCH}, 101 actions {r['batched_transitions_per_s']:8,.0f} "
           "transitions/s", flush=True)

@@ -106,6 +106,16 @@ def start_node(package: str, executable: str, namespace: str, params: dict, log_
         argv, _with_bench(), log_path, preexec_fn=place))
 
 
+def start_composed(executables: list[str], namespace: str, params: dict, log_path: Path,
+                   cpu: int | None = None) -> subprocess.Popen:
+    """Start ``ros2 run tlearn_agent composed EXECUTABLES --ros-args ...``: the nodes of
+    ``executables`` in one process (``params``: its ``-p`` rules, ``NODE:name`` ones too)."""
+    argv = [str(processes.executable("tlearn_agent", "composed")), *executables,
+            *processes.ros_args(namespace, params)]
+    return _start(f"{namespace}/composed {' '.join(executables)}", cpu,
+                  lambda place: processes.spawn(argv, None, log_path, preexec_fn=place))
+
+
 def start_module(module: str, args: list[str], namespace: str, log_path: Path,
                  cpu: int | None = None) -> subprocess.Popen:
     """Start ``python -m module args --ros-args -r __ns:=namespace`` (a bench module)."""

@@ -11,7 +11,9 @@ from pathlib import Path
 import numpy as np
 import rclpy
 from rclpy.signals import SignalHandlerOptions
+from rclpy.parameter import Parameter
 from tlearn_agent.q_learner_node import QLearnerNode
+from tlearn_agent.skill_controller_node import SkillControllerNode
 from tlearn_agent.t_learner_node import TLearnerNode
 from tlearn_core import run_trial
 from tlearn_core.experiment import reproduce
@@ -59,6 +61,57 @@ def callback_costs(n: int, steps: int = 20_000) -> dict[str, float]:
             env.destroy_node()
             rclpy.try_shutdown(context=context)
     return out
+
+
+def handoff_callback_costs(n: int, steps: int = 20_000) -> dict[str, float]:
+    """Microseconds a step of our own code in the goal-state hand-off: the env node's
+    answer callback, the act:=false T-learner's observation callback (it names the goal)
+    and the skill controller's observation and goal callbacks (it answers), in one process
+    with no transport, each message handed to the next callback in the order the hand-off
+    takes them (the observation to the T-learner, then to the controller, the goal to the
+    controller, its action to the env). Medians of 5 blocks of ``steps // 5`` steps; by
+    the key of the figure (``handoff_env``, ``handoff_t_learner``, ``skill_controller``)."""
+    context = rclpy.Context()
+    rclpy.init(context=context, args=["--ros-args", "-p", f"n:={n}", "-p", "seed:=1",
+                                      "--log-level", "warn"],
+               signal_handler_options=SignalHandlerOptions.NO)
+    env = EnvNode(context=context)
+    goals = TLearnerNode(context=context, parameter_overrides=[Parameter("act", value=False)])
+    skill = SkillControllerNode(context=context)
+    try:
+        for node in (goals, skill):
+            node._on_spec(env.spec, None)  # None: no MessageInfo, taken as the env served
+        goals.goal_listeners = 1  # the controller listens (no transport: not matched)
+        last = {}
+        for key, pub in (("obs", env.obs_pub), ("goal", goals.goal_pub),
+                         ("action", skill.action_pub)):
+            def keep(msg, key=key, publish=pub.publish):
+                last[key] = msg
+                publish(msg)
+            pub.publish = keep
+        env._publish(resend=True)
+        names = ("handoff_env", "handoff_t_learner", "skill_controller")
+        blocks = {name: [] for name in names}
+        for _ in range(5):
+            spent = dict.fromkeys(names, 0.0)
+            for _ in range(steps // 5):
+                t0 = time.perf_counter()
+                goals._on_observation(last["obs"])
+                t1 = time.perf_counter()
+                skill._on_observation(last["obs"])
+                skill._on_goal(last["goal"])
+                t2 = time.perf_counter()
+                env._on_action(last["action"])
+                spent["handoff_t_learner"] += t1 - t0
+                spent["skill_controller"] += t2 - t1
+                spent["handoff_env"] += time.perf_counter() - t2
+            for key, total in spent.items():
+                blocks[key].append(total / (steps // 5) * 1e6)
+        return {name: float(np.median(times)) for name, times in blocks.items()}
+    finally:
+        for node in (skill, goals, env):
+            node.destroy_node()
+        rclpy.try_shutdown(context=context)
 
 
 #: The models T's compiled loop is also timed on (beside the beam's 101 actions), by the key

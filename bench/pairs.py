@@ -30,8 +30,22 @@ from bench.pingpong import STATS_PERIOD
 READY_STEPS, READY_SECONDS = 1_000, 180.0
 
 #: The measured pairs, in the order of a round: the ceiling spun as the nodes spin, plain
-#: rclpy's, env + T, env + T with a goal_state listener, env + Q.
-PAIRS = ("pingpong", "pingpong_raw_rclpy", "t", "t_goal", "q")
+#: rclpy's, env + T, env + T with a goal_state listener, env + Q, the three-process ring
+#: (the hand-off's ceiling) and the goal-state hand-off (env + T-learner with act:=false +
+#: skill controller). A "pair" of three processes is still called a pair here.
+PAIRS = ("pingpong", "pingpong_raw_rclpy", "t", "t_goal", "q", "ring3", "handoff",
+         "composed", "composed_handoff")
+#: The pairs of one process: env + T, and the hand-off's three nodes, composed (``ros2 run
+#: tlearn_agent composed``), on the driver's CPU alone.
+COMPOSED = {"composed": ("env_node", "t_learner"),
+            "composed_handoff": ("env_node", "t_learner", "skill_controller")}
+#: The three-process pairs' third process (the ring's relay_action, the skill controller):
+#: the CPU of the driver (the ping, the env) or of the other (the relay_goal, the T-learner).
+#: On the driver's: the controller takes its observation and keeps its books while the env
+#: keeps its own, both off the critical path, and the T-learner, the hand-off's middle hop,
+#: has a CPU to itself.
+THIRD_ON = "driver"
+THIRD_PLACES = ("driver", "other", "free")
 #: The pairs measured only when asked for (``--pairs``): env + T with a recorder of its
 #: default topics (episode_stats, env_stats), and with the step topics too.
 RECORDING = ("t_record", "t_record_steps")
@@ -105,18 +119,27 @@ def _close(context: rclpy.Context, node: Node) -> None:
 
 def start_pairs(executor_name: str, n: int | dict, logs: Path,
                 cpus: tuple[int, int] | None = None, keys: tuple[str, ...] = PAIRS,
-                step_times: Path | None = None) -> list[Pair]:
+                step_times: Path | None = None, busy_wait: float | None = None,
+                third_on: str = THIRD_ON) -> list[Pair]:
     """The pairs ``keys`` names, started (each in its own namespace), the envs on the
     balance beam of size ``n``, or on the model the env parameters ``n`` give (a dict:
     ``model``, ``model_kwargs``); with ``cpus``, each
     pair's driver (ping, env) pinned to the first, the other (pong, learner) to the second.
-    The goal_state listener, a third process, is left to the scheduler. With ``step_times``
+    The goal_state listener and the recorders, third processes, are left to the scheduler;
+    the ring's and the hand-off's third process (relay_action, skill_controller) goes on
+    the CPU ``third_on`` names ("driver", "other", or "free": left to the scheduler).
+    ``busy_wait``: the seconds every process spun as the nodes spin polls for its next
+    message (None: the nodes' default). The composed pairs (``COMPOSED``), one process each,
+    go on the driver's CPU, and are not timed with ``step_times``. With ``step_times``
     (a directory) every process but plain rclpy's ping-pong and the listener times its
     steps and writes the medians there as it stops."""
     unknown = set(keys) - set(ALL_PAIRS)
     if unknown:
         raise ValueError(f"no pair {sorted(unknown)}: the pairs are {', '.join(ALL_PAIRS)}")
+    if third_on not in THIRD_PLACES:
+        raise ValueError(f"third_on must be one of {', '.join(THIRD_PLACES)}, got {third_on!r}")
     driver_cpu, other_cpu = cpus or (None, None)
+    third_cpu = {"driver": driver_cpu, "other": other_cpu, "free": None}[third_on]
 
     def child(role: str, key: str, like_nodes: bool = False, cpu: int | None = None):
         args = [role, "--executor", executor_name]
@@ -124,21 +147,28 @@ def start_pairs(executor_name: str, n: int | dict, logs: Path,
             args.append("--like-nodes")
             if step_times is not None:
                 args += ["--step-times", str(step_times)]
+            if busy_wait is not None:
+                args += ["--busy-wait", repr(busy_wait)]
         return children.start_module("bench.pingpong", args, f"/bench_{key}",
                                      logs / f"{role}_{key}.log", cpu)
 
     model = n if isinstance(n, dict) else {"n": n}
 
-    def nodes(key: str, learner: str):
-        common = {"executor": executor_name, "seed": 1}
-        ns = f"/bench_{key}"
+    common = {"executor": executor_name, "seed": 1}
+    if busy_wait is not None:
+        common["busy_wait"] = busy_wait
+
+    def learner_node(key: str, learner: str, cpu: int | None, log: str, **params):
         # env_timeout: a learner paused with its env is not to report it silent
-        return [children.start_node("tlearn_env", "env_node", ns,
+        return children.start_node("tlearn_agent", learner, f"/bench_{key}",
+                                   {**common, "env_timeout": 3600.0, **params},
+                                   logs / log, cpu, step_times)
+
+    def nodes(key: str, learner: str, **params):
+        return [children.start_node("tlearn_env", "env_node", f"/bench_{key}",
                                     {**common, **model, "stats_period": STATS_PERIOD},
                                     logs / f"env_{key}.log", driver_cpu, step_times),
-                children.start_node("tlearn_agent", learner, ns,
-                                    {**common, "env_timeout": 3600.0},
-                                    logs / f"{key}.log", other_cpu, step_times)]
+                learner_node(key, learner, other_cpu, f"{key}.log", **params)]
 
     pairs = []
     for key, like_nodes in (("pingpong", True), ("pingpong_raw_rclpy", False)):
@@ -152,6 +182,24 @@ def start_pairs(executor_name: str, n: int | dict, logs: Path,
                                      child("listen", "t_goal")], "env"))
     if "q" in keys:
         pairs.append(Pair("q", nodes("q", "q_learner"), "env"))
+    if "ring3" in keys:
+        pairs.append(Pair("ring3", [child("ping", "ring3", True, driver_cpu),
+                                    child("relay_goal", "ring3", True, other_cpu),
+                                    child("relay_action", "ring3", True, third_cpu)],
+                          "bench_ping"))
+    if "handoff" in keys:  # the decomposition: the T-learner names goals, the controller acts
+        pairs.append(Pair("handoff", [
+            *nodes("handoff", "t_learner", act=False),
+            learner_node("handoff", "skill_controller", third_cpu, "skill_handoff.log")],
+            "env"))
+    for key, executables in COMPOSED.items():
+        if key in keys:
+            params = {**common, **model, "stats_period": STATS_PERIOD, "env_timeout": 3600.0}
+            if "skill_controller" in executables:
+                params["t_learner:act"] = False
+            pairs.append(Pair(key, [children.start_composed(
+                list(executables), f"/bench_{key}", params, logs / f"{key}.log",
+                driver_cpu)], "env"))
     for key in RECORDING:  # a recorder, a third process, left to the scheduler
         if key in keys:
             bag = next(logs / f"bag_{key}_{i}" for i in itertools.count()
@@ -167,7 +215,8 @@ def start_pairs(executor_name: str, n: int | dict, logs: Path,
 def interleaved(executor_name: str, seconds: float, n: int | dict, logs: Path, repeat: int,
                 settle: float = 1.0, cpus: tuple[int, int] | None = None,
                 keys: tuple[str, ...] = PAIRS,
-                step_times: Path | None = None) -> tuple[list[dict], dict[str, int]]:
+                step_times: Path | None = None, busy_wait: float | None = None,
+                third_on: str = THIRD_ON) -> tuple[list[dict], dict[str, int]]:
     """The ping-pongs and the lock-step loops, measured in turn, ``repeat`` rounds of
     ``seconds`` each. Every pair runs as its own processes from the start; all but the one
     measured are paused (their ``paused`` parameter: both processes then wait, blocked), so
@@ -177,12 +226,14 @@ def interleaved(executor_name: str, seconds: float, n: int | dict, logs: Path, r
     it is measured; a window in which it made no steps is measured again, and counted.
     With ``cpus`` each pair runs on those two CPUs, one process on each: left to the
     scheduler, a round's ratios vary more on a 2-CPU VM (see the README's Speed section).
-    With ``step_times`` (a directory) the processes time their steps (see ``start_pairs``).
+    With ``step_times`` (a directory) the processes time their steps; ``busy_wait`` and
+    ``third_on`` as in ``start_pairs``.
     Returns the rates by round and pair, and those counts. (Pausing the processes with
     SIGSTOP instead left Fast DDS's shared-memory links stalled for seconds, some for good.)"""
     pairs = []
     try:
-        pairs = start_pairs(executor_name, n, logs, cpus, keys, step_times)
+        pairs = start_pairs(executor_name, n, logs, cpus, keys, step_times, busy_wait,
+                            third_on)
         return _measure_in_turn(pairs, seconds, logs, repeat, settle)
     finally:
         children.stop([p for pair in pairs for p in pair.procs])

@@ -1,12 +1,20 @@
-"""The ceiling's two sides and the goal_state listener: child processes of the bench, run
+"""The ceilings' processes and the goal_state listener: child processes of the bench, run
 like the nodes (``node_main.run``).
 
-    python -m bench.pingpong {ping,pong,listen} --executor single [--like-nodes]
-        [--step-times DIR] --ros-args -r __ns:=/bench_pingpong
+    python -m bench.pingpong {ping,pong,relay_goal,relay_action,listen} --executor single
+        [--like-nodes] [--busy-wait SECONDS] [--step-times DIR]
+        --ros-args -r __ns:=/bench_pingpong
+
+The ping-pong: ``ping`` (Observation on ``ping``) and ``pong`` (Action back on ``pong``). The
+three-process ring, the ceiling of the goal-state hand-off (env -> T-learner -> skill
+controller -> env): ``ping``, then ``relay_goal`` (a GoalState on ``goal_state`` for each
+ping, as the T-learner names a goal), then ``relay_action`` (an Action on ``pong`` for each
+goal, as the skill controller answers), back to ``ping``.
 
 ``--like-nodes``: spun as the nodes are (the step topic through the ``StepWaiter``, with the
-nodes' default busy_wait); without it, by the executor alone (plain rclpy). ``--step-times
-DIR``: the steps timed (``profiling.TimedStepWaiter``), the medians written to DIR.
+nodes' default busy_wait, or ``--busy-wait SECONDS``); without it, by the executor alone
+(plain rclpy). ``--step-times DIR``: the steps timed (``profiling.TimedStepWaiter``), the
+medians written to DIR.
 """
 
 from __future__ import annotations
@@ -26,13 +34,18 @@ from bench.profiling import TimedStepWaiter
 STATS_PERIOD = 0.1
 
 
+#: The seconds a process spun as the nodes spin polls for its next message (``--busy-wait``;
+#: by default the nodes' default).
+busy_wait = parameters.BUSY_WAIT_DEFAULT
+
+
 def _run(name: str, executor_name: str, like_nodes: bool, work,
          step_times: Path | None = None) -> int:
     """Run a node ``name`` whose topics ``work(node)`` makes, as the nodes run."""
     def make() -> Node:
         node = Node(name)
         node.executor_name = executor_name
-        node.busy_wait = parameters.BUSY_WAIT_DEFAULT if like_nodes else 0.0
+        node.busy_wait = busy_wait if like_nodes else 0.0
         work(node)
         return node
 
@@ -117,6 +130,45 @@ def ping(executor_name: str, like_nodes: bool, step_times: Path | None = None) -
     return _run("bench_ping", executor_name, like_nodes, work, step_times)
 
 
+def relay_goal(executor_name: str, like_nodes: bool, step_times: Path | None = None) -> int:
+    """The ring's second process, in the T-learner's place: answers each ``ping``
+    Observation with a GoalState on ``goal_state`` for the same (episode, step), a goal and
+    a row of two successors, as the T-learner's goal messages are on the beam."""
+    def work(node) -> None:
+        pub = node.create_publisher(GoalState, "goal_state", qos.STEP_QOS)
+        goal = GoalState()
+        goal.successors, goal.successor_values = [2, 3], [0.0, 0.0]
+
+        def on_ping(msg: Observation) -> None:
+            goal.episode, goal.step, goal.state = msg.episode, msg.step, msg.state
+            goal.goal_state = 2
+            pub.publish(goal)
+
+        sub = node.create_subscription(Observation, "ping", on_ping, qos.STEP_QOS)
+        if like_nodes:
+            spinning.step_subscription(node, sub)
+
+    return _run("bench_relay_goal", executor_name, like_nodes, work, step_times)
+
+
+def relay_action(executor_name: str, like_nodes: bool, step_times: Path | None = None) -> int:
+    """The ring's third process, in the skill controller's place: answers each
+    ``goal_state`` with a ``pong`` Action for the same (episode, step), back to the ping."""
+    def work(node) -> None:
+        pub = node.create_publisher(Action, "pong", qos.STEP_QOS)
+        answer = Action(agent="bench_relay_action")
+
+        def on_goal(msg: GoalState) -> None:
+            answer.episode, answer.step, answer.action = msg.episode, msg.step, 0
+            pub.publish(answer)
+
+        sub = node.create_subscription(GoalState, "goal_state", on_goal, qos.STEP_QOS)
+        if like_nodes:
+            spinning.step_subscription(node, sub)
+
+    return _run("bench_relay_action", executor_name, like_nodes, work, step_times)
+
+
 def listen(executor_name: str, like_nodes: bool = False, step_times: Path | None = None) -> int:
     """A downstream user of ``goal_state``, in a process of its own as a skill controller or
     ``ros2 topic echo`` would be: takes every message (through the same wait set as the
@@ -129,7 +181,8 @@ def listen(executor_name: str, like_nodes: bool = False, step_times: Path | None
     return _run("bench_listener", executor_name, False, work, step_times)
 
 
-ROLES = {"ping": ping, "pong": pong, "listen": listen}
+ROLES = {"ping": ping, "pong": pong, "relay_goal": relay_goal, "relay_action": relay_action,
+         "listen": listen}
 
 
 def main(argv=None) -> int:
@@ -139,10 +192,16 @@ def main(argv=None) -> int:
     p.add_argument("--executor", default="single", choices=spinning.EXECUTORS)
     p.add_argument("--like-nodes", action="store_true")
     p.add_argument("--step-times", type=Path, metavar="DIR")
+    p.add_argument("--busy-wait", type=float, metavar="SECONDS",
+                   help="with --like-nodes: poll this long for the next message (default: "
+                        "the nodes' default busy_wait)")
     argv = sys.argv[1:] if argv is None else list(argv)
     if "--ros-args" in argv:  # the namespace: rclpy reads it from sys.argv
         argv = argv[:argv.index("--ros-args")]
     args = p.parse_args(argv)
+    if args.busy_wait is not None:
+        global busy_wait
+        busy_wait = args.busy_wait
     return ROLES[args.role](args.executor, args.like_nodes, args.step_times)
 
 

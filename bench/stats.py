@@ -36,6 +36,18 @@ RATIO_KEYS = ("lockstep_to_pingpong_ratio", "lockstep_q_to_pingpong_ratio",
 RECORD_RATIO_KEYS = ("record_speed_ratio", "record_steps_speed_ratio")
 
 
+#: The per-round ratio of the goal-state hand-off (``--pairs ...,ring3,handoff``): its steps
+#: a second as a share of its ceiling's round trips, the three-process ring's, with a CI too.
+HANDOFF_RATIO_KEYS = ("handoff_to_ring3_ratio",)
+
+#: The per-round ratios of the composed pairs: env + T in one process as a share of env + T
+#: as two, and the hand-off's three nodes in one process as a share of them as three.
+COMPOSED_RATIO_KEYS = ("composed_to_lockstep_ratio", "composed_handoff_to_handoff_ratio")
+
+#: Every per-round ratio that gets a CI and is pooled.
+ALL_RATIO_KEYS = RATIO_KEYS + RECORD_RATIO_KEYS + HANDOFF_RATIO_KEYS + COMPOSED_RATIO_KEYS
+
+
 #: What each pair's rate is called in the results, and how a round's line names it.
 RATE_KEYS = {"pingpong": ("pingpong_rt_per_s", "ping-pong {:,.0f} round trips/s"),
               "pingpong_raw_rclpy": ("pingpong_raw_rclpy_rt_per_s",
@@ -44,6 +56,11 @@ RATE_KEYS = {"pingpong": ("pingpong_rt_per_s", "ping-pong {:,.0f} round trips/s"
               "t_goal": ("lockstep_t_goal_steps_per_s",
                          "T with a goal_state subscriber {:,.0f} steps/s"),
               "q": ("lockstep_q_steps_per_s", "Q {:,.0f} steps/s"),
+              "ring3": ("ring3_rt_per_s", "ring of three {:,.0f} round trips/s"),
+              "handoff": ("handoff_steps_per_s", "hand-off {:,.0f} steps/s"),
+              "composed": ("composed_steps_per_s", "T composed {:,.0f} steps/s"),
+              "composed_handoff": ("composed_handoff_steps_per_s",
+                                   "hand-off composed {:,.0f} steps/s"),
               "t_record": ("lockstep_t_record_steps_per_s",
                            "T recorded (default topics) {:,.0f} steps/s"),
               "t_record_steps": ("lockstep_t_record_steps_steps_per_s",
@@ -52,7 +69,8 @@ RATE_KEYS = {"pingpong": ("pingpong_rt_per_s", "ping-pong {:,.0f} round trips/s"
 
 def round_figures(rates: dict[str, np.ndarray]) -> dict[str, float]:
     """One round's rates (by pair) as the result keys, with the ratios taken within the
-    round: each loop's to each ceiling measured, and T with a listener to T."""
+    round: each loop's to each ceiling measured, T with a listener to T, and the hand-off
+    to the ring."""
     one = {RATE_KEYS[key][0]: float(rate[0]) for key, rate in rates.items()}
     if "t" in rates:
         one["lockstep_episodes_per_s"] = float(rates["t"][1])
@@ -67,6 +85,12 @@ def round_figures(rates: dict[str, np.ndarray]) -> dict[str, float]:
     for key, ratio in zip(("t_record", "t_record_steps"), RECORD_RATIO_KEYS):
         if "t" in rates and key in rates:
             one[ratio] = one[RATE_KEYS[key][0]] / one["lockstep_steps_per_s"]
+    if "handoff" in rates and "ring3" in rates:
+        one["handoff_to_ring3_ratio"] = (one["handoff_steps_per_s"] / one["ring3_rt_per_s"])
+    for key, apart, ratio in (("composed", "t", COMPOSED_RATIO_KEYS[0]),
+                              ("composed_handoff", "handoff", COMPOSED_RATIO_KEYS[1])):
+        if key in rates and apart in rates:
+            one[ratio] = one[RATE_KEYS[key][0]] / one[RATE_KEYS[apart][0]]
     return one
 
 
@@ -79,16 +103,14 @@ def pool(paths: list[Path]) -> dict[str, tuple[float, float, float, int]]:
         try:
             run = json.loads(Path(path).read_text())
             executors.add(run["executor"])
-            rounds += [{key: float(one[key]) for key in RATIO_KEYS + RECORD_RATIO_KEYS
-                        if key in one}
+            rounds += [{key: float(one[key]) for key in ALL_RATIO_KEYS if key in one}
                        for one in run["rounds"]]
         except (OSError, ValueError, KeyError, TypeError) as err:
             raise ValueError(f"{path}: not a scripts/bench --json file with rounds ({err!r})")
     if len(executors) != 1:
         raise ValueError(f"runs of different executors ({', '.join(sorted(executors))}) "
                          "do not pool: give the runs of one executor")
-    common = [key for key in RATIO_KEYS + RECORD_RATIO_KEYS
-              if rounds and all(key in one for one in rounds)]
+    common = [key for key in ALL_RATIO_KEYS if rounds and all(key in one for one in rounds)]
     if not common:
         raise ValueError("these runs have no ratio in common (see their --pairs)")
     print(f"{len(rounds)} rounds of {len(paths)} runs, {executors.pop()} executor:")

@@ -5,6 +5,7 @@ windows: this checks that the measurement works, not how fast anything is."""
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -50,20 +51,27 @@ def test_interleaved_measures_every_pair_and_leaves_no_process(tmp_path, domain_
                                         step_times=tmp_path / "step_times")
     assert len(results) == 2
     for rates in results:
-        assert set(rates) == {"pingpong", "pingpong_raw_rclpy", "t", "t_goal", "q"}
+        assert set(rates) == {"pingpong", "pingpong_raw_rclpy", "t", "t_goal", "q", "ring3",
+                              "handoff", "composed", "composed_handoff"}
         assert all(np.all(np.isfinite(r)) and r[0] > 0 for r in rates.values()), rates
     assert set(stalls) == set(results[0]) and all(v >= 0 for v in stalls.values())
-    # two processes a pair, and the goal_state listener of t_goal
+    # two processes a pair, the goal_state listener of t_goal, three for the ring and for
+    # the hand-off, one for each composed pair
     started = children.started()[before:]
-    assert len(started) == 11 and all(c.proc.poll() is not None for c in started)
-    if cpus is not None:  # the drivers on the first CPU, the others on the second
-        driver, other = cpus
-        assert [c.cpu for c in started] == [driver, other] * 2 + [
-            driver, other, driver, other, None, driver, other], started
+    assert len(started) == 19 and all(c.proc.poll() is not None for c in started)
+    if cpus is not None:  # the drivers on the first CPU, the others on the second, the
+        driver, other = cpus  # ring's and the hand-off's third with the driver, and the
+        assert [c.cpu for c in started] == [driver, other] * 2 + [  # composed on the first
+            driver, other, driver, other, None, driver, other] + [driver, other, driver] * 2 \
+            + [driver, driver], started
     times = bench.step_times(tmp_path / "step_times")
     answering = {f"/bench_{key}/{name}" for key in ("pingpong", "t", "t_goal", "q")
                  for name in (("bench_ping", "bench_pong") if key == "pingpong"
                               else ("env", "q_learner" if key == "q" else "t_learner"))}
+    answering |= {f"/bench_ring3/bench_{name}" for name in ("ping", "relay_goal",
+                                                             "relay_action")}
+    answering |= {f"/bench_handoff/{name}" for name in ("env", "t_learner",
+                                                         "skill_controller")}
     assert set(times) == answering  # not plain rclpy's ping-pong, nor the listener
     for node, one in times.items():
         assert one["steps"] > 100, (node, one)
@@ -108,10 +116,21 @@ def test_a_rounds_figures_are_those_of_the_pairs_measured():
                                  "lockstep_to_pingpong_ratio": 0.8,
                                  "lockstep_q_to_pingpong_ratio": 0.7})
     every = stats.round_figures({**rates, "pingpong_raw_rclpy": np.array([500.0]),
-                                 "t_goal": np.array([400.0])})
+                                 "t_goal": np.array([400.0]), "ring3": np.array([500.0]),
+                                 "handoff": np.array([450.0, 70.0])})
     assert every["goal_state_speed_ratio"] == pytest.approx(0.5)
+    assert every["ring3_rt_per_s"] == 500.0 and every["handoff_steps_per_s"] == 450.0
+    assert every["handoff_to_ring3_ratio"] == pytest.approx(0.9)
+    assert set(stats.HANDOFF_RATIO_KEYS) <= set(every)
     assert every["lockstep_t_goal_to_raw_rclpy_pingpong_ratio"] == pytest.approx(0.8)
     assert set(stats.RATIO_KEYS) <= set(every)
+    composed = stats.round_figures({**rates, "handoff": np.array([450.0, 70.0]),
+                                    "composed": np.array([2400.0, 300.0]),
+                                    "composed_handoff": np.array([900.0, 120.0])})
+    assert composed["composed_steps_per_s"] == 2400.0
+    assert composed["composed_to_lockstep_ratio"] == pytest.approx(3.0)
+    assert composed["composed_handoff_to_handoff_ratio"] == pytest.approx(2.0)
+    assert set(stats.COMPOSED_RATIO_KEYS) <= set(composed)
 
 
 @pytest.mark.parametrize("value", ["t", "pingpong,nope", "pingpong,t,t", ""])
@@ -130,3 +149,51 @@ def test_interleaved_measures_only_the_pairs_asked_for(tmp_path, domain_id):
     assert all(r[0] > 0 for r in results[0].values()), results
     with pytest.raises(ValueError, match="the pairs are pingpong"):
         pairs.interleaved("single", 0.6, 2, tmp_path, 1, keys=("pingpong", "nope"))
+
+
+@pytest.mark.timeout(180)
+def test_the_ring_and_the_hand_off_are_measured_as_three_processes(tmp_path, domain_id):
+    """The three-process ring (the hand-off's ceiling) and the hand-off itself (env +
+    T-learner with act:=false + skill controller), one round, their steps timed: every
+    process of both answers, under names that tell them apart, the third beside the
+    driver; the round's figures have the hand-off's ratio to the ring."""
+    before = len(children.started())
+    (tmp_path / "step_times").mkdir()
+    cpus = pairs.two_cpus()
+    results, stalls = pairs.interleaved("single", 0.6, 2, tmp_path, 1, settle=0.3, cpus=cpus,
+                                        keys=("pingpong", "ring3", "handoff"),
+                                        step_times=tmp_path / "step_times")
+    assert set(results[0]) == set(stalls) == {"pingpong", "ring3", "handoff"}
+    assert all(r[0] > 0 for r in results[0].values()), results
+    one = stats.round_figures(results[0])
+    assert one["handoff_to_ring3_ratio"] == pytest.approx(
+        one["handoff_steps_per_s"] / one["ring3_rt_per_s"])
+    started = children.started()[before:]
+    assert len(started) == 8 and all(c.proc.poll() is not None for c in started)
+    if cpus is not None:
+        driver, other = cpus
+        assert [c.cpu for c in started] == [driver, other] + [driver, other, driver] * 2
+    times = bench.step_times(tmp_path / "step_times")
+    assert {"/bench_ring3/bench_relay_goal", "/bench_ring3/bench_relay_action",
+            "/bench_handoff/t_learner", "/bench_handoff/skill_controller",
+            "/bench_handoff/env"} <= set(times)
+    for node in ("/bench_handoff/t_learner", "/bench_handoff/skill_controller"):
+        assert times[node]["steps"] > 100 and times[node]["publish"] > 0, (node, times[node])
+
+
+def test_pool_takes_the_hand_off_ratio_too(tmp_path):
+    path = tmp_path / "run.json"
+    path.write_text(json.dumps({"executor": "events", "rounds": [
+        {"lockstep_to_pingpong_ratio": 0.8, "handoff_to_ring3_ratio": value}
+        for value in (0.7, 0.8, 0.9)]}))
+    pooled = stats.pool([path])
+    assert pooled["handoff_to_ring3_ratio"][0] == pytest.approx(0.8)
+    assert pooled["handoff_to_ring3_ratio"][3] == 3
+
+
+def test_busy_wait_and_the_third_place_are_checked(capsys):
+    with pytest.raises(SystemExit) as stop:
+        bench.main(["--busy-wait", "0.5"])
+    assert stop.value.code == 2 and "--busy-wait" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="third_on must be one of"):
+        pairs.start_pairs("single", 2, Path("."), keys=("pingpong",), third_on="nowhere")
