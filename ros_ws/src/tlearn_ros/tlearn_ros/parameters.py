@@ -166,15 +166,16 @@ def text_rules(args, names) -> list[str]:
 def _command_line_names(node: Node, args, aimed_only: bool = False) -> list[str]:
     """The names of the ``-p`` rules of the command line that reach this node (with
     ``aimed_only``: of those aimed at it by name, ``-p NODE:name:=value``)."""
+    return [name for target, name in _rules(args)
+            if (not target and not aimed_only) or target.lstrip("/") == node.get_name()]
+
+
+def _rules(args) -> list[tuple[str, str]]:
+    """The ``-p [NODE:]name:=value`` rules of the command line (default ``sys.argv``): each
+    (NODE or "", name)."""
     argv = list(sys.argv if args is None else args)
-    names = []
-    for flag, rule in zip(argv, argv[1:]):
-        if flag in ("-p", "--param") and ":=" in rule:
-            name = rule.split(":=", 1)[0]
-            target, _, name = name.rpartition(":")
-            if (not target and not aimed_only) or target.lstrip("/") == node.get_name():
-                names.append(name)
-    return names
+    return [rule.split(":=", 1)[0].rpartition(":")[::2] for flag, rule in zip(argv, argv[1:])
+            if flag in ("-p", "--param") and ":=" in rule]
 
 
 def _override_names(node: Node, cli: list[str]) -> list[str]:
@@ -222,10 +223,7 @@ def check_group(nodes, args=None) -> None:
     node."""
     names = sorted({name for node in nodes for name in node.list_parameters([], 0).names
                     if not name.startswith("qos_overrides.")})
-    argv = list(sys.argv if args is None else args)
-    everyone = [rule.split(":=", 1)[0] for flag, rule in zip(argv, argv[1:])
-                if flag in ("-p", "--param") and ":=" in rule
-                and ":" not in rule.split(":=", 1)[0]]
+    everyone = [name for target, name in _rules(args) if not target]
     parts = [_nearest(name, names) for name in everyone
              if name not in names and not name.startswith("qos_overrides.")]
     if parts:

@@ -160,7 +160,7 @@ class StepWaiter:
 
     def _link(self, nodes: list[Node]) -> None:
         """Hand the step messages between ``nodes`` over in the process (see the class)."""
-        served = {id(sub) for sub in self.subscriptions}
+        with_info = {id(sub): info for sub, _, info in self._steps}  # the served ones
         by_topic: dict[str, list] = {}
         for node in nodes:
             for sub in node.subscriptions:
@@ -168,15 +168,15 @@ class StepWaiter:
         for node in nodes:
             for pub in node.publishers:
                 subs = by_topic.get(pub.topic_name, [])
-                if subs and all(id(sub) in served and sub.msg_type is pub.msg_type
+                if subs and all(id(sub) in with_info and sub.msg_type is pub.msg_type
                                 for sub in subs):
                     self._links.append(_InProcess(pub, [
-                        (sub, wants_message_info(sub.callback)) for sub in subs], self._queue))
+                        (sub.callback, with_info[id(sub)]) for sub in subs], self._queue))
 
     def _check_outside(self) -> None:
         """For each linked publisher: whether a subscription outside the process listens."""
         for link in self._links:
-            link.check_outside()
+            link.outside = link.pub.get_subscription_count() > link.local
 
     def unlink(self) -> None:
         """The linked publishers' own ``publish`` back (what ``_link`` replaced)."""
@@ -224,8 +224,7 @@ class StepWaiter:
         timeout = int(self.period * 1e9)
         wait_set = self.wait_set
         queue = self._queue
-        if self._links:
-            self._check_outside()
+        self._check_outside()
         with wait_set.held():
             polling = False  # from the first step message on: the loop is running
             while not stopping():
@@ -236,8 +235,7 @@ class StepWaiter:
                     polling = self.busy_wait > 0
                 if time.monotonic() >= others_due:
                     executor.spin_once(timeout_sec=0)
-                    if self._links:
-                        self._check_outside()
+                    self._check_outside()
                     others_due = time.monotonic() + self.period
 
     def close(self) -> None:
@@ -246,28 +244,24 @@ class StepWaiter:
 
 class _InProcess:
     """One publisher whose step messages a ``StepWaiter`` hands over in the process to
-    ``targets`` (its topic's subscriptions there, each with whether its callback takes a
-    MessageInfo) while no subscription outside the process listens (``check_outside``)."""
+    ``targets`` (its topic's subscriptions there: each callback, and whether it takes a
+    MessageInfo) while ``outside`` is false (no subscription outside the process listens;
+    the waiter sets it)."""
 
     def __init__(self, pub, targets: list, queue: collections.deque):
         self.pub = pub
-        self.own_publish = pub.publish
         self.local = len(targets)
         self.outside = False
-        entries = [(sub.callback, with_info) for sub, with_info in targets]
-        own_publish = self.own_publish
+        own_publish = pub.publish
 
         def publish(msg) -> None:
             if self.outside:  # DDS for every subscription, as apart
                 own_publish(msg)
                 return
-            for callback, with_info in entries:
+            for callback, with_info in targets:
                 queue.append((callback, msg, with_info))
 
         pub.publish = publish
-
-    def check_outside(self) -> None:
-        self.outside = self.pub.get_subscription_count() > self.local
 
     def undo(self) -> None:
         if self.pub.__dict__.get("publish") is not None:
@@ -319,7 +313,11 @@ class LockStepExecutor(SingleThreadedExecutor):
             waiter.close()
 
     def _build_waiter(self) -> None:
+        """The waiter anew if nodes came or went since it was built."""
+        if not self._stale:
+            return
         self._stale = False
+        self._close_waiter()
         if not self._step_nodes:
             return
         steps = [sub for node in self._step_nodes for sub in step_subscriptions(node)]
@@ -337,16 +335,12 @@ class LockStepExecutor(SingleThreadedExecutor):
     def waiter(self, node: Node) -> StepWaiter | None:
         """What serves ``node``'s lock-step subscriptions (built at the first round after
         it was added); None: the plain executor does."""
-        if self._stale:
-            self._close_waiter()
-            self._build_waiter()
+        self._build_waiter()
         return self._waiter if node in self._step_nodes else None
 
     def spin_once(self, timeout_sec: float | None = None) -> None:
         super().spin_once(timeout_sec)
-        if self._stale:
-            self._close_waiter()
-            self._build_waiter()
+        self._build_waiter()
         if self._waiter is not None:
             # the nodes' other work meanwhile: the plain round, not this one
             self._waiter.serve(super(), self.stopping)
