@@ -89,6 +89,15 @@ def assert_clean_exit(proc, rc: int) -> None:
     assert "Traceback" not in log, f"{proc.label} printed a traceback:\n{log}"
 
 
+def middleware_hung(proc, rc: int) -> bool:
+    """Whether ``proc`` was ended by node_main's bound on the middleware's teardown (status
+    1, the watchdog's "Timeout (" traceback with the frames of rclpy's destroy or shutdown):
+    its own last work was done, the middleware then hung."""
+    log = proc.log()
+    return rc == 1 and "Timeout (" in log and "in _tear_down" in log and (
+        "in destroy_node" in log or "in try_shutdown" in log)
+
+
 class ParamClient:
     """``ros2 param set/get`` for one node, over its parameter services."""
 

@@ -10,9 +10,9 @@ import sys
 import time
 
 import pytest
-from ros_helpers import SIGNALS, assert_clean_exit, collect
+from ros_helpers import SIGNALS, assert_clean_exit, collect, middleware_hung
 from tlearn_msgs.msg import Action, Observation
-from tlearn_ros import processes
+from tlearn_ros import node_main, processes
 
 BAD_PARAMETERS = [
     ("tlearn_agent", "t_learner", "alpha", 2.0),
@@ -62,10 +62,17 @@ def test_signal_ends_running_nodes_cleanly(ros, procs, signal_name, executor):
         assert proc.running(), proc.log()
         proc.signal(SIGNALS[signal_name])
     signalled = time.monotonic()
+    hung = []
     for proc in (env, learner):
         rc = proc.wait(5.0 - (time.monotonic() - signalled) + 0.01)
-        assert_clean_exit(proc, rc)
+        if middleware_hung(proc, rc):
+            hung.append(proc.label)
+        else:
+            assert_clean_exit(proc, rc)
     assert time.monotonic() - signalled <= 5.0
+    if hung:  # the signal handling did its part; Fast DDS then hung (seen on CI, rarely)
+        pytest.xfail(f"{', '.join(hung)}: the middleware hung destroying the node; ended "
+                     f"after node_main.MIDDLEWARE_TEARDOWN, status 1")
 
 
 @pytest.mark.timeout(30)
@@ -91,6 +98,44 @@ def test_stop_of_a_hung_process_leaves_its_python_traceback_in_the_log(tmp_path)
     assert time.monotonic() - started < 5.0
     text = log.read_text()
     assert "Fatal Python error: Aborted" in text and "in hung_here" in text, text
+
+
+@pytest.mark.timeout(30)
+def test_a_teardown_hung_in_the_middleware_ends_the_process_after_its_last_work(tmp_path):
+    """The nodes' own last work (``finish``) first; a destroy that then hangs holding the
+    Python lock (as Fast DDS's rcl_node_fini did) ends the process after
+    MIDDLEWARE_TEARDOWN seconds, status 1, with the traceback of where it hung."""
+    log = tmp_path / "stuck.log"
+    script = ("import ctypes, sys\n"
+              "from rclpy.node import Node\n"
+              "from tlearn_ros import node_main\n"
+              "class Stuck(Node):\n"
+              "    def __init__(self):\n"
+              "        super().__init__('stuck')\n"
+              "        self.create_timer(0.05, lambda: print('up', flush=True))\n"
+              "    def finish(self):\n"
+              "        print('finished', flush=True)\n"
+              "    def destroy_node(self):\n"
+              "        self.stuck_in_the_middleware()\n"
+              "    def stuck_in_the_middleware(self):\n"
+              "        ctypes.PyDLL(None).sleep(60)  # libc's sleep, the Python lock held\n"
+              "sys.exit(node_main.run(Stuck, ['stuck']))\n")
+    proc = processes.spawn([sys.executable, "-c", script], log_path=log)
+    try:
+        deadline = time.monotonic() + 20.0
+        while "up" not in log.read_text() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGINT)
+        signalled = time.monotonic()
+        rc = proc.wait(node_main.MIDDLEWARE_TEARDOWN + 5.0)
+        took = time.monotonic() - signalled
+    finally:
+        processes.stop(proc)
+    text = log.read_text()
+    assert rc == 1, text
+    assert node_main.MIDDLEWARE_TEARDOWN <= took < node_main.MIDDLEWARE_TEARDOWN + 5.0, took
+    assert text.index("finished") < text.index("Timeout ("), text
+    assert "in stuck_in_the_middleware" in text and "in _tear_down" in text, text
 
 
 @pytest.mark.timeout(30)

@@ -189,11 +189,10 @@ class BatchLearnerNode(LearnerBase):
         stats.truncated = cols[7].tolist()
         self.stats_pub.publish(stats)
 
-    def destroy_node(self) -> None:
+    def last_work(self) -> None:
         if self.stats_pub is not None and rclpy.ok(context=self.context):
             self.flush_stats()  # the episodes ended since the last report
             qos.linger(self.stats_pub)
-        super().destroy_node()
 
 
 def main(args=None) -> int:

@@ -120,8 +120,24 @@ class LearnerBase(Node):
         self.create_subscription(ConvergenceReference, "convergence_reference",
                                  self._on_reference, qos.LATCHED_QOS)
         spinning.steady_timer(self, 1.0, self._watch_env)
+        self._finished = False
+
+    def finish(self) -> None:
+        """The node's last work before the middleware takes it down (``last_work``: the last
+        checkpoint, the last reports), once: ``node_main.run`` calls it before it destroys
+        the nodes, ``destroy_node`` in any case."""
+        if not self._finished:
+            self._finished = True
+            self.last_work()
+
+    def destroy_node(self) -> None:
+        self.finish()
+        super().destroy_node()
 
     # -- for the subclasses -------------------------------------------------------------------
+
+    def last_work(self) -> None:
+        """What ``finish`` does (nothing here)."""
 
     def declare_learner(self) -> type:
         """Declare what chooses the learner (if anything); returns its config class."""

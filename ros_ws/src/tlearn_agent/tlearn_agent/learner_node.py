@@ -327,7 +327,7 @@ class LearnerNode(LearnerBase):
             self.get_logger().info(f"carrying on from {self.load_path!r}"
                                    + _loaded(learner.algorithm, self.load_choice))
 
-    def destroy_node(self) -> None:
+    def last_work(self) -> None:
         if self.checkpoint_path and self.learner is not None:
             # the last word: logged whatever the rate limit of the warnings, and the exit
             # status says it
@@ -340,7 +340,6 @@ class LearnerNode(LearnerBase):
                 self.get_logger().info(f"tables saved to {self.checkpoint_path!r}")
         if self.stats_pub is not None and rclpy.ok(context=self.context):
             qos.linger(self.stats_pub)
-        super().destroy_node()
 
     def send(self, reply) -> None:
         """Publish ``reply`` on ``action`` (the loop calls this the moment it knows it)."""

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import faulthandler
 import os
 import re
 import signal
@@ -18,6 +19,16 @@ from rclpy.signals import SignalHandlerOptions
 from . import parameters
 from .parameters import StartupError
 from .spinning import StepWaiter, spin
+
+
+#: Seconds the middleware has to destroy the nodes and shut the context down once the nodes
+#: have done their last work (saved, reported). Past it the process writes every thread's
+#: traceback to stderr ("Timeout (0:00:03)!", faulthandler's watchdog, which needs no
+#: Python lock: the hang holds it) and exits with status 1, instead of hanging on. Fast DDS
+#: hung in rclpy's Node.destroy_node (rcl_node_fini) now and then on this project's CI,
+#: with both distributions and both executors; that part takes 0.02-0.8 s otherwise (env_node
+#: and t_learner on the project's 2-CPU VM, under load too).
+MIDDLEWARE_TEARDOWN = 3.0
 
 
 class StartupInterrupted(BaseException):
@@ -77,7 +88,8 @@ def run(make_node: Callable[[], Node] | list[Callable[[], Node]], args=None,
     rclpy's own signal handlers are off: they shut the context down in the middle of a
     callback (then a publish fails) or raise KeyboardInterrupt inside native code. Ours only
     note the signal; the callback running finishes, the spin loop ends, the node is torn
-    down in order. While the node is still being built (a large model takes a while),
+    down in order (``_tear_down``: its last work, then the middleware's part, bounded by
+    ``MIDDLEWARE_TEARDOWN``). While the node is still being built (a large model takes a while),
     nothing would look at that note: the first signal then raises ``StartupInterrupted``
     out of the construction, the start-up stops with one line, exit status 0 as for a stop
     later on.
@@ -143,9 +155,7 @@ def run(make_node: Callable[[], Node] | list[Callable[[], Node]], args=None,
         return 2
     finally:
         starting[0] = False
-        for node in reversed(nodes):
-            node.destroy_node()
-        rclpy.try_shutdown()
+        _tear_down(nodes)
         # Torn down: a signal from now on finds nothing to stop. Ignored, not left to the
         # interpreter's exit (which restores the default action, and a SIGINT then ends the
         # process with -2): Ctrl-C reaches a node started by ``ros2 launch`` twice, once
@@ -154,6 +164,23 @@ def run(make_node: Callable[[], Node] | list[Callable[[], Node]], args=None,
             signal.signal(signum, signal.SIG_IGN)
     # a node whose teardown failed (a learner's last checkpoint) says so with its exit status
     return max((getattr(node, "exit_status", 0) for node in nodes), default=0)
+
+
+def _tear_down(nodes: list[Node]) -> None:
+    """Each node's last work (its ``finish``, if it has one: a learner's last checkpoint, a
+    recorder's bag), then the nodes destroyed, in the reverse order, and the context shut
+    down within ``MIDDLEWARE_TEARDOWN`` seconds (see there)."""
+    for node in reversed(nodes):
+        finish = getattr(node, "finish", None)
+        if finish is not None:
+            finish()
+    faulthandler.dump_traceback_later(MIDDLEWARE_TEARDOWN, exit=True)
+    try:
+        for node in reversed(nodes):
+            node.destroy_node()
+        rclpy.try_shutdown()
+    finally:
+        faulthandler.cancel_dump_traceback_later()
 
 
 def _one_executor(nodes: list[Node]) -> str:

@@ -252,7 +252,10 @@ class RecorderNode(Node):
             executor.remove_node(self)
             executor.shutdown()
 
-    def destroy_node(self) -> None:
+    def finish(self) -> None:
+        """The bag drained and closed before the middleware takes the node down, once:
+        ``node_main.run`` calls it before it destroys the nodes, ``destroy_node`` in any
+        case."""
         bag = self.bag
         if bag is not None and not bag.closed:
             if rclpy.ok(context=self.context):
@@ -267,6 +270,9 @@ class RecorderNode(Node):
                 lost = ", ".join(f"{topic} {n:,}" for topic, n in self.lost.items() if n)
                 self.get_logger().info(f"wrote {path}: {bag.summary()}"
                                        + (f"; lost on the way: {lost}" if lost else ""))
+
+    def destroy_node(self) -> None:
+        self.finish()
         super().destroy_node()
 
 
