@@ -246,12 +246,13 @@ def _measure_in_turn(pairs: list[Pair], seconds: float, logs: Path, repeat: int,
     for pair in pairs:
         node.create_subscription(EnvStats, f"{pair.namespace}/env_stats", pair.on_stats,
                                  qos.STEP_QOS)
-    # the schedule: all pairs running until each has reported steps, then in turn, in the
-    # other order every other round (so that no pair always comes after the same one)
+    # the schedule: all pairs running, each paused once it has made READY_STEPS steps, then
+    # in turn, in the other order every other round (so that no pair always comes after the
+    # same one)
     schedule = [(pair, number) for number in range(repeat)
                 for pair in (pairs if number % 2 == 0 else pairs[::-1])]
     state = {"phase": "ready", "until": time.monotonic() + READY_SECONDS, "at": 0,
-             "tries": 0, "calls": []}
+             "tries": 0, "calls": [], "ready": set()}
     results: list[dict] = [{} for _ in range(repeat)]
     stalls = {pair.key: 0 for pair in pairs}
 
@@ -270,13 +271,20 @@ def _measure_in_turn(pairs: list[Pair], seconds: float, logs: Path, repeat: int,
         if now > state["until"] + 30.0:
             raise RuntimeError(f"the bench stalled ({state['phase']}); see {logs}")
         if state["phase"] == "ready":
-            slow = [pair.key for pair in pairs
-                    if not pair.reports or pair.reports[-1][1] < READY_STEPS]
+            for pair in pairs:  # each paused once ready: the CPUs to those still starting
+                if pair.key not in state["ready"] and pair.reports \
+                        and pair.reports[-1][1] >= READY_STEPS:
+                    state["ready"].add(pair.key)
+                    state["calls"].append(pair.pause(node, True))
+            slow = [pair.key for pair in pairs if pair.key not in state["ready"]]
             if not slow:
-                state.update(phase="pausing", calls=[pair.pause(node, True) for pair in pairs])
+                state.update(phase="pausing")
             elif now > state["until"]:
+                counts = ", ".join(f"{pair.key} {pair.reports[-1][1]:,}" if pair.reports
+                                   else f"{pair.key} none reported" for pair in pairs
+                                   if pair.key in slow)
                 raise RuntimeError(f"fewer than {READY_STEPS} steps from {slow} within "
-                                   f"{READY_SECONDS:g} s; see {logs}")
+                                   f"{READY_SECONDS:g} s ({counts}); see {logs}")
             return False
         if state["phase"] == "pausing":
             if not calls_done():

@@ -47,8 +47,13 @@ def test_interleaved_measures_every_pair_and_leaves_no_process(tmp_path, domain_
     # and with the step timers of --profile on: every process that answers writes its medians
     (tmp_path / "step_times").mkdir()
     cpus = pairs.two_cpus()  # each pair's processes one to each CPU (None on one CPU)
-    results, stalls = pairs.interleaved("single", 0.6, 2, tmp_path, 2, settle=0.3, cpus=cpus,
-                                        step_times=tmp_path / "step_times")
+    try:
+        results, stalls = pairs.interleaved("single", 0.6, 2, tmp_path, 2, settle=0.3,
+                                            cpus=cpus, step_times=tmp_path / "step_times")
+    except RuntimeError:
+        for log in sorted(tmp_path.glob("*.log")):  # on failure, shown with the test's output
+            print(f"----- {log.name} -----", *log.read_text().splitlines()[-8:], sep="\n")
+        raise
     assert len(results) == 2
     for rates in results:
         assert set(rates) == {"pingpong", "pingpong_raw_rclpy", "t", "t_goal", "q", "ring3",
