@@ -276,14 +276,14 @@ def _measure_in_turn(pairs: list[Pair], seconds: float, logs: Path, repeat: int,
                         and pair.reports[-1][1] >= READY_STEPS:
                     state["ready"].add(pair.key)
                     state["calls"].append(pair.pause(node, True))
-            slow = [pair.key for pair in pairs if pair.key not in state["ready"]]
+            slow = [pair for pair in pairs if pair.key not in state["ready"]]
             if not slow:
                 state.update(phase="pausing")
             elif now > state["until"]:
                 counts = ", ".join(f"{pair.key} {pair.reports[-1][1]:,}" if pair.reports
-                                   else f"{pair.key} none reported" for pair in pairs
-                                   if pair.key in slow)
-                raise RuntimeError(f"fewer than {READY_STEPS} steps from {slow} within "
+                                   else f"{pair.key} none reported" for pair in slow)
+                raise RuntimeError(f"fewer than {READY_STEPS} steps from "
+                                   f"{[pair.key for pair in slow]} within "
                                    f"{READY_SECONDS:g} s ({counts}); see {logs}")
             return False
         if state["phase"] == "pausing":

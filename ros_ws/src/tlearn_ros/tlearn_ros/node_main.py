@@ -24,10 +24,8 @@ from .spinning import StepWaiter, spin
 #: Seconds the middleware has to destroy the nodes and shut the context down once the nodes
 #: have done their last work (saved, reported). Past it the process writes every thread's
 #: traceback to stderr ("Timeout (0:00:03)!", faulthandler's watchdog, which needs no
-#: Python lock: the hang holds it) and exits with status 1, instead of hanging on. Fast DDS
-#: hung in rclpy's Node.destroy_node (rcl_node_fini) now and then on this project's CI,
-#: with both distributions and both executors; that part takes 0.02-0.8 s otherwise (env_node
-#: and t_learner on the project's 2-CPU VM, under load too).
+#: Python lock: a destroy hung in the middleware holds it) and exits with status 1, instead
+#: of hanging on.
 MIDDLEWARE_TEARDOWN = 3.0
 
 
@@ -89,10 +87,10 @@ def run(make_node: Callable[[], Node] | list[Callable[[], Node]], args=None,
     callback (then a publish fails) or raise KeyboardInterrupt inside native code. Ours only
     note the signal; the callback running finishes, the spin loop ends, the node is torn
     down in order (``_tear_down``: its last work, then the middleware's part, bounded by
-    ``MIDDLEWARE_TEARDOWN``). While the node is still being built (a large model takes a while),
-    nothing would look at that note: the first signal then raises ``StartupInterrupted``
-    out of the construction, the start-up stops with one line, exit status 0 as for a stop
-    later on.
+    ``MIDDLEWARE_TEARDOWN``). While the node is still being built (a large model takes a
+    while), nothing would look at that note: the first signal then raises
+    ``StartupInterrupted`` out of the construction, the start-up stops with one line, exit
+    status 0 as for a stop later on.
 
     Before the spin: a ROS argument rcl cannot parse, or an override that names no
     declared parameter (``parameters.check_overrides``), stops the start-up with one line,
