@@ -423,6 +423,61 @@ def test_the_latest_observation_before_env_spec_is_answered_once_it_comes(ros):
     assert node.ignored_no_spec == 1 and node.loop.counts["taken"] == 1
 
 
+def test_a_missed_env_spec_is_subscribed_to_again_while_observations_come(ros, monkeypatch):
+    """Fast DDS can leave a late-joining reader without the latched env_spec
+    (eProsima/Fast-DDS#3822): the learner then sees the env's re-sent observations and
+    never its env_spec. Here the first reader drops what it gets; after SPEC_RETRY seconds
+    of observations the learner subscribes again, the new reader gets the latched env_spec,
+    and the observation held is answered."""
+    from tlearn_agent import learner_base
+    from tlearn_core.lockstep import Obs
+    from tlearn_msgs.msg import Action
+
+    monkeypatch.setattr(learner_base, "SPEC_RETRY", 0.3)
+    node = ros.add(TLearnerNode(context=ros.context,
+                                parameter_overrides=parameter_overrides(seed=1)))
+    first = node._spec_sub
+    missed = []
+    first.callback = lambda *args: missed.append(args)  # the sample reaches no callback
+    probe = ros.node("probe")
+    actions = []
+    ros.wait_matched(probe.create_subscription(Action, "action", actions.append,
+                                               qos.RECORD_QOS))
+    announce_env(ros, probe)
+    ros.spin_until(lambda: missed, 10.0, "the first reader to get env_spec")
+    obs = messages.obs_to_msg(Obs(1, 0, 1), probe)
+
+    def resent() -> bool:  # the env re-sends while nobody answers
+        node._on_observation(obs)
+        return bool(actions)
+
+    ros.spin_until(resent, 10.0, "the answer once env_spec was taken by a new reader")
+    assert node._spec_sub is not first and node.spec_resubscriptions == 1
+    assert node.learner is not None and node.kinds.counts["spec_missed"] == 1
+    assert [(a.episode, a.step) for a in actions] == [(1, 0)]
+
+
+def test_an_env_spec_taken_but_refused_is_not_subscribed_to_again(ros, monkeypatch):
+    """A refused env_spec (here one with no actions) was delivered: its reader works, so
+    observations that go on coming do not make the learner subscribe again."""
+    from tlearn_agent import learner_base
+    from tlearn_core.lockstep import Obs
+
+    monkeypatch.setattr(learner_base, "SPEC_RETRY", 0.0)
+    node = ros.add(TLearnerNode(context=ros.context,
+                                parameter_overrides=parameter_overrides(seed=1)))
+    probe = ros.node("probe")
+    bad = messages.spec_to_msg(make("balance_beam", 4), "balance_beam")
+    bad.n_actions = 0
+    probe.create_publisher(EnvSpec, "env_spec", qos.LATCHED_QOS).publish(bad)
+    ros.spin_until(lambda: node.kinds.counts["bad_spec"], 10.0, "the env_spec refused")
+    first = node._spec_sub
+    for _ in range(3):
+        node._on_observation(messages.obs_to_msg(Obs(1, 0, 1), probe))
+    assert node._spec_sub is first and node.spec_resubscriptions == 0
+    assert node.learner is None
+
+
 # -- check_publisher: by the publisher's GID where this rclpy's MessageInfo names it ----------
 
 def message_info(gid: bytes | None) -> dict:

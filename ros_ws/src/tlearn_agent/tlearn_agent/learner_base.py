@@ -2,8 +2,9 @@
 skill_controller, and ``BatchLearnerNode``): hyperparameters as ROS parameters declared from
 the core's config dataclass (defaults, ranges, descriptions), validated as a batch, effective
 from the next step; ``seed``, ``env_timeout``, ``executor``, ``busy_wait``; ``env_spec``
-(latched) read to size the tables; ``convergence_reference`` (latched) to judge convergence
-by; the warning when the env falls silent.
+(latched) read to size the tables, subscribed to again while observations come without it
+(``SPEC_RETRY``); ``convergence_reference`` (latched) to judge convergence by; the warning
+when the env falls silent.
 
 A learner serves one env: the first whose ``env_spec`` it can serve (one it cannot: no
 states or actions, states or a_star out of range, labels not one per state, a start
@@ -39,6 +40,10 @@ MAX_TABLE_BYTES = 2 * 2**30
 #: Bytes of a DDS GUID prefix: the part of a publisher's GID that all the writers of one
 #: DDS participant (one ROS context: one env process) share.
 GID_PREFIX = 12
+#: Seconds of observations with no env_spec taken at all after which a learner subscribes
+#: to env_spec again: Fast DDS can leave a late-joining reader without a latched sample
+#: (eProsima/Fast-DDS#3822), and a new reader is sent it afresh.
+SPEC_RETRY = 2.0
 
 
 def publisher_prefix(info) -> bytes | None:
@@ -115,8 +120,11 @@ class LearnerBase(Node):
         self.last_obs_time = time.monotonic()
         self.env_silent = False
         self.kinds = fault_log.FaultLog(self)
-        self.create_subscription(EnvSpec, "env_spec", self.step_callback(self._on_spec),
-                                 qos.LATCHED_QOS)
+        self._spec_sub = self._subscribe_spec()
+        self._spec_taken = False  # any env_spec taken, served or not
+        self._no_spec_since: float | None = None
+        #: times env_spec was subscribed to again (``observation_before_spec``)
+        self.spec_resubscriptions = 0
         self.create_subscription(ConvergenceReference, "convergence_reference",
                                  self._on_reference, qos.LATCHED_QOS)
         spinning.steady_timer(self, 1.0, self._watch_env)
@@ -223,7 +231,30 @@ class LearnerBase(Node):
 
     # -- env_spec and the env's silence ---------------------------------------------------------
 
+    def _subscribe_spec(self):
+        return self.create_subscription(EnvSpec, "env_spec", self.step_callback(self._on_spec),
+                                        qos.LATCHED_QOS)
+
+    def observation_before_spec(self) -> None:
+        """Note an observation that came before any env_spec: once they have come for
+        ``SPEC_RETRY`` seconds, subscribe to env_spec again (and again every ``SPEC_RETRY``
+        seconds while they go on), counted and warned (kind ``spec_missed``)."""
+        if self._spec_taken:
+            return
+        now = time.monotonic()
+        if self._no_spec_since is None:
+            self._no_spec_since = now
+        elif now - self._no_spec_since >= SPEC_RETRY:
+            self._no_spec_since = now
+            self.destroy_subscription(self._spec_sub)
+            self._spec_sub = self._subscribe_spec()
+            self.spec_resubscriptions += 1
+            self.kinds.warn("spec_missed", f"observations for {SPEC_RETRY:g} s and no env_spec: "
+                                           "subscribed to env_spec again (a late-joining "
+                                           "reader can miss a latched message)")
+
     def _on_spec(self, msg: EnvSpec, info) -> None:
+        self._spec_taken = True
         prefix = publisher_prefix(info)
         spec_text = messages.spec_key(msg.model, msg.n)
         problem = self.spec_problem(msg)
