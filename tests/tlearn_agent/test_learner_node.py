@@ -452,8 +452,8 @@ def test_a_missed_env_spec_is_subscribed_to_again_while_observations_come(ros, m
         return bool(actions)
 
     ros.spin_until(resent, 10.0, "the answer once env_spec was taken by a new reader")
-    assert node._spec_sub is not first and node.spec_resubscriptions == 1
-    assert node.learner is not None and node.kinds.counts["spec_missed"] == 1
+    assert node._spec_sub is not first and node.kinds.counts["spec_missed"] == 1
+    assert node.learner is not None
     assert [(a.episode, a.step) for a in actions] == [(1, 0)]
 
 
@@ -474,7 +474,7 @@ def test_an_env_spec_taken_but_refused_is_not_subscribed_to_again(ros, monkeypat
     first = node._spec_sub
     for _ in range(3):
         node._on_observation(messages.obs_to_msg(Obs(1, 0, 1), probe))
-    assert node._spec_sub is first and node.spec_resubscriptions == 0
+    assert node._spec_sub is first and node.kinds.counts["spec_missed"] == 0
     assert node.learner is None
 
 

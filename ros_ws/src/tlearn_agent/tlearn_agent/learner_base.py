@@ -123,8 +123,6 @@ class LearnerBase(Node):
         self._spec_sub = self._subscribe_spec()
         self._spec_taken = False  # any env_spec taken, served or not
         self._no_spec_since: float | None = None
-        #: times env_spec was subscribed to again (``observation_before_spec``)
-        self.spec_resubscriptions = 0
         self.create_subscription(ConvergenceReference, "convergence_reference",
                                  self._on_reference, qos.LATCHED_QOS)
         spinning.steady_timer(self, 1.0, self._watch_env)
@@ -248,7 +246,6 @@ class LearnerBase(Node):
             self._no_spec_since = now
             self.destroy_subscription(self._spec_sub)
             self._spec_sub = self._subscribe_spec()
-            self.spec_resubscriptions += 1
             self.kinds.warn("spec_missed", f"observations for {SPEC_RETRY:g} s and no env_spec: "
                                            "subscribed to env_spec again (a late-joining "
                                            "reader can miss a latched message)")
