@@ -29,10 +29,11 @@ T_PAIR = (("tlearn_env", "env_node", {"n": 4, "paused": True}),
 
 def episodes(ros, procs, nodes, start, agent: str, label: str) -> dict[int, tuple]:
     """Start ``nodes`` (``start(nodes)``), the env paused, until they and this process's
-    subscriber are matched (a learner sums up episodes only while someone listens, and a
-    goal_state that reaches the skill controller late makes it act without it: the run then
-    depends on timing); then let the env go on, keep ``agent``'s episode reports until
-    EPISODES came (by episode: steps, total_steps, final_state, return), stop the nodes."""
+    subscriber are matched and each learner logged that it serves the env (a learner sums up
+    episodes only while someone listens, and a goal_state that reaches the skill controller
+    late makes it act without it: the run then depends on timing); then let the env go on,
+    keep ``agent``'s episode reports until EPISODES came (by episode: steps, total_steps,
+    final_state, return), stop the nodes."""
     probe = ros.node(f"watch_{label}")
     stats = collect(probe, EpisodeStats, "episode_stats", REPORTS_QOS)
     actions = collect(ros.node(f"actions_{label}"), Action, "action")
@@ -42,6 +43,11 @@ def episodes(ros, procs, nodes, start, agent: str, label: str) -> dict[int, tupl
                    and probe.count_subscribers("observation") >= len(nodes) - 1
                    and (not goals or probe.count_subscribers("goal_state") >= 1), 60.0,
                    f"the nodes matched ({label})")
+    # each learner serves the env (it took env_spec, is spinning, made its tables): one
+    # still starting would miss the first goals and the skill controller act without them
+    serving = {f"[{agent}]: env ", "[t_learner]: env "}
+    ros.spin_until(lambda: all(text in "".join(proc.log() for proc in started)
+                               for text in serving), 60.0, f"the learners serving ({label})")
     ros.spin_until(lambda: False, 1.0, fail=False)  # their side of the matching too
     assert all(r.successful for r in ParamClient(ros, probe, "/env").set(paused=False))
 

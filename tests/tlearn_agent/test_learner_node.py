@@ -457,6 +457,25 @@ def test_a_missed_env_spec_is_subscribed_to_again_while_observations_come(ros, m
     assert [(a.episode, a.step) for a in actions] == [(1, 0)]
 
 
+def test_a_missed_env_spec_is_subscribed_to_again_while_its_publisher_is_there(ros,
+                                                                              monkeypatch):
+    """A paused env sends no observations: a matched env_spec publisher with nothing taken
+    from it for SPEC_RETRY seconds makes the learner subscribe again too, and it learns the
+    env without an observation having come."""
+    from tlearn_agent import learner_base
+
+    monkeypatch.setattr(learner_base, "SPEC_RETRY", 0.3)
+    node = ros.add(TLearnerNode(context=ros.context,
+                                parameter_overrides=parameter_overrides(seed=1)))
+    first = node._spec_sub
+    missed = []
+    first.callback = lambda *args: missed.append(args)  # the sample reaches no callback
+    announce_env(ros, ros.node("probe"))
+    ros.spin_until(lambda: node.learner is not None, 10.0, "env_spec taken by a new reader")
+    assert missed and node._spec_sub is not first
+    assert node.kinds.counts["spec_missed"] == 1
+
+
 def test_an_env_spec_taken_but_refused_is_not_subscribed_to_again(ros, monkeypatch):
     """A refused env_spec (here one with no actions) was delivered: its reader works, so
     observations that go on coming do not make the learner subscribe again."""

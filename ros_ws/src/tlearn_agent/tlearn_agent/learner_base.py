@@ -2,9 +2,9 @@
 skill_controller, and ``BatchLearnerNode``): hyperparameters as ROS parameters declared from
 the core's config dataclass (defaults, ranges, descriptions), validated as a batch, effective
 from the next step; ``seed``, ``env_timeout``, ``executor``, ``busy_wait``; ``env_spec``
-(latched) read to size the tables, subscribed to again while observations come without it
-(``SPEC_RETRY``); ``convergence_reference`` (latched) to judge convergence by; the warning
-when the env falls silent.
+(latched) read to size the tables, subscribed to again while observations, or a matched
+env_spec publisher, go on without it (``SPEC_RETRY``); ``convergence_reference`` (latched)
+to judge convergence by; the warning when the env falls silent.
 
 A learner serves one env: the first whose ``env_spec`` it can serve (one it cannot: no
 states or actions, states or a_star out of range, labels not one per state, a start
@@ -40,9 +40,10 @@ MAX_TABLE_BYTES = 2 * 2**30
 #: Bytes of a DDS GUID prefix: the part of a publisher's GID that all the writers of one
 #: DDS participant (one ROS context: one env process) share.
 GID_PREFIX = 12
-#: Seconds of observations with no env_spec taken at all after which a learner subscribes
-#: to env_spec again: Fast DDS can leave a late-joining reader without a latched sample
-#: (eProsima/Fast-DDS#3822), and a new reader is sent it afresh.
+#: Seconds of observations, or of a matched env_spec publisher, with no env_spec taken at
+#: all after which a learner subscribes to env_spec again: Fast DDS can leave a late-joining
+#: reader without a latched sample (eProsima/Fast-DDS#3822), and a new reader is sent it
+#: afresh.
 SPEC_RETRY = 2.0
 
 
@@ -233,10 +234,12 @@ class LearnerBase(Node):
         return self.create_subscription(EnvSpec, "env_spec", self.step_callback(self._on_spec),
                                         qos.LATCHED_QOS)
 
-    def observation_before_spec(self) -> None:
-        """Note an observation that came before any env_spec: once they have come for
-        ``SPEC_RETRY`` seconds, subscribe to env_spec again (and again every ``SPEC_RETRY``
-        seconds while they go on), counted and warned (kind ``spec_missed``)."""
+    def awaiting_spec(self) -> None:
+        """Note a sign that an env_spec should have come (an observation before any, or a
+        matched env_spec publisher, looked at each second): once they have gone on for
+        ``SPEC_RETRY`` seconds with no env_spec taken, subscribe to env_spec again (and
+        again every ``SPEC_RETRY`` seconds while they go on), counted and warned (kind
+        ``spec_missed``)."""
         if self._spec_taken:
             return
         now = time.monotonic()
@@ -246,9 +249,10 @@ class LearnerBase(Node):
             self._no_spec_since = now
             self.destroy_subscription(self._spec_sub)
             self._spec_sub = self._subscribe_spec()
-            self.kinds.warn("spec_missed", f"observations for {SPEC_RETRY:g} s and no env_spec: "
-                                           "subscribed to env_spec again (a late-joining "
-                                           "reader can miss a latched message)")
+            self.kinds.warn("spec_missed", f"an env is there (observations or an env_spec "
+                                           f"publisher) for {SPEC_RETRY:g} s and no env_spec "
+                                           "taken: subscribed to env_spec again (a "
+                                           "late-joining reader can miss a latched message)")
 
     def _on_spec(self, msg: EnvSpec, info) -> None:
         self._spec_taken = True
@@ -414,6 +418,8 @@ class LearnerBase(Node):
             self.get_logger().info("observations again: carrying on")
 
     def _watch_env(self) -> None:
+        if not self._spec_taken and self.count_publishers("env_spec"):
+            self.awaiting_spec()
         if not self.env_silent and time.monotonic() - self.last_obs_time > self.env_timeout:
             self.env_silent = True
             self.get_logger().warning(f"no observation for {self.env_timeout:g} s: is the env "
