@@ -53,7 +53,7 @@ import numpy as np
 from tlearn_core.models import MODELS, ModelError, make_model, parse_model_kwargs
 from tlearn_core.models.sources import add_model_arguments
 from tlearn_core.storage import write_text
-from tlearn_ros import parameters, spinning
+from tlearn_ros import parameters, processes, spinning
 
 from bench import children, in_process
 from bench.pairs import (
@@ -307,15 +307,9 @@ def measure(args: argparse.Namespace) -> dict:
     return r
 
 
-def _leave(signum: int, frame) -> None:
-    """SIGINT or SIGTERM: end the bench through its ``finally`` blocks, which stop every
-    process it started. A second signal is ignored so that it cannot cut that short (the
-    stopping is bounded: ``processes.stop`` escalates to SIGKILL)."""
-    for number in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(number, signal.SIG_IGN)
-    if signum == signal.SIGINT:
-        raise KeyboardInterrupt
-    raise SystemExit(128 + signum)
+#: Ends the bench on SIGINT or SIGTERM through its ``finally`` blocks, which stop every
+#: process it started.
+ENDING = processes.SignalEnd()
 
 
 def main(argv=None) -> int:
@@ -328,14 +322,15 @@ def main(argv=None) -> int:
             return 2
         return 0
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    for number in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(number, _leave)
+    ENDING.install()
     try:
         r = measure(args)
-    except KeyboardInterrupt:
-        print("scripts/bench: interrupted; the processes it started are stopped",
-              file=sys.stderr, flush=True)
-        return 128 + signal.SIGINT
+    except (KeyboardInterrupt, SystemExit, Exception):
+        if ENDING.signum is None:
+            raise
+        print(f"scripts/bench: {signal.Signals(ENDING.signum).name}; the processes it "
+              "started are stopped", file=sys.stderr, flush=True)
+        return ENDING.status
     finally:  # whatever ended it: nothing it started is left running
         children.stop()
     if args.json:

@@ -5,6 +5,7 @@ windows: this checks that the measurement works, not how fast anything is."""
 from __future__ import annotations
 
 import json
+import signal
 from pathlib import Path
 
 import numpy as np
@@ -202,3 +203,32 @@ def test_busy_wait_and_the_third_place_are_checked(capsys):
     assert stop.value.code == 2 and "--busy-wait" in capsys.readouterr().err
     with pytest.raises(ValueError, match="third_on must be one of"):
         pairs.start_pairs("single", 2, Path("."), keys=("pingpong",), third_on="nowhere")
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_ends_the_bench_with_its_status_whatever_exception_it_became(signum,
+                                                                              monkeypatch):
+    """The signal handler's exception, raised while rclpy's C++ takes a message, can come out
+    as pybind11's RuntimeError: the bench still ends as the signal asked (128 + its number);
+    an error with no signal stands."""
+    from tlearn_ros import processes
+
+    def measure(args):
+        try:
+            bench.ENDING._on_signal(signum, None)
+        except BaseException as err:
+            raise RuntimeError("Unable to convert call argument '0' to Python object") from err
+
+    def failing(args):
+        raise RuntimeError("a fault of the bench's own")
+
+    monkeypatch.setattr(bench, "measure", failing)
+    monkeypatch.setattr(bench, "ENDING", processes.SignalEnd())
+    try:
+        with pytest.raises(RuntimeError, match="own"):
+            bench.main(["--pairs", "pingpong,t"])
+        monkeypatch.setattr(bench, "measure", measure)
+        assert bench.main(["--pairs", "pingpong,t"]) == 128 + signum
+    finally:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)

@@ -29,6 +29,7 @@ import csv
 import io
 import json
 import os
+import signal
 import sys
 import textwrap
 import time
@@ -40,6 +41,7 @@ import rclpy
 from rcl_interfaces.srv import SetParameters
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.signals import SignalHandlerOptions
 from tlearn_core.config import QConfig, TConfig
 from tlearn_core.models import (
     MODELS,
@@ -564,14 +566,17 @@ def main(argv=None) -> int:
           "T and Q, each with its own "
           f"env, as separate processes; budget {args.budget:,} steps each; logs in {logs}/",
           flush=True)
-    rclpy.init()
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+    ending = processes.SignalEnd().install()
     procs = start_pairs(args, logs)
     progress = {ns: Progress(label) for ns, _, label in AGENTS}
     codes: dict[str, int] = {}
     try:
         reason = monitor(args, progress, procs, goal, codes)
-    except KeyboardInterrupt:
-        reason = "interrupted"
+    except (KeyboardInterrupt, SystemExit, Exception):
+        if ending.signum is None:
+            raise
+        reason = f"interrupted ({signal.Signals(ending.signum).name})"
     finally:
         codes.update({name: processes.stop(proc) for name, proc in procs.items()})
         rclpy.try_shutdown()
@@ -595,6 +600,8 @@ def main(argv=None) -> int:
                   "docs/bags.md says how to read it)")
         else:
             print(f"bag of /{ns}: none written; see {logs}/{ns}_recorder.log", file=sys.stderr)
+    if ending.signum is not None:
+        return ending.status
     ok = reason in ("both policies converged", "step budget spent") and not bad
     return 0 if ok else 1
 
