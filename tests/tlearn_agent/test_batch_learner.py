@@ -396,12 +396,12 @@ def test_reproduce_over_ros_runs_t_and_q_through_the_nodes(domain_id, tmp_path):
 @pytest.mark.timeout(90)
 def test_over_ros_keeps_the_episode_ends_reported_before_its_subscription_matched(
         ros, monkeypatch, tmp_path):
-    """episode_stats_batch keeps no history: a report sent before run_group's subscription
-    matched would be gone, and a trial that had converged by then would silently get a later
-    episode's numbers. run_group therefore subscribes first (keeping every report), starts
-    the learner, waits until its publisher is matched, and only then starts the env; with
-    slow discovery played here by holding the env back, the numbers must still equal the
-    in-process reference trial by trial."""
+    """A report lost before run_group's subscription matched would leave a trial that had
+    converged by then with a later episode's numbers. run_group therefore subscribes first
+    (keeping every report, transient local: what the learner's writer published before it
+    matched this reader is replayed), starts the learner, waits until its publisher is
+    matched, and only then starts the env; with slow discovery played here by holding the
+    env back, the numbers must still equal the in-process reference trial by trial."""
     from tlearn_agent.over_ros import run_group
     from tlearn_ros import processes
 

@@ -3,18 +3,20 @@ kept for a subscriber that matches later, and a volatile subscriber still gets t
 
 from __future__ import annotations
 
+import pytest
 from ros_helpers import collect
 from tlearn_msgs.msg import EpisodeStats
 from tlearn_ros import qos
 
 
-def test_reports_published_before_a_subscriber_matched_are_kept(ros):
+@pytest.mark.parametrize("late_qos", ["STATS_QOS", "ALL_REPORTS_QOS"])
+def test_reports_published_before_a_subscriber_matched_are_kept(ros, late_qos):
     learner = ros.node("learner")
     pub = learner.create_publisher(EpisodeStats, "episode_stats", qos.STATS_QOS)
     for episode in range(1, 6):  # nobody listens yet
         pub.publish(EpisodeStats(episode=episode, policy_converged=EpisodeStats.UNKNOWN))
     probe = ros.node("probe")
-    late = collect(probe, EpisodeStats, "episode_stats", qos.STATS_QOS)
+    late = collect(probe, EpisodeStats, "episode_stats", getattr(qos, late_qos))
     volatile = collect(probe, EpisodeStats, "episode_stats", qos.RECORD_QOS)
     ros.spin_until(lambda: len(late) >= 5, 10.0, "the 5 reports published before")
     ros.spin_until(lambda: pub.get_subscription_count() == 2, 10.0, "both subscriptions")

@@ -27,11 +27,9 @@ def run_group(algorithm: str, n_actions: int, trials: int, base_seed: int, max_s
     """Run ``trials`` copies of one (algorithm, n_actions) group over ROS."""
     import rclpy
     from rclpy.node import Node
-    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
     from tlearn_msgs.msg import BatchEpisodeStats, EpisodeStats
-    from tlearn_ros import processes
+    from tlearn_ros import processes, qos
 
-    keep_all = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)
     if algorithm not in ALGORITHMS:
         raise ValueError(f"unknown algorithm {algorithm!r}; allowed: {', '.join(ALGORITHMS)}")
     n = n_from_actions(n_actions)
@@ -70,12 +68,15 @@ def run_group(algorithm: str, n_actions: int, trials: int, base_seed: int, max_s
 
     # Subscribe first, keeping every report (no report may be lost: a lost first
     # convergence would quietly give a later episode's numbers), then start the learner,
-    # wait until its episode_stats_batch publisher is matched, and only then the env.
+    # wait until its episode_stats_batch publisher is matched, and only then the env. That
+    # match is this side's: the learner's writer can match this reader later, after its
+    # first reports, which its history (STATS_KEPT) then replays to this transient-local
+    # reader.
     context = rclpy.Context()
     rclpy.init(context=context)
     node = Node("tlearn_reproduce", context=context)
     sub = node.create_subscription(BatchEpisodeStats, f"{ns}/episode_stats_batch", on_stats,
-                                   keep_all)
+                                   qos.ALL_REPORTS_QOS)
     executor_ = rclpy.executors.SingleThreadedExecutor(context=context)
     executor_.add_node(node)
     shown = 0.0

@@ -39,6 +39,11 @@ STATS_KEPT = 1000
 STATS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=STATS_KEPT,
                        reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
+#: A subscriber that must have every report (``scripts/reproduce --over-ros``): kept all,
+#: and, transient local, given those published before the publisher's side matched it too.
+ALL_REPORTS_QOS = QoSProfile(history=HistoryPolicy.KEEP_ALL,
+                             reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
 #: Seconds a node that is stopping gives the subscribers of its records to receive the last.
 LINGER = 0.25
 
