@@ -426,17 +426,16 @@ def test_the_latest_observation_before_env_spec_is_answered_once_it_comes(ros):
 def test_a_missed_env_spec_is_subscribed_to_again_while_observations_come(ros, monkeypatch):
     """Fast DDS can leave a late-joining reader without the latched env_spec
     (eProsima/Fast-DDS#3822): the learner then sees the env's re-sent observations and
-    never its env_spec. Here the first reader drops what it gets; after SPEC_RETRY seconds
+    never its env_spec. Here the first reader drops what it gets; after LATCHED_RETRY seconds
     of observations the learner subscribes again, the new reader gets the latched env_spec,
     and the observation held is answered."""
-    from tlearn_agent import learner_base
     from tlearn_core.lockstep import Obs
     from tlearn_msgs.msg import Action
 
-    monkeypatch.setattr(learner_base, "SPEC_RETRY", 0.3)
+    monkeypatch.setattr(qos, "LATCHED_RETRY", 0.3)
     node = ros.add(TLearnerNode(context=ros.context,
                                 parameter_overrides=parameter_overrides(seed=1)))
-    first = node._spec_sub
+    first = node.spec_reader.sub
     missed = []
     first.callback = lambda *args: missed.append(args)  # the sample reaches no callback
     probe = ros.node("probe")
@@ -452,7 +451,7 @@ def test_a_missed_env_spec_is_subscribed_to_again_while_observations_come(ros, m
         return bool(actions)
 
     ros.spin_until(resent, 10.0, "the answer once env_spec was taken by a new reader")
-    assert node._spec_sub is not first and node.kinds.counts["spec_missed"] == 1
+    assert node.spec_reader.sub is not first and node.kinds.counts["spec_missed"] == 1
     assert node.learner is not None
     assert [(a.episode, a.step) for a in actions] == [(1, 0)]
 
@@ -460,29 +459,47 @@ def test_a_missed_env_spec_is_subscribed_to_again_while_observations_come(ros, m
 def test_a_missed_env_spec_is_subscribed_to_again_while_its_publisher_is_there(ros,
                                                                               monkeypatch):
     """A paused env sends no observations: a matched env_spec publisher with nothing taken
-    from it for SPEC_RETRY seconds makes the learner subscribe again too, and it learns the
+    from it for LATCHED_RETRY seconds makes the learner subscribe again too, and it learns the
     env without an observation having come."""
-    from tlearn_agent import learner_base
 
-    monkeypatch.setattr(learner_base, "SPEC_RETRY", 0.3)
+    monkeypatch.setattr(qos, "LATCHED_RETRY", 0.3)
     node = ros.add(TLearnerNode(context=ros.context,
                                 parameter_overrides=parameter_overrides(seed=1)))
-    first = node._spec_sub
+    first = node.spec_reader.sub
     missed = []
     first.callback = lambda *args: missed.append(args)  # the sample reaches no callback
     announce_env(ros, ros.node("probe"))
     ros.spin_until(lambda: node.learner is not None, 10.0, "env_spec taken by a new reader")
-    assert missed and node._spec_sub is not first
+    assert missed and node.spec_reader.sub is not first
     assert node.kinds.counts["spec_missed"] == 1
+
+
+def test_a_missed_convergence_reference_is_subscribed_to_again(ros, monkeypatch):
+    """The env latches its convergence_reference too: a learner serving it whose first
+    reader missed it subscribes again while the reference's publisher is there, and then
+    judges convergence by it (not "unknown")."""
+    monkeypatch.setattr(qos, "LATCHED_RETRY", 0.3)
+    node = ros.add(TLearnerNode(context=ros.context,
+                                parameter_overrides=parameter_overrides(seed=1)))
+    first = node.reference_reader.sub
+    missed = []
+    first.callback = lambda *args: missed.append(args)
+    probe = ros.node("probe")
+    probe.create_publisher(EnvSpec, "env_spec", qos.LATCHED_QOS).publish(spec_of(3))
+    probe.create_publisher(ConvergenceReference, "convergence_reference",
+                           qos.LATCHED_QOS).publish(reference_msg(probe, 3))
+    ros.spin_until(lambda: node.reference is not None, 10.0,
+                   "the reference taken by a new reader")
+    assert missed and node.reference_reader.sub is not first
+    assert node.kinds.counts["reference_missed"] == 1
 
 
 def test_an_env_spec_taken_but_refused_is_not_subscribed_to_again(ros, monkeypatch):
     """A refused env_spec (here one with no actions) was delivered: its reader works, so
     observations that go on coming do not make the learner subscribe again."""
-    from tlearn_agent import learner_base
     from tlearn_core.lockstep import Obs
 
-    monkeypatch.setattr(learner_base, "SPEC_RETRY", 0.0)
+    monkeypatch.setattr(qos, "LATCHED_RETRY", 0.0)
     node = ros.add(TLearnerNode(context=ros.context,
                                 parameter_overrides=parameter_overrides(seed=1)))
     probe = ros.node("probe")
@@ -490,10 +507,10 @@ def test_an_env_spec_taken_but_refused_is_not_subscribed_to_again(ros, monkeypat
     bad.n_actions = 0
     probe.create_publisher(EnvSpec, "env_spec", qos.LATCHED_QOS).publish(bad)
     ros.spin_until(lambda: node.kinds.counts["bad_spec"], 10.0, "the env_spec refused")
-    first = node._spec_sub
+    first = node.spec_reader.sub
     for _ in range(3):
         node._on_observation(messages.obs_to_msg(Obs(1, 0, 1), probe))
-    assert node._spec_sub is first and node.kinds.counts["spec_missed"] == 0
+    assert node.spec_reader.sub is first and node.kinds.counts["spec_missed"] == 0
     assert node.learner is None
 
 

@@ -2,9 +2,9 @@
 skill_controller, and ``BatchLearnerNode``): hyperparameters as ROS parameters declared from
 the core's config dataclass (defaults, ranges, descriptions), validated as a batch, effective
 from the next step; ``seed``, ``env_timeout``, ``executor``, ``busy_wait``; ``env_spec``
-(latched) read to size the tables, subscribed to again while observations, or a matched
-env_spec publisher, go on without it (``SPEC_RETRY``); ``convergence_reference`` (latched)
-to judge convergence by; the warning when the env falls silent.
+(latched) read to size the tables; ``convergence_reference`` (latched) to judge convergence
+by, each subscribed to again while the env is there without it (``qos.LatchedReader``); the
+warning when the env falls silent.
 
 A learner serves one env: the first whose ``env_spec`` it can serve (one it cannot: no
 states or actions, states or a_star out of range, labels not one per state, a start
@@ -40,11 +40,6 @@ MAX_TABLE_BYTES = 2 * 2**30
 #: Bytes of a DDS GUID prefix: the part of a publisher's GID that all the writers of one
 #: DDS participant (one ROS context: one env process) share.
 GID_PREFIX = 12
-#: Seconds of observations, or of a matched env_spec publisher, with no env_spec taken at
-#: all after which a learner subscribes to env_spec again: Fast DDS can leave a late-joining
-#: reader without a latched sample (eProsima/Fast-DDS#3822), and a new reader is sent it
-#: afresh.
-SPEC_RETRY = 2.0
 
 
 def publisher_prefix(info) -> bytes | None:
@@ -121,11 +116,13 @@ class LearnerBase(Node):
         self.last_obs_time = time.monotonic()
         self.env_silent = False
         self.kinds = fault_log.FaultLog(self)
-        self._spec_sub = self._subscribe_spec()
-        self._spec_taken = False  # any env_spec taken, served or not
-        self._no_spec_since: float | None = None
-        self.create_subscription(ConvergenceReference, "convergence_reference",
-                                 self._on_reference, qos.LATCHED_QOS)
+        # an env_spec taken counts, served or not
+        self.spec_reader = qos.LatchedReader(self, EnvSpec, "env_spec", self._on_spec,
+                                             self.kinds, "spec_missed",
+                                             with_info=self.checks_publisher)
+        self.reference_reader = qos.LatchedReader(
+            self, ConvergenceReference, "convergence_reference", self._on_reference,
+            self.kinds, "reference_missed")
         spinning.steady_timer(self, 1.0, self._watch_env)
         self._finished = False
 
@@ -230,32 +227,12 @@ class LearnerBase(Node):
 
     # -- env_spec and the env's silence ---------------------------------------------------------
 
-    def _subscribe_spec(self):
-        return self.create_subscription(EnvSpec, "env_spec", self.step_callback(self._on_spec),
-                                        qos.LATCHED_QOS)
-
     def awaiting_spec(self) -> None:
-        """Note a sign that an env_spec should have come (an observation before any, or a
-        matched env_spec publisher, looked at each second): once they have gone on for
-        ``SPEC_RETRY`` seconds with no env_spec taken, subscribe to env_spec again (and
-        again every ``SPEC_RETRY`` seconds while they go on), counted and warned (kind
-        ``spec_missed``)."""
-        if self._spec_taken:
-            return
-        now = time.monotonic()
-        if self._no_spec_since is None:
-            self._no_spec_since = now
-        elif now - self._no_spec_since >= SPEC_RETRY:
-            self._no_spec_since = now
-            self.destroy_subscription(self._spec_sub)
-            self._spec_sub = self._subscribe_spec()
-            self.kinds.warn("spec_missed", f"an env is there (observations or an env_spec "
-                                           f"publisher) for {SPEC_RETRY:g} s and no env_spec "
-                                           "taken: subscribed to env_spec again (a "
-                                           "late-joining reader can miss a latched message)")
+        """An observation came before any env_spec: a sign that it should have come
+        (``qos.LatchedReader``: subscribed to again once such signs go on)."""
+        self.spec_reader.awaiting()
 
-    def _on_spec(self, msg: EnvSpec, info) -> None:
-        self._spec_taken = True
+    def _on_spec(self, msg: EnvSpec, info=None) -> None:
         prefix = publisher_prefix(info)
         spec_text = messages.spec_key(msg.model, msg.n)
         problem = self.spec_problem(msg)
@@ -418,8 +395,9 @@ class LearnerBase(Node):
             self.get_logger().info("observations again: carrying on")
 
     def _watch_env(self) -> None:
-        if not self._spec_taken and self.count_publishers("env_spec"):
-            self.awaiting_spec()
+        self.spec_reader.watch()
+        if self.learner is not None:  # the env served latches its reference too
+            self.reference_reader.watch()
         if not self.env_silent and time.monotonic() - self.last_obs_time > self.env_timeout:
             self.env_silent = True
             self.get_logger().warning(f"no observation for {self.env_timeout:g} s: is the env "

@@ -3,6 +3,8 @@ mismatch, and give its subscribers time to receive a last message."""
 
 from __future__ import annotations
 
+import time
+
 from rclpy.duration import Duration
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.node import Node
@@ -74,3 +76,61 @@ def qos_events(node: Node, topic: str, log: FaultLog, publisher: bool,
     if publisher:
         return PublisherEventCallbacks(incompatible_qos=incompatible)
     return SubscriptionEventCallbacks(incompatible_qos=incompatible)
+
+
+#: Seconds of signs that a latched message should have come (messages of the node that
+#: sent it, or its publisher matched) with none taken, after which ``LatchedReader``
+#: subscribes again.
+LATCHED_RETRY = 2.0
+
+
+class LatchedReader:
+    """A subscription to a latched topic (LATCHED_QOS) that is made again when its message
+    should have come and has not: Fast DDS can leave a late-joining reader without the
+    latched sample (eProsima/Fast-DDS#3822), and a new reader is sent it afresh.
+
+    ``awaiting()`` notes a sign (say a message of the node that latches it); ``watch()``,
+    called every second or so, counts a matched publisher as one. Once signs have gone on
+    for ``LATCHED_RETRY`` seconds with nothing taken, the subscription is made again (and
+    again every ``LATCHED_RETRY`` seconds while they go on), counted and warned in ``log``
+    as ``kind``. ``callback(msg, info)`` if ``with_info``, else ``callback(msg)``; a message
+    taken counts whatever the callback makes of it (``taken``)."""
+
+    def __init__(self, node: Node, msg_type, topic: str, callback, log: FaultLog, kind: str,
+                 with_info: bool = False):
+        self.node, self.msg_type, self.topic = node, msg_type, topic
+        self.log, self.kind = log, kind
+        self.taken = False
+        self._since: float | None = None
+        if with_info:
+            def take(msg, info):
+                self.taken = True
+                callback(msg, info)
+        else:
+            def take(msg):
+                self.taken = True
+                callback(msg)
+        self._take = take
+        self.sub = self._subscribe()
+
+    def _subscribe(self):
+        return self.node.create_subscription(self.msg_type, self.topic, self._take,
+                                             LATCHED_QOS)
+
+    def watch(self) -> None:
+        if not self.taken and self.node.count_publishers(self.topic):
+            self.awaiting()
+
+    def awaiting(self) -> None:
+        if self.taken:
+            return
+        now = time.monotonic()
+        if self._since is None:
+            self._since = now
+        elif now - self._since >= LATCHED_RETRY:
+            self._since = now
+            self.node.destroy_subscription(self.sub)
+            self.sub = self._subscribe()
+            self.log.warn(self.kind, f"{self.topic}: none taken though it should have come "
+                                     f"for {LATCHED_RETRY:g} s; subscribed again (a "
+                                     "late-joining reader can miss a latched message)")
