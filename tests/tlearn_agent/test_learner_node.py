@@ -423,6 +423,19 @@ def test_the_latest_observation_before_env_spec_is_answered_once_it_comes(ros):
     assert node.ignored_no_spec == 1 and node.loop.counts["taken"] == 1
 
 
+def learner_missing(ros, monkeypatch, reader: str):
+    """A T-learner whose first reader of a latched topic (``spec_reader`` or
+    ``reference_reader``) drops what it gets, retrying after 0.3 s; returns it, that first
+    subscription and the list of what it dropped."""
+    monkeypatch.setattr(qos, "LATCHED_RETRY", 0.3)
+    node = ros.add(TLearnerNode(context=ros.context,
+                                parameter_overrides=parameter_overrides(seed=1)))
+    first = getattr(node, reader).sub
+    missed = []
+    first.callback = lambda *args: missed.append(args)  # the sample reaches no callback
+    return node, first, missed
+
+
 def test_a_missed_env_spec_is_subscribed_to_again_while_observations_come(ros, monkeypatch):
     """Fast DDS can leave a late-joining reader without the latched env_spec
     (eProsima/Fast-DDS#3822): the learner then sees the env's re-sent observations and
@@ -432,12 +445,7 @@ def test_a_missed_env_spec_is_subscribed_to_again_while_observations_come(ros, m
     from tlearn_core.lockstep import Obs
     from tlearn_msgs.msg import Action
 
-    monkeypatch.setattr(qos, "LATCHED_RETRY", 0.3)
-    node = ros.add(TLearnerNode(context=ros.context,
-                                parameter_overrides=parameter_overrides(seed=1)))
-    first = node.spec_reader.sub
-    missed = []
-    first.callback = lambda *args: missed.append(args)  # the sample reaches no callback
+    node, first, missed = learner_missing(ros, monkeypatch, "spec_reader")
     probe = ros.node("probe")
     actions = []
     ros.wait_matched(probe.create_subscription(Action, "action", actions.append,
@@ -461,13 +469,7 @@ def test_a_missed_env_spec_is_subscribed_to_again_while_its_publisher_is_there(r
     """A paused env sends no observations: a matched env_spec publisher with nothing taken
     from it for LATCHED_RETRY seconds makes the learner subscribe again too, and it learns the
     env without an observation having come."""
-
-    monkeypatch.setattr(qos, "LATCHED_RETRY", 0.3)
-    node = ros.add(TLearnerNode(context=ros.context,
-                                parameter_overrides=parameter_overrides(seed=1)))
-    first = node.spec_reader.sub
-    missed = []
-    first.callback = lambda *args: missed.append(args)  # the sample reaches no callback
+    node, first, missed = learner_missing(ros, monkeypatch, "spec_reader")
     announce_env(ros, ros.node("probe"))
     ros.spin_until(lambda: node.learner is not None, 10.0, "env_spec taken by a new reader")
     assert missed and node.spec_reader.sub is not first
@@ -478,12 +480,7 @@ def test_a_missed_convergence_reference_is_subscribed_to_again(ros, monkeypatch)
     """The env latches its convergence_reference too: a learner serving it whose first
     reader missed it subscribes again while the reference's publisher is there, and then
     judges convergence by it (not "unknown")."""
-    monkeypatch.setattr(qos, "LATCHED_RETRY", 0.3)
-    node = ros.add(TLearnerNode(context=ros.context,
-                                parameter_overrides=parameter_overrides(seed=1)))
-    first = node.reference_reader.sub
-    missed = []
-    first.callback = lambda *args: missed.append(args)
+    node, first, missed = learner_missing(ros, monkeypatch, "reference_reader")
     probe = ros.node("probe")
     probe.create_publisher(EnvSpec, "env_spec", qos.LATCHED_QOS).publish(spec_of(3))
     probe.create_publisher(ConvergenceReference, "convergence_reference",
