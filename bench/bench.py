@@ -325,7 +325,7 @@ def main(argv=None) -> int:
     ENDING.install()
     try:
         r = measure(args)
-    except (KeyboardInterrupt, SystemExit, Exception):
+    except BaseException:  # whatever the signal's exception became
         if ENDING.signum is None:
             raise
         print(f"scripts/bench: {signal.Signals(ENDING.signum).name}; the processes it "

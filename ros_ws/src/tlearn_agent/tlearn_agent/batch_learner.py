@@ -121,7 +121,7 @@ class BatchLearnerNode(LearnerBase):
     def _on_observation(self, msg: BatchObservation) -> None:
         self.saw_observation()
         if self.learner is None:
-            self.awaiting_spec()
+            self.spec_reader.awaiting()  # a sign env_spec should have come
             self.counts["no_spec"] += 1
             self.kinds.warn("no_spec", "observation_batch before env_spec: ignored until the "
                                        "env announces itself")

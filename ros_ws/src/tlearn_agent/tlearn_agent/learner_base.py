@@ -227,11 +227,6 @@ class LearnerBase(Node):
 
     # -- env_spec and the env's silence ---------------------------------------------------------
 
-    def awaiting_spec(self) -> None:
-        """An observation came before any env_spec: a sign that it should have come
-        (``qos.LatchedReader``: subscribed to again once such signs go on)."""
-        self.spec_reader.awaiting()
-
     def _on_spec(self, msg: EnvSpec, info=None) -> None:
         prefix = publisher_prefix(info)
         spec_text = messages.spec_key(msg.model, msg.n)

@@ -227,7 +227,7 @@ class LearnerNode(LearnerBase):
             # the env's topics can match in any order: the latest observation waits for
             # env_spec, an earlier one is ignored (the env re-sends the one it waits for)
             self.saw_observation()
-            self.awaiting_spec()
+            self.spec_reader.awaiting()  # a sign env_spec should have come
             if self._early is not None:
                 self.ignored_no_spec += 1
             self._early = (msg, info)

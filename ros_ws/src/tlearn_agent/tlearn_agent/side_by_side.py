@@ -573,7 +573,7 @@ def main(argv=None) -> int:
     codes: dict[str, int] = {}
     try:
         reason = monitor(args, progress, procs, goal, codes)
-    except (KeyboardInterrupt, SystemExit, Exception):
+    except BaseException:  # whatever the signal's exception became
         if ending.signum is None:
             raise
         reason = f"interrupted ({signal.Signals(ending.signum).name})"
