@@ -52,8 +52,9 @@ from pathlib import Path
 import numpy as np
 from tlearn_core.models import MODELS, ModelError, make_model, parse_model_kwargs
 from tlearn_core.models.sources import add_model_arguments
+from tlearn_core.signals import SignalEnd
 from tlearn_core.storage import write_text
-from tlearn_ros import parameters, processes, spinning
+from tlearn_ros import parameters, spinning
 
 from bench import children, in_process
 from bench.pairs import (
@@ -309,7 +310,7 @@ def measure(args: argparse.Namespace) -> dict:
 
 #: Ends the bench on SIGINT or SIGTERM through its ``finally`` blocks, which stop every
 #: process it started.
-ENDING = processes.SignalEnd()
+ENDING = SignalEnd()
 
 
 def main(argv=None) -> int:

@@ -211,7 +211,7 @@ def test_a_signal_ends_the_bench_with_its_status_whatever_exception_it_became(si
     """The signal handler's exception, raised while rclpy's C++ takes a message, can come out
     as pybind11's RuntimeError: the bench still ends as the signal asked (128 + its number);
     an error with no signal stands."""
-    from tlearn_ros import processes
+    from tlearn_core.signals import SignalEnd
 
     def measure(args):
         try:
@@ -223,7 +223,7 @@ def test_a_signal_ends_the_bench_with_its_status_whatever_exception_it_became(si
         raise RuntimeError("a fault of the bench's own")
 
     monkeypatch.setattr(bench, "measure", failing)
-    monkeypatch.setattr(bench, "ENDING", processes.SignalEnd())
+    monkeypatch.setattr(bench, "ENDING", SignalEnd())
     try:
         with pytest.raises(RuntimeError, match="own"):
             bench.main(["--pairs", "pingpong,t"])

@@ -3,11 +3,16 @@
 from __future__ import annotations
 
 import csv
+import signal
+import sys
+import time
 from pathlib import Path
 
 import numpy as np
+import psutil
 import pytest
-from tlearn_core.experiment.runner import canonical_kwargs, plan, run_spec, trial_seed
+from drivers import signalled
+from tlearn_core.experiment.runner import canonical_kwargs, plan, pooled, run_spec, trial_seed
 
 ROOT = Path(__file__).resolve().parents[3]
 
@@ -61,3 +66,62 @@ def test_a_trial_reports_the_return_of_its_final_greedy_policy():
     result = run_spec(spec)
     assert result.converged and result.model == "gymnasium:FrozenLake-v1"
     assert result.final_return == pytest.approx(1.0)  # the converged policy reaches the goal
+
+
+def _sleep_then_return(seconds: float) -> float:
+    time.sleep(seconds)
+    return seconds
+
+
+def test_a_pool_left_early_runs_nothing_queued_and_leaves_no_worker():
+    def running_children() -> set[int]:
+        running = set()
+        for child in psutil.Process().children(recursive=True):
+            try:
+                if child.status() != psutil.STATUS_ZOMBIE:
+                    running.add(child.pid)
+            except psutil.NoSuchProcess:
+                pass
+        return running
+
+    before = running_children()
+    results = pooled(_sleep_then_return, [0.0] + [2.0] * 20, workers=2)
+    started = time.monotonic()
+    assert next(results) == 0.0
+    assert len(running_children() - before) == 2  # the workers, at work
+    results.close()  # as a signal's exception or an error would leave it
+    assert time.monotonic() - started < 10.0, "the queued work ran: 20 x 2 s on 2 workers"
+    assert running_children() <= before
+
+
+def test_a_pool_gives_every_result_once():
+    assert sorted(pooled(_sleep_then_return, [0.01 * k for k in range(6)], workers=2)) == \
+        [0.01 * k for k in range(6)]
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_reproduce_stopped_by_a_signal_stops_its_workers_and_keeps_what_finished(tmp_path,
+                                                                                 signum):
+    """Sent to the driver alone (as a supervisor or ``kill`` does), the signal ends it at
+    once, not after the queued trials, and leaves no worker running."""
+    out = tmp_path / "reproduce"
+    argv = [sys.executable, "-m", "tlearn_core.experiment.reproduce", "--actions", "257",
+            "--trials", "200", "--algorithms", "q", "--workers", "2", "--no-figures",
+            "--out", str(out)]
+    partial = out / "trials.partial.csv"
+
+    def ready(text, children):  # a trial finished, the workers busy with the next ones
+        return partial.exists() and len(partial.read_text().splitlines()) >= 2 \
+            and len(children) >= 2
+
+    rc, text, left = signalled(argv, signum, ready, tmp_path / "reproduce.log",
+                               end_seconds=30.0)
+    assert rc == 128 + signum, text[-3000:]
+    assert f"scripts/reproduce: stopped by {signal.Signals(signum).name}; the trials finished " \
+           f"before it are in {partial}" in text, text[-3000:]
+    assert "Traceback" not in text, text[-3000:]
+    rows = list(csv.DictReader(partial.open()))
+    assert 1 <= len(rows) < 200 and all(row["converged"] == "True" for row in rows), rows
+    assert not (out / "trials.csv").exists()
+    assert not left, f"processes left running: {left}"

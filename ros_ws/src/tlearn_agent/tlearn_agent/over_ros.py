@@ -27,6 +27,7 @@ def run_group(algorithm: str, n_actions: int, trials: int, base_seed: int, max_s
     """Run ``trials`` copies of one (algorithm, n_actions) group over ROS."""
     import rclpy
     from rclpy.node import Node
+    from rclpy.signals import SignalHandlerOptions
     from tlearn_msgs.msg import BatchEpisodeStats, EpisodeStats
     from tlearn_ros import processes, qos
 
@@ -72,8 +73,10 @@ def run_group(algorithm: str, n_actions: int, trials: int, base_seed: int, max_s
     # match is this side's: the learner's writer can match this reader later, after its
     # first reports, which its history (STATS_KEPT) then replays to this transient-local
     # reader.
+    # rclpy's signal handlers stay off: a signal is the driver's (scripts/reproduce ends
+    # through this function's finally, which stops the nodes)
     context = rclpy.Context()
-    rclpy.init(context=context)
+    rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
     node = Node("tlearn_reproduce", context=context)
     sub = node.create_subscription(BatchEpisodeStats, f"{ns}/episode_stats_batch", on_stats,
                                    qos.ALL_REPORTS_QOS)

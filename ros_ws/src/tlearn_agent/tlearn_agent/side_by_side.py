@@ -52,6 +52,7 @@ from tlearn_core.models import (
     skill_shift,
 )
 from tlearn_core.models.sources import add_model_arguments
+from tlearn_core.signals import SignalEnd
 from tlearn_core.storage import atomic_write, write_text
 from tlearn_msgs.msg import ConvergenceReference, EpisodeStats
 from tlearn_ros import bags, parameters, processes, qos, recorder_node, spinning
@@ -567,7 +568,7 @@ def main(argv=None) -> int:
           f"env, as separate processes; budget {args.budget:,} steps each; logs in {logs}/",
           flush=True)
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
-    ending = processes.SignalEnd().install()
+    ending = SignalEnd().install()
     procs = start_pairs(args, logs)
     progress = {ns: Progress(label) for ns, _, label in AGENTS}
     codes: dict[str, int] = {}

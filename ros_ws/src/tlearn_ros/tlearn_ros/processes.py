@@ -106,37 +106,3 @@ def stop(proc: subprocess.Popen, timeout: float = 5.0, group: bool = False) -> i
             pass
     return proc.returncode
 
-
-class SignalEnd:
-    """Ends a driver (a script that starts processes) on SIGINT or SIGTERM through its
-    ``finally`` blocks, which stop what it started: the first signal raises
-    KeyboardInterrupt (SIGINT) or SystemExit(128 + its number); later ones are ignored, so
-    that they cannot cut the stopping short (``stop`` is bounded: it escalates to SIGKILL).
-
-    The exception raised inside a call of a C extension (rclpy taking a message) can come
-    out of it as another one (pybind11's RuntimeError "Unable to convert call argument"):
-    ``signum`` (the signal that came, None: none) tells the driver that a signal ended it,
-    whatever it caught."""
-
-    SIGNALS = (signal.SIGINT, signal.SIGTERM)
-
-    def __init__(self) -> None:
-        self.signum: int | None = None
-
-    def install(self) -> SignalEnd:
-        for number in self.SIGNALS:
-            signal.signal(number, self._on_signal)
-        return self
-
-    @property
-    def status(self) -> int:
-        """The exit status for the signal that came: 128 + its number."""
-        return 128 + self.signum
-
-    def _on_signal(self, signum: int, frame) -> None:
-        for number in self.SIGNALS:
-            signal.signal(number, signal.SIG_IGN)
-        self.signum = signum
-        if signum == signal.SIGINT:
-            raise KeyboardInterrupt
-        raise SystemExit(128 + signum)

@@ -28,9 +28,8 @@ share A's run and B's seed, so they differ only in what was carried.
 
 from __future__ import annotations
 
-import os
+import functools
 from collections.abc import Iterator
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -39,6 +38,7 @@ from ..config import TConfig
 from ..models import make_model, reference, skill_shift
 from ..storage import ALL, PARTS, select_tables
 from ..trial import CONFIGS, run_trial
+from .runner import pooled
 
 EXPERIMENTS = ("transfer", "shift")
 WORLDS = ("permuted", "unskilled")
@@ -216,13 +216,5 @@ def plan(families, action_counts, trials: int) -> list[Job]:
 def run_all(jobs: list[Job], setup: Setup, workers: int | None = None) -> Iterator[list[Outcome]]:
     """Each job's outcomes as it finishes, over ``workers`` processes (default: every core),
     the slow learners first."""
-    workers = workers or os.cpu_count() or 1
     order = sorted(jobs, key=lambda j: (j.family == "t", -j.n_actions))
-    if workers == 1:
-        for job in order:
-            yield _run_job(job, setup)
-        return
-    with ProcessPoolExecutor(max_workers=workers) as pool:
-        futures = [pool.submit(_run_job, job, setup) for job in order]
-        for future in as_completed(futures):
-            yield future.result()
+    return pooled(functools.partial(_run_job, setup=setup), order, workers)

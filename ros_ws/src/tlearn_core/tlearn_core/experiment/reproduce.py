@@ -26,6 +26,7 @@ from tqdm import tqdm
 
 from ..models import ModelError, parse_model_kwargs
 from ..models.sources import add_model_arguments
+from ..signals import SignalEnd
 from ..storage import atomic_write, write_text
 from ..trial import ALGORITHMS, CONFIGS, TrialResult
 from . import figures
@@ -308,8 +309,26 @@ def _over_ros(args, bar, run_group):
 def main(argv=None, run_group=None) -> int:
     """``scripts/reproduce``. ``run_group``: runs one group of trials through the ROS nodes
     (``tlearn_agent.over_ros.run_group``, which ``python -m tlearn_agent.reproduce`` passes
-    in); without it ``--over-ros`` is refused."""
+    in); without it ``--over-ros`` is refused.
+
+    SIGINT or SIGTERM ends it through its ``finally`` blocks (no trial queued, no worker or
+    node left running) with one line and exit status 128 + the signal's number; the trials
+    finished before it are in ``trials.partial.csv``."""
     args = parse_args(argv)
+    with SignalEnd() as ending:
+        try:
+            return _run(args, argv, run_group)
+        except BaseException:  # whatever the signal's exception became
+            if ending.signum is None:
+                raise
+    partial = args.out / PARTIAL
+    kept = (f"the trials finished before it are in {partial}" if partial.exists()
+            else "no trial had finished")
+    print(f"\nscripts/reproduce: stopped by {ending.name}; {kept}", file=sys.stderr, flush=True)
+    return ending.status
+
+
+def _run(args, argv, run_group) -> int:
     if args.experiment:
         from .changes_report import run_experiment
 

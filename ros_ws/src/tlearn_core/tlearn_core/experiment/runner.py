@@ -10,7 +10,9 @@ model other than the balance beam the model and its arguments) through a
 from __future__ import annotations
 
 import json
+import multiprocessing
 import os
+import signal
 import zlib
 from collections.abc import Iterable, Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -121,13 +123,45 @@ def run_spec(spec: TrialSpec) -> TrialResult:
 def run_all(specs: list[TrialSpec], workers: int | None = None) -> Iterator[TrialResult]:
     """Run the trials over ``workers`` processes (default: every core), longest-expected
     first, yielding results as they finish."""
-    workers = workers or os.cpu_count() or 1
     order = sorted(specs, key=lambda s: (s.algorithm == "t", -s.n_actions))
+    return pooled(run_spec, order, workers)
+
+
+def _worker_signals() -> None:
+    """A worker's signals: SIGINT ignored (a Ctrl-C reaches the terminal's whole process
+    group; the driver stops the workers), SIGTERM the default (it ends the worker at once,
+    not through the driver's handler it was forked with)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
+def pooled(work, items: list, workers: int | None = None) -> Iterator:
+    """``work(item)`` for each of ``items`` over ``workers`` processes (default: every core;
+    1: in this process), started in that order, yielding each result as it finishes.
+
+    Left early (a signal's exception, a trial's error, the caller closing the iterator), no
+    work stays queued and no worker stays running: the queue is cancelled and the workers
+    are terminated, so a driver stopped by SIGTERM or SIGINT ends at once, not after every
+    queued trial, and leaves no process behind."""
+    workers = workers or os.cpu_count() or 1
     if workers == 1:
-        for spec in order:
-            yield run_spec(spec)
+        for item in items:
+            yield work(item)
         return
-    with ProcessPoolExecutor(max_workers=workers) as pool:
-        futures = [pool.submit(run_spec, spec) for spec in order]
+    before = set(multiprocessing.active_children())
+    pool = ProcessPoolExecutor(max_workers=workers, initializer=_worker_signals)
+    finished = False
+    try:
+        futures = [pool.submit(work, item) for item in items]
         for future in as_completed(futures):
             yield future.result()
+        finished = True
+    finally:
+        started = set(multiprocessing.active_children()) - before
+        if not finished:
+            pool.shutdown(wait=False, cancel_futures=True)
+            for worker in started:
+                worker.terminate()  # SIGTERM, the default action in a worker
+        pool.shutdown(wait=True)
+        for worker in started:
+            worker.join()  # until it is gone (the pool's thread may have reaped it first)
