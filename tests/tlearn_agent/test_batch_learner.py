@@ -82,6 +82,20 @@ def check_round(obs: BatchObservation, copies: int) -> None:
         assert obs.terminal[k] == (obs.state[k] in FINAL_RETURN)
 
 
+def seen_so_far(observations, actions, env_stats) -> str:
+    """What the probe saw, for a failure: the rounds of each topic and the env's counts."""
+    def rounds(received) -> str:
+        got = sorted({m.round for m in received})
+        return f"{len(got)} rounds" + (f" ({got[0]}..{got[-1]})" if got else "")
+
+    last = env_stats[-1] if env_stats else None
+    counts = (f"the env applied {last.applied_steps} steps, ignored "
+              f"{dict(zip(last.ignored_kinds, last.ignored_counts))}" if last
+              else "no env_stats")
+    return (f"not 50 rounds with their answers in 30 s: observation_batch {rounds(observations)}, "
+            f"action_batch {rounds(actions)}; {counts}")
+
+
 def frozen_round(received):
     """The last round if it arrived twice in a row (the env re-sent it: nothing answers)."""
     return received[-1] if len(received) >= 2 and received[-1].round == received[-2].round \
@@ -104,9 +118,9 @@ def test_batch_t_learner_converges_in_every_copy_and_no_step_is_lost_or_doubled(
     stats = collect(probe, BatchEpisodeStats, "episode_stats_batch", qos.RECORD_QOS)
     env_stats = collect(probe, EnvStats, "env_stats")
     # the two subscriptions match at their own moments, rounds apart
-    ros.spin_until(lambda: len({m.round for m in observations}
-                               & {a.round for a in actions}) >= 50, 30.0,
-                   "50 rounds seen with their answers")
+    seen = ros.spin_until(lambda: len({m.round for m in observations}
+                                      & {a.round for a in actions}) >= 50, 30.0, fail=False)
+    assert seen, seen_so_far(observations, actions, env_stats)
     # the fast topics only for a while: a Python echo of every round slows the pair down
     probe.destroy_subscription(observations.subscription)
     probe.destroy_subscription(actions.subscription)
