@@ -44,7 +44,6 @@ import argparse
 import json
 import os
 import platform
-import signal
 import sys
 import tempfile
 from pathlib import Path
@@ -329,7 +328,7 @@ def main(argv=None) -> int:
     except BaseException:  # whatever the signal's exception became
         if ENDING.signum is None:
             raise
-        print(f"scripts/bench: {signal.Signals(ENDING.signum).name}; the processes it "
+        print(f"scripts/bench: {ENDING.name}; the processes it "
               "started are stopped", file=sys.stderr, flush=True)
         return ENDING.status
     finally:  # whatever ended it: nothing it started is left running

@@ -15,6 +15,18 @@ import psutil
 REPO = Path(__file__).resolve().parents[2]
 
 
+def still_running(processes) -> list[int]:
+    """The pids of ``processes`` (psutil.Process) still running: not gone, not zombies."""
+    running = []
+    for proc in processes:
+        try:
+            if proc.is_running() and proc.status() != psutil.STATUS_ZOMBIE:
+                running.append(proc.pid)
+        except psutil.NoSuchProcess:  # gone between the two questions
+            pass
+    return running
+
+
 def signalled(argv: list[str], signum: int, ready, log: Path, env: dict | None = None,
               ready_seconds: float = 120.0, end_seconds: float = 60.0) -> tuple[int, str, list]:
     """Start ``argv`` (in the repository, in a session of its own, output to ``log``), wait
@@ -47,6 +59,4 @@ def signalled(argv: list[str], signum: int, ready, log: Path, env: dict | None =
         if run.poll() is None:
             os.killpg(run.pid, signal.SIGKILL)
             run.wait()
-    left = [pid for pid, proc in seen.items()
-            if proc.is_running() and proc.status() != psutil.STATUS_ZOMBIE]
-    return rc, log.read_text(errors="replace"), left
+    return rc, log.read_text(errors="replace"), still_running(seen.values())

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import psutil
 import pytest
-from drivers import signalled
+from drivers import signalled, still_running
 from tlearn_core.experiment.runner import canonical_kwargs, plan, pooled, run_spec, trial_seed
 
 ROOT = Path(__file__).resolve().parents[3]
@@ -75,14 +75,7 @@ def _sleep_then_return(seconds: float) -> float:
 
 def test_a_pool_left_early_runs_nothing_queued_and_leaves_no_worker():
     def running_children() -> set[int]:
-        running = set()
-        for child in psutil.Process().children(recursive=True):
-            try:
-                if child.status() != psutil.STATUS_ZOMBIE:
-                    running.add(child.pid)
-            except psutil.NoSuchProcess:
-                pass
-        return running
+        return set(still_running(psutil.Process().children(recursive=True)))
 
     before = running_children()
     results = pooled(_sleep_then_return, [0.0] + [2.0] * 20, workers=2)

@@ -29,7 +29,6 @@ import csv
 import io
 import json
 import os
-import signal
 import sys
 import textwrap
 import time
@@ -577,7 +576,7 @@ def main(argv=None) -> int:
     except BaseException:  # whatever the signal's exception became
         if ending.signum is None:
             raise
-        reason = f"interrupted ({signal.Signals(ending.signum).name})"
+        reason = f"interrupted ({ending.name})"
     finally:
         codes.update({name: processes.stop(proc) for name, proc in procs.items()})
         rclpy.try_shutdown()

@@ -13,9 +13,8 @@ class SignalEnd:
 
     The exception raised inside a call of a C extension (the ROS client library taking a
     message) can come out of it as another one (pybind11's RuntimeError "Unable to convert
-    call argument"):
-    ``signum`` (the signal that came, None: none) tells the driver that a signal ended it,
-    whatever it caught.
+    call argument"): ``signum`` (the signal that came, None: none) tells the driver that a
+    signal ended it, whatever it caught.
 
     ``install()`` sets the handlers for good; ``with SignalEnd() as ending:`` sets them for
     the block and puts the earlier ones back after it (a driver called in a process that
