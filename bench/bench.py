@@ -12,7 +12,10 @@
   its speed as a share of T's without, the recorder's cost (docs/bags.md);
 - the goal-state hand-off (env + T-learner with act:=false + skill controller, three
   processes) in steps a second, against its ceiling, a ring of three processes
-  (Observation, GoalState, Action; ``pingpong``'s ping, relay_goal and relay_action);
+  (Observation, GoalState, Action; ``pingpong``'s ping, relay_goal and relay_action); on
+  request (``--pairs ...,ring3,ring3_fanout,handoff``), also against the ring whose ping
+  goes to its third process too, as the env's observation goes to the T-learner and to the
+  controller (the hand-off's four deliveries a step against the plain ring's three);
 - the batched loop (env and T-learner with batch:=50, 101 actions), transitions a second;
 - our own code per step: the env's and the learners' callbacks in one process, no transport;
 - the in-process core: steps a second of the compiled trial loop per learner on the beam
@@ -70,6 +73,7 @@ from bench.profiling import STEP_PARTS
 from bench.stats import (
     ALL_RATIO_KEYS,
     COMPOSED_RATIO_KEYS,
+    HANDOFF_RATIO_KEYS,
     RATE_KEYS,
     RECORD_RATIO_KEYS,
     median_ci,
@@ -146,12 +150,23 @@ def print_loop_medians(r: dict, repeat: int) -> None:
     if "ring3_rt_per_s" in r:
         print(f"  ring of three processes  {r['ring3_rt_per_s']:10,.0f} round trips/s "
               "(the hand-off's ceiling)", flush=True)
+    def share(ratio: str, of: str) -> str:
+        if ratio not in r:
+            return ""
+        low, high = r[f"{ratio}_ci95"]
+        return f"{r[ratio]:.2f} of {of}, 95% CI {low:.2f}-{high:.2f}"
+
+    if "ring3_fanout_rt_per_s" in r:
+        text = share(HANDOFF_RATIO_KEYS[2], "the ring")
+        print(f"  ring, ping to the third  {r['ring3_fanout_rt_per_s']:10,.0f} round trips/s "
+              f"(the hand-off's four deliveries a step{'; ' + text if text else ''})",
+              flush=True)
     if "handoff_steps_per_s" in r:
-        ratio = r.get("handoff_to_ring3_ratio")
-        ci = r.get("handoff_to_ring3_ratio_ci95")
+        text = "; ".join(t for t in (share(HANDOFF_RATIO_KEYS[0], "the ring"),
+                                     share(HANDOFF_RATIO_KEYS[1], "the ring with the ping "
+                                                                  "to the third")) if t)
         print(f"  hand-off env + T + skill {r['handoff_steps_per_s']:10,.0f} steps/s"
-              + ("" if ratio is None else f" ({ratio:.2f} of the ring, 95% CI "
-                                          f"{ci[0]:.2f}-{ci[1]:.2f})"), flush=True)
+              + (f" ({text})" if text else ""), flush=True)
     for key, what in zip(RECORD_RATIO_KEYS, ("default topics", "step topics too")):
         if key in r:
             low, high = r[f"{key}_ci95"]
@@ -197,7 +212,8 @@ def parse_args(argv=None) -> argparse.Namespace:
                         "episode_stats and env_stats, a third process) and t_record_steps (the "
                         "step topics too), whose speed is given as a share of t's (name t "
                         "too): the recorder's cost, e.g. --pairs pingpong,t,t_record,"
-                        "t_record_steps")
+                        "t_record_steps; and ring3_fanout (the ring with its ping to the "
+                        "third process too: the hand-off's four deliveries a step)")
     p.add_argument("--no-pin", action="store_true",
                    help="leave the measured processes to the scheduler; by default each "
                         "pair's two processes are pinned to the first two CPUs, one each, "

@@ -49,8 +49,12 @@ THIRD_PLACES = ("driver", "other", "free")
 #: The pairs measured only when asked for (``--pairs``): env + T with a recorder of its
 #: default topics (episode_stats, env_stats), and with the step topics too.
 RECORDING = ("t_record", "t_record_steps")
+#: The ring whose ping also goes to its third process, measured only when asked for: the
+#: hand-off's four deliveries a step (the env's observation goes to the T-learner and to
+#: the skill controller; the plain ring has three).
+FANOUT = ("ring3_fanout",)
 #: Every pair there is.
-ALL_PAIRS = PAIRS + RECORDING
+ALL_PAIRS = PAIRS + FANOUT + RECORDING
 
 #: Copies of the env in the batched loop.
 BATCH = 50
@@ -141,8 +145,9 @@ def start_pairs(executor_name: str, n: int | dict, logs: Path,
     driver_cpu, other_cpu = cpus or (None, None)
     third_cpu = {"driver": driver_cpu, "other": other_cpu, "free": None}[third_on]
 
-    def child(role: str, key: str, like_nodes: bool = False, cpu: int | None = None):
-        args = [role, "--executor", executor_name]
+    def child(role: str, key: str, like_nodes: bool = False, cpu: int | None = None,
+              extra: tuple[str, ...] = ()):
+        args = [role, "--executor", executor_name, *extra]
         if like_nodes:
             args.append("--like-nodes")
             if step_times is not None:
@@ -182,11 +187,12 @@ def start_pairs(executor_name: str, n: int | dict, logs: Path,
                                      child("listen", "t_goal")], "env"))
     if "q" in keys:
         pairs.append(Pair("q", nodes("q", "q_learner"), "env"))
-    if "ring3" in keys:
-        pairs.append(Pair("ring3", [child("ping", "ring3", True, driver_cpu),
-                                    child("relay_goal", "ring3", True, other_cpu),
-                                    child("relay_action", "ring3", True, third_cpu)],
-                          "bench_ping"))
+    for key, extra in (("ring3", ()), ("ring3_fanout", ("--takes-ping",))):
+        if key in keys:
+            pairs.append(Pair(key, [child("ping", key, True, driver_cpu),
+                                    child("relay_goal", key, True, other_cpu),
+                                    child("relay_action", key, True, third_cpu, extra)],
+                              "bench_ping"))
     if "handoff" in keys:  # the decomposition: the T-learner names goals, the controller acts
         pairs.append(Pair("handoff", [
             *nodes("handoff", "t_learner", act=False),

@@ -2,14 +2,16 @@
 like the nodes (``node_main.run``).
 
     python -m bench.pingpong {ping,pong,relay_goal,relay_action,listen} --executor single
-        [--like-nodes] [--busy-wait SECONDS] [--step-times DIR]
+        [--like-nodes] [--busy-wait SECONDS] [--step-times DIR] [--takes-ping]
         --ros-args -r __ns:=/bench_pingpong
 
 The ping-pong: ``ping`` (Observation on ``ping``) and ``pong`` (Action back on ``pong``). The
 three-process ring, the ceiling of the goal-state hand-off (env -> T-learner -> skill
 controller -> env): ``ping``, then ``relay_goal`` (a GoalState on ``goal_state`` for each
 ping, as the T-learner names a goal), then ``relay_action`` (an Action on ``pong`` for each
-goal, as the skill controller answers), back to ``ping``.
+goal, as the skill controller answers), back to ``ping``. ``relay_action --takes-ping``: the
+third process also takes every ``ping`` (and drops it), as the skill controller takes each
+observation: the ring with the hand-off's four deliveries a step.
 
 ``--like-nodes``: spun as the nodes are (the step topic through the ``StepWaiter``, with the
 nodes' default busy_wait, or ``--busy-wait SECONDS``); without it, by the executor alone
@@ -151,9 +153,12 @@ def relay_goal(executor_name: str, like_nodes: bool, step_times: Path | None = N
     return _run("bench_relay_goal", executor_name, like_nodes, work, step_times)
 
 
-def relay_action(executor_name: str, like_nodes: bool, step_times: Path | None = None) -> int:
+def relay_action(executor_name: str, like_nodes: bool, step_times: Path | None = None,
+                 takes_ping: bool = False) -> int:
     """The ring's third process, in the skill controller's place: answers each
-    ``goal_state`` with a ``pong`` Action for the same (episode, step), back to the ping."""
+    ``goal_state`` with a ``pong`` Action for the same (episode, step), back to the ping.
+    ``takes_ping``: it also takes each ``ping`` Observation, through the same wait set,
+    and keeps only its (episode, step), as the controller takes each observation."""
     def work(node) -> None:
         pub = node.create_publisher(Action, "pong", qos.STEP_QOS)
         answer = Action(agent="bench_relay_action")
@@ -162,9 +167,18 @@ def relay_action(executor_name: str, like_nodes: bool, step_times: Path | None =
             answer.episode, answer.step, answer.action = msg.episode, msg.step, 0
             pub.publish(answer)
 
-        sub = node.create_subscription(GoalState, "goal_state", on_goal, qos.STEP_QOS)
+        subs = [node.create_subscription(GoalState, "goal_state", on_goal, qos.STEP_QOS)]
+        if takes_ping:
+            seen = {}
+
+            def on_ping(msg: Observation) -> None:
+                seen["key"] = (msg.episode, msg.step)
+
+            subs.append(node.create_subscription(Observation, "ping", on_ping,
+                                                 qos.STEP_QOS))
         if like_nodes:
-            spinning.step_subscription(node, sub)
+            for sub in subs:
+                spinning.step_subscription(node, sub)
 
     return _run("bench_relay_action", executor_name, like_nodes, work, step_times)
 
@@ -192,6 +206,9 @@ def main(argv=None) -> int:
     p.add_argument("--executor", default="single", choices=spinning.EXECUTORS)
     p.add_argument("--like-nodes", action="store_true")
     p.add_argument("--step-times", type=Path, metavar="DIR")
+    p.add_argument("--takes-ping", action="store_true",
+                   help="relay_action: also take every ping (the ring with the hand-off's "
+                        "four deliveries a step)")
     p.add_argument("--busy-wait", type=float, metavar="SECONDS",
                    help="with --like-nodes: poll this long for the next message (default: "
                         "the nodes' default busy_wait)")
@@ -202,6 +219,10 @@ def main(argv=None) -> int:
     if args.busy_wait is not None:
         global busy_wait
         busy_wait = args.busy_wait
+    if args.takes_ping and args.role != "relay_action":
+        p.error("--takes-ping is relay_action's only")
+    if args.takes_ping:
+        return relay_action(args.executor, args.like_nodes, args.step_times, takes_ping=True)
     return ROLES[args.role](args.executor, args.like_nodes, args.step_times)
 
 

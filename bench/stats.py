@@ -36,9 +36,12 @@ RATIO_KEYS = ("lockstep_to_pingpong_ratio", "lockstep_q_to_pingpong_ratio",
 RECORD_RATIO_KEYS = ("record_speed_ratio", "record_steps_speed_ratio")
 
 
-#: The per-round ratio of the goal-state hand-off (``--pairs ...,ring3,handoff``): its steps
-#: a second as a share of its ceiling's round trips, the three-process ring's, with a CI too.
-HANDOFF_RATIO_KEYS = ("handoff_to_ring3_ratio",)
+#: The per-round ratios of the goal-state hand-off (``--pairs ...,ring3,ring3_fanout,
+#: handoff``), each with a CI: its steps a second as a share of its ceiling's round trips,
+#: the three-process ring's, and of the ring whose ping also goes to the third process; and
+#: that ring's round trips as a share of the plain ring's (what the fourth delivery costs).
+HANDOFF_RATIO_KEYS = ("handoff_to_ring3_ratio", "handoff_to_ring3_fanout_ratio",
+                      "ring3_fanout_to_ring3_ratio")
 
 #: The per-round ratios of the composed pairs: env + T in one process as a share of env + T
 #: as two, and the hand-off's three nodes in one process as a share of them as three.
@@ -57,6 +60,8 @@ RATE_KEYS = {"pingpong": ("pingpong_rt_per_s", "ping-pong {:,.0f} round trips/s"
                          "T with a goal_state subscriber {:,.0f} steps/s"),
               "q": ("lockstep_q_steps_per_s", "Q {:,.0f} steps/s"),
               "ring3": ("ring3_rt_per_s", "ring of three {:,.0f} round trips/s"),
+              "ring3_fanout": ("ring3_fanout_rt_per_s",
+                               "ring, ping to the third too {:,.0f} round trips/s"),
               "handoff": ("handoff_steps_per_s", "hand-off {:,.0f} steps/s"),
               "composed": ("composed_steps_per_s", "T composed {:,.0f} steps/s"),
               "composed_handoff": ("composed_handoff_steps_per_s",
@@ -85,8 +90,11 @@ def round_figures(rates: dict[str, np.ndarray]) -> dict[str, float]:
     for key, ratio in zip(("t_record", "t_record_steps"), RECORD_RATIO_KEYS):
         if "t" in rates and key in rates:
             one[ratio] = one[RATE_KEYS[key][0]] / one["lockstep_steps_per_s"]
-    if "handoff" in rates and "ring3" in rates:
-        one["handoff_to_ring3_ratio"] = (one["handoff_steps_per_s"] / one["ring3_rt_per_s"])
+    for loop, ceiling, ratio in (("handoff", "ring3", HANDOFF_RATIO_KEYS[0]),
+                                 ("handoff", "ring3_fanout", HANDOFF_RATIO_KEYS[1]),
+                                 ("ring3_fanout", "ring3", HANDOFF_RATIO_KEYS[2])):
+        if loop in rates and ceiling in rates:
+            one[ratio] = one[RATE_KEYS[loop][0]] / one[RATE_KEYS[ceiling][0]]
     for key, apart, ratio in (("composed", "t", COMPOSED_RATIO_KEYS[0]),
                               ("composed_handoff", "handoff", COMPOSED_RATIO_KEYS[1])):
         if key in rates and apart in rates:

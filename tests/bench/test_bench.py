@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import signal
+import time
 from pathlib import Path
 
 import numpy as np
@@ -127,7 +128,14 @@ def test_a_rounds_figures_are_those_of_the_pairs_measured():
     assert every["goal_state_speed_ratio"] == pytest.approx(0.5)
     assert every["ring3_rt_per_s"] == 500.0 and every["handoff_steps_per_s"] == 450.0
     assert every["handoff_to_ring3_ratio"] == pytest.approx(0.9)
-    assert set(stats.HANDOFF_RATIO_KEYS) <= set(every)
+    assert "handoff_to_ring3_fanout_ratio" not in every  # that ring was not measured
+    fanout = stats.round_figures({**rates, "ring3": np.array([500.0]),
+                                  "ring3_fanout": np.array([400.0]),
+                                  "handoff": np.array([360.0, 50.0])})
+    assert fanout["ring3_fanout_rt_per_s"] == 400.0
+    assert fanout["handoff_to_ring3_fanout_ratio"] == pytest.approx(0.9)
+    assert fanout["ring3_fanout_to_ring3_ratio"] == pytest.approx(0.8)
+    assert set(stats.HANDOFF_RATIO_KEYS) <= set(fanout)
     assert every["lockstep_t_goal_to_raw_rclpy_pingpong_ratio"] == pytest.approx(0.8)
     assert set(stats.RATIO_KEYS) <= set(every)
     composed = stats.round_figures({**rates, "handoff": np.array([450.0, 70.0]),
@@ -166,25 +174,53 @@ def test_the_ring_and_the_hand_off_are_measured_as_three_processes(tmp_path, dom
     before = len(children.started())
     (tmp_path / "step_times").mkdir()
     cpus = pairs.two_cpus()
+    keys = ("pingpong", "ring3", "ring3_fanout", "handoff")
     results, stalls = pairs.interleaved("single", 0.6, 2, tmp_path, 1, settle=0.3, cpus=cpus,
-                                        keys=("pingpong", "ring3", "handoff"),
-                                        step_times=tmp_path / "step_times")
-    assert set(results[0]) == set(stalls) == {"pingpong", "ring3", "handoff"}
+                                        keys=keys, step_times=tmp_path / "step_times")
+    assert set(results[0]) == set(stalls) == set(keys)
     assert all(r[0] > 0 for r in results[0].values()), results
     one = stats.round_figures(results[0])
     assert one["handoff_to_ring3_ratio"] == pytest.approx(
         one["handoff_steps_per_s"] / one["ring3_rt_per_s"])
+    assert one["handoff_to_ring3_fanout_ratio"] == pytest.approx(
+        one["handoff_steps_per_s"] / one["ring3_fanout_rt_per_s"])
     started = children.started()[before:]
-    assert len(started) == 8 and all(c.proc.poll() is not None for c in started)
+    assert len(started) == 11 and all(c.proc.poll() is not None for c in started)
     if cpus is not None:
         driver, other = cpus
-        assert [c.cpu for c in started] == [driver, other] + [driver, other, driver] * 2
+        assert [c.cpu for c in started] == [driver, other] + [driver, other, driver] * 3
     times = bench.step_times(tmp_path / "step_times")
     assert {"/bench_ring3/bench_relay_goal", "/bench_ring3/bench_relay_action",
+            "/bench_ring3_fanout/bench_relay_action",
             "/bench_handoff/t_learner", "/bench_handoff/skill_controller",
             "/bench_handoff/env"} <= set(times)
     for node in ("/bench_handoff/t_learner", "/bench_handoff/skill_controller"):
         assert times[node]["steps"] > 100 and times[node]["publish"] > 0, (node, times[node])
+
+
+@pytest.mark.timeout(90)
+@pytest.mark.parametrize("takes_ping", [False, True])
+def test_the_rings_third_takes_the_ping_only_with_takes_ping(tmp_path, domain_id, takes_ping):
+    """``relay_action --takes-ping`` subscribes to the ping as well as to goal_state (the
+    ring with the hand-off's four deliveries); without it, to goal_state alone."""
+    args = ["relay_action", "--executor", "single", "--like-nodes"]
+    proc = children.start_module("bench.pingpong", args + ["--takes-ping"] * takes_ping,
+                                 "/bench_fan", tmp_path / "relay.log")
+    context, node = pairs._monitor("bench_probe")
+    try:
+        deadline = time.monotonic() + 60
+        while node.count_subscribers("/bench_fan/goal_state") == 0:
+            assert proc.poll() is None, (tmp_path / "relay.log").read_text()
+            assert time.monotonic() < deadline, "relay_action never subscribed to goal_state"
+            time.sleep(0.1)
+        ends = time.monotonic() + 3.0  # the two subscriptions are made together
+        while node.count_subscribers("/bench_fan/ping") == 0 and time.monotonic() < ends:
+            time.sleep(0.1)
+        assert node.count_subscribers("/bench_fan/ping") == int(takes_ping)
+    finally:
+        pairs._close(context, node)
+        children.stop([proc])
+    assert proc.poll() is not None
 
 
 def test_pool_takes_the_hand_off_ratio_too(tmp_path):
