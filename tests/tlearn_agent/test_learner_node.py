@@ -491,6 +491,61 @@ def test_a_missed_convergence_reference_is_subscribed_to_again(ros, monkeypatch)
     assert node.kinds.counts["reference_missed"] == 1
 
 
+def serving_run(ros, monkeypatch, incarnation: int):
+    """A T-learner serving run ``incarnation`` of the beam, judged by that run's reference
+    (retries after 0.3 s); returns it, the probe and the probe's two latched publishers."""
+    monkeypatch.setattr(qos, "LATCHED_RETRY", 0.3)
+    node = ros.add(TLearnerNode(context=ros.context,
+                                parameter_overrides=parameter_overrides(seed=1)))
+    probe = ros.node("probe")
+    spec_pub = probe.create_publisher(EnvSpec, "env_spec", qos.LATCHED_QOS)
+    ref_pub = probe.create_publisher(ConvergenceReference, "convergence_reference",
+                                     qos.LATCHED_QOS)
+    spec_pub.publish(spec_of(incarnation))
+    ref_pub.publish(reference_msg(probe, incarnation))
+    ros.spin_until(lambda: node.reference is not None, 10.0, "the served run's reference")
+    return node, probe, spec_pub, ref_pub
+
+
+def test_a_restarted_envs_missed_reference_is_subscribed_to_again(ros, monkeypatch):
+    """The reader took the reference of the env's first run; the env restarts (a new
+    incarnation) and the reader misses the new run's reference: the learner subscribes
+    again while the reference's publisher is there, and judges by the new run's (the
+    earlier run's reference taken does not count for it)."""
+    node, probe, spec_pub, ref_pub = serving_run(ros, monkeypatch, 5)
+    first = node.reference_reader.sub
+    missed = []
+    first.callback = lambda *args: missed.append(args)  # the sample reaches no callback
+    ref_pub.publish(reference_msg(probe, 6))
+    ros.spin_until(lambda: missed, 10.0, "the first reader to get the new run's reference")
+    spec_pub.publish(spec_of(6))
+    ros.spin_until(lambda: node.incarnation == 6, 10.0, "the restarted env's env_spec")
+    ros.spin_until(lambda: node.reference is not None, 10.0,
+                   "the new run's reference, taken by a new reader")
+    assert node.reference_reader.sub is not first
+    assert node.kinds.counts["reference_missed"] == 1
+
+
+def test_a_stray_runs_reference_replaces_nothing_and_asks_nothing_again(ros, monkeypatch):
+    """A reference of another run (a stray env's) after the served run's: the served run's
+    is kept, so the served env announcing itself again still finds it, and the reader, which
+    has what it waits for, is not made again."""
+    node, probe, spec_pub, ref_pub = serving_run(ros, monkeypatch, 5)
+    first = node.reference_reader.sub
+    stray = ros.node("stray").create_publisher(ConvergenceReference, "convergence_reference",
+                                               qos.LATCHED_QOS)
+    stray.publish(reference_msg(probe, 9))
+    ros.spin_until(lambda: 9 in node._references, 10.0, "the stray's reference")
+    assert node.reference is not None
+    spec_pub.publish(spec_of(5))  # the served run, announced again
+    ends = time.monotonic() + 2.5  # two env watches (1 s apart), a retry due after 0.3 s
+    while time.monotonic() < ends:
+        ros.spin_once()
+    assert node.incarnation == 5 and node.reference is not None
+    assert node.reference_reader.sub is first
+    assert node.kinds.counts["reference_missed"] == 0
+
+
 def test_an_env_spec_taken_but_refused_is_not_subscribed_to_again(ros, monkeypatch):
     """A refused env_spec (here one with no actions) was delivered: its reader works, so
     observations that go on coming do not make the learner subscribe again."""
@@ -580,7 +635,7 @@ def test_a_reference_counts_only_for_the_incarnation_served(ros, node_class):
                                      qos.LATCHED_QOS)
     ref_pub.publish(reference_msg(probe, incarnation=7))  # before the spec, another run's
     spec_pub.publish(spec_of(incarnation=5))
-    ros.spin_until(lambda: node.learner is not None and node._reference_msg is not None,
+    ros.spin_until(lambda: node.learner is not None and 7 in node._references,
                    10.0, "the spec and the reference")
     assert node.incarnation == 5 and node.reference is None
     if node_class is BatchLearnerNode:

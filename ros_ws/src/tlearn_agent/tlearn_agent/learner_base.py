@@ -40,6 +40,9 @@ MAX_TABLE_BYTES = 2 * 2**30
 #: Bytes of a DDS GUID prefix: the part of a publisher's GID that all the writers of one
 #: DDS participant (one ROS context: one env process) share.
 GID_PREFIX = 12
+#: The runs of the env whose convergence_reference a learner keeps besides the served run's
+#: (the newest): a restarted env's can come before its env_spec.
+REFERENCES_KEPT = 4
 
 
 def publisher_prefix(info) -> bytes | None:
@@ -108,8 +111,9 @@ class LearnerBase(Node):
         self._refused: tuple[EnvSpec, bytes | None] | None = None
         #: the incarnation of the env served (0: none yet)
         self.incarnation = 0
-        #: the last convergence_reference received (applied once it is the served env's)
-        self._reference_msg: ConvergenceReference | None = None
+        #: the last convergence_reference received of each run of the env (the newest
+        #: REFERENCES_KEPT runs), by incarnation: one is applied once its run is served
+        self._references: dict[int, ConvergenceReference] = {}
         #: the reference judged by (a ``Reference``-like object; None: unknown)
         self.reference = None
         self._gamma_warned: set[tuple[float, float]] = set()
@@ -120,9 +124,11 @@ class LearnerBase(Node):
         self.spec_reader = qos.LatchedReader(self, EnvSpec, "env_spec", self._on_spec,
                                              self.kinds, "spec_missed",
                                              with_info=self.checks_publisher)
+        # only the served run's reference counts as taken: a restarted env's own is waited
+        # for (and subscribed to again if missed) even when another run's was taken before
         self.reference_reader = qos.LatchedReader(
             self, ConvergenceReference, "convergence_reference", self._on_reference,
-            self.kinds, "reference_missed")
+            self.kinds, "reference_missed", wanted=self._of_served_run)
         spinning.steady_timer(self, 1.0, self._watch_env)
         self._finished = False
 
@@ -333,25 +339,34 @@ class LearnerBase(Node):
     # -- convergence_reference --------------------------------------------------------------------
 
     def _on_reference(self, msg: ConvergenceReference) -> None:
-        """A reference (latched: also one published before this learner started): kept,
-        and applied if it is the served env's."""
-        self._reference_msg = msg
+        """A reference (latched: also one published before this learner started): kept
+        by its run, and applied if it is the served env's. Another run's (a restarted env's
+        before its env_spec, a stray env's) does not replace the served run's."""
+        self._references.pop(msg.incarnation, None)
+        self._references[msg.incarnation] = msg  # the newest last
+        for old in [i for i in self._references if i != self.incarnation][:-REFERENCES_KEPT]:
+            del self._references[old]
         if self.learner is not None and msg.incarnation == self.incarnation:
             self._apply_reference()
+
+    def _of_served_run(self, msg: ConvergenceReference) -> bool:
+        return msg.incarnation == self.incarnation
 
     def _set_incarnation(self, incarnation: int) -> None:
         """The env served is this run of it: its reference applies (if it came already);
         a reference of another run does not (convergence is unknown until its own comes)."""
         self.incarnation = int(incarnation)
-        pending = self._reference_msg
-        if pending is not None and pending.incarnation == self.incarnation:
+        if self.incarnation in self._references:
+            self.reference_reader.taken = True
             self._apply_reference()
-        elif self.reference is not None:
+            return
+        self.reference_reader.rearm()  # this run's own is to come: missed, it is asked again
+        if self.reference is not None:
             self.reference = None
             self.use_reference(None)
 
     def _apply_reference(self) -> None:
-        msg = self._reference_msg
+        msg = self._references[self.incarnation]
         try:
             reference = messages.reference_from_msg(msg, self.learner.n_states,
                                                     self.learner.n_actions)

@@ -94,24 +94,30 @@ class LatchedReader:
     for ``LATCHED_RETRY`` seconds with nothing taken, the subscription is made again (and
     again every ``LATCHED_RETRY`` seconds while they go on), counted and warned in ``log``
     as ``kind``. ``callback(msg, info)`` if ``with_info``, else ``callback(msg)``; a message
-    taken counts whatever the callback makes of it (``taken``)."""
+    taken counts whatever the callback makes of it (``taken``), or, with ``wanted``, only if
+    ``wanted(msg)`` says it is the one waited for (another run of the publisher's, say, is
+    not). ``rearm()``: what was taken is no longer what is waited for, signs count again."""
 
     def __init__(self, node: Node, msg_type, topic: str, callback, log: FaultLog, kind: str,
-                 with_info: bool = False):
+                 with_info: bool = False, wanted=None):
         self.node, self.msg_type, self.topic = node, msg_type, topic
         self.log, self.kind = log, kind
         self.taken = False
         self._since: float | None = None
         if with_info:
             def take(msg, info):
-                self.taken = True
+                self.taken = self.taken or wanted is None or wanted(msg)
                 callback(msg, info)
         else:
             def take(msg):
-                self.taken = True
+                self.taken = self.taken or wanted is None or wanted(msg)
                 callback(msg)
         self._take = take
         self.sub = self._subscribe()
+
+    def rearm(self) -> None:
+        self.taken = False
+        self._since = None
 
     def _subscribe(self):
         return self.node.create_subscription(self.msg_type, self.topic, self._take,
