@@ -491,6 +491,45 @@ def test_a_missed_convergence_reference_is_subscribed_to_again(ros, monkeypatch)
     assert node.kinds.counts["reference_missed"] == 1
 
 
+def test_a_restarted_envs_missed_env_spec_is_subscribed_to_again(ros, monkeypatch):
+    """The env restarts in a new process (another DDS participant, a new incarnation) and
+    the learner's reader misses its latched env_spec: its observations would be another
+    publisher's, ignored for good. A matched env_spec publisher whose env_spec never came
+    makes the learner subscribe again; it then serves the new run, and asks no more."""
+    import rclpy
+    from rclpy.node import Node
+    from rclpy.signals import SignalHandlerOptions
+
+    monkeypatch.setattr(qos, "LATCHED_RETRY", 0.3)
+    node = ros.add(TLearnerNode(context=ros.context,
+                                parameter_overrides=parameter_overrides(seed=1)))
+    ros.node("probe").create_publisher(EnvSpec, "env_spec", qos.LATCHED_QOS).publish(
+        spec_of(5))
+    ros.spin_until(lambda: node.incarnation == 5, 10.0, "the first run's env_spec")
+    if node.env_prefix is None:
+        pytest.skip("this rclpy names no publisher in a message's MessageInfo")
+    first = node.spec_reader.sub
+    missed = []
+    first.callback = lambda *args: missed.append(args)  # the sample reaches no callback
+    context = rclpy.Context()  # the restarted env: another participant
+    rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
+    restarted = Node("env", context=context)
+    try:
+        restarted.create_publisher(EnvSpec, "env_spec", qos.LATCHED_QOS).publish(spec_of(6))
+        ros.spin_until(lambda: missed, 10.0, "the first reader to get the new run's env_spec")
+        ros.spin_until(lambda: node.incarnation == 6, 10.0,
+                       "the new run's env_spec, taken by a new reader")
+        assert node.spec_reader.sub is not first
+        assert node.kinds.counts["spec_missed"] == 1
+        ends = time.monotonic() + 2.5  # two env watches more: every env_spec has come
+        while time.monotonic() < ends:
+            ros.spin_once()
+        assert node.kinds.counts["spec_missed"] == 1 and node.incarnation == 6
+    finally:
+        restarted.destroy_node()
+        rclpy.try_shutdown(context=context)
+
+
 def serving_run(ros, monkeypatch, incarnation: int):
     """A T-learner serving run ``incarnation`` of the beam, judged by that run's reference
     (retries after 0.3 s); returns it, the probe and the probe's two latched publishers."""

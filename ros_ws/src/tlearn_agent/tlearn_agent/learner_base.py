@@ -107,6 +107,8 @@ class LearnerBase(Node):
         self.spec_text = ""
         #: the served env: GID prefix of its publishers (None: none served yet)
         self.env_prefix: bytes | None = None
+        #: the GID prefixes of the publishers an env_spec came from (served, refused or not)
+        self._spec_from: set[bytes] = set()
         #: the last env_spec refused because another env is served, with its GID prefix
         self._refused: tuple[EnvSpec, bytes | None] | None = None
         #: the incarnation of the env served (0: none yet)
@@ -235,6 +237,8 @@ class LearnerBase(Node):
 
     def _on_spec(self, msg: EnvSpec, info=None) -> None:
         prefix = publisher_prefix(info)
+        if prefix is not None:
+            self._spec_from.add(prefix)
         spec_text = messages.spec_key(msg.model, msg.n)
         problem = self.spec_problem(msg)
         if problem:
@@ -244,6 +248,8 @@ class LearnerBase(Node):
         if self.learner is not None and spec_text == self.spec_text \
                 and (msg.n_states, msg.n_actions) == (self.learner.n_states,
                                                       self.learner.n_actions):
+            if prefix == self.env_prefix and msg.incarnation == self.incarnation != 0:
+                return  # the served run's announcement again (a reader made again gets it)
             self.env_prefix = prefix  # a restarted env has publishers of a new participant
             self._refused = None
             self._set_incarnation(msg.incarnation)
@@ -397,6 +403,17 @@ class LearnerBase(Node):
                 f"convergence judged for gamma {self.reference.gamma:g} (the env's "
                 f"reference_gamma), this learner's gamma is {own:g}")
 
+    def _spec_unheard(self) -> bool:
+        """Whether an env_spec publisher is matched whose env_spec never came, while the
+        served env's publisher is known: a restarted env's, say, whose latched env_spec the
+        reader missed (its observations are then another publisher's, ignored). Without
+        publisher GIDs (Jazzy's MessageInfo), never."""
+        if self.env_prefix is None:
+            return False
+        present = {bytes(p.endpoint_gid)[:GID_PREFIX]
+                   for p in self.get_publishers_info_by_topic("env_spec")}
+        return bool(present - self._spec_from)
+
     def saw_observation(self) -> None:
         """Note that the env is alive (for the silence warning)."""
         self.last_obs_time = time.monotonic()
@@ -405,6 +422,8 @@ class LearnerBase(Node):
             self.get_logger().info("observations again: carrying on")
 
     def _watch_env(self) -> None:
+        if self.spec_reader.taken and self._spec_unheard():
+            self.spec_reader.rearm()  # asked again if nothing comes from it meanwhile
         self.spec_reader.watch()
         if self.learner is not None:  # the env served latches its reference too
             self.reference_reader.watch()
