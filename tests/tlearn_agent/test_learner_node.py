@@ -530,6 +530,14 @@ def test_a_restarted_envs_missed_env_spec_is_subscribed_to_again(ros, monkeypatc
         rclpy.try_shutdown(context=context)
 
 
+def latched_publishers(probe):
+    """The env's two latched publishers, env_spec's and convergence_reference's, on
+    ``probe``."""
+    return (probe.create_publisher(EnvSpec, "env_spec", qos.LATCHED_QOS),
+            probe.create_publisher(ConvergenceReference, "convergence_reference",
+                                   qos.LATCHED_QOS))
+
+
 def serving_run(ros, monkeypatch, incarnation: int):
     """A T-learner serving run ``incarnation`` of the beam, judged by that run's reference
     (retries after 0.3 s); returns it, the probe and the probe's two latched publishers."""
@@ -537,9 +545,7 @@ def serving_run(ros, monkeypatch, incarnation: int):
     node = ros.add(TLearnerNode(context=ros.context,
                                 parameter_overrides=parameter_overrides(seed=1)))
     probe = ros.node("probe")
-    spec_pub = probe.create_publisher(EnvSpec, "env_spec", qos.LATCHED_QOS)
-    ref_pub = probe.create_publisher(ConvergenceReference, "convergence_reference",
-                                     qos.LATCHED_QOS)
+    spec_pub, ref_pub = latched_publishers(probe)
     spec_pub.publish(spec_of(incarnation))
     ref_pub.publish(reference_msg(probe, incarnation))
     ros.spin_until(lambda: node.reference is not None, 10.0, "the served run's reference")
@@ -669,9 +675,7 @@ def test_a_reference_counts_only_for_the_incarnation_served(ros, node_class):
     node = ros.add(node_class(context=ros.context,
                               parameter_overrides=parameter_overrides(seed=1)))
     probe = ros.node("probe")
-    spec_pub = probe.create_publisher(EnvSpec, "env_spec", qos.LATCHED_QOS)
-    ref_pub = probe.create_publisher(ConvergenceReference, "convergence_reference",
-                                     qos.LATCHED_QOS)
+    spec_pub, ref_pub = latched_publishers(probe)
     ref_pub.publish(reference_msg(probe, incarnation=7))  # before the spec, another run's
     spec_pub.publish(spec_of(incarnation=5))
     ros.spin_until(lambda: node.learner is not None and 7 in node._references,
