@@ -157,8 +157,8 @@ def relay_action(executor_name: str, like_nodes: bool, step_times: Path | None =
                  takes_ping: bool = False) -> int:
     """The ring's third process, in the skill controller's place: answers each
     ``goal_state`` with a ``pong`` Action for the same (episode, step), back to the ping.
-    ``takes_ping``: it also takes each ``ping`` Observation, through the same wait set,
-    and keeps only its (episode, step), as the controller takes each observation."""
+    ``takes_ping``: it also takes each ``ping`` Observation, through the same wait set, and
+    drops it, as the controller takes each observation."""
     def work(node) -> None:
         pub = node.create_publisher(Action, "pong", qos.STEP_QOS)
         answer = Action(agent="bench_relay_action")
@@ -169,12 +169,7 @@ def relay_action(executor_name: str, like_nodes: bool, step_times: Path | None =
 
         subs = [node.create_subscription(GoalState, "goal_state", on_goal, qos.STEP_QOS)]
         if takes_ping:
-            seen = {}
-
-            def on_ping(msg: Observation) -> None:
-                seen["key"] = (msg.episode, msg.step)
-
-            subs.append(node.create_subscription(Observation, "ping", on_ping,
+            subs.append(node.create_subscription(Observation, "ping", lambda msg: None,
                                                  qos.STEP_QOS))
         if like_nodes:
             for sub in subs:
