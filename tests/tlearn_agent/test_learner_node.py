@@ -5,6 +5,7 @@ parameters follow its ``algorithm``."""
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 import stat
@@ -496,25 +497,13 @@ def test_a_restarted_envs_missed_env_spec_is_subscribed_to_again(ros, monkeypatc
     the learner's reader misses its latched env_spec: its observations would be another
     publisher's, ignored for good. A matched env_spec publisher whose env_spec never came
     makes the learner subscribe again; it then serves the new run, and asks no more."""
-    import rclpy
-    from rclpy.node import Node
-    from rclpy.signals import SignalHandlerOptions
-
     monkeypatch.setattr(qos, "LATCHED_RETRY", 0.3)
-    node = ros.add(TLearnerNode(context=ros.context,
-                                parameter_overrides=parameter_overrides(seed=1)))
-    ros.node("probe").create_publisher(EnvSpec, "env_spec", qos.LATCHED_QOS).publish(
-        spec_of(5))
-    ros.spin_until(lambda: node.incarnation == 5, 10.0, "the first run's env_spec")
-    if node.env_prefix is None:
-        pytest.skip("this rclpy names no publisher in a message's MessageInfo")
+    node, probe, first_run = serving_a_known_publisher(ros)
     first = node.spec_reader.sub
     missed = []
     first.callback = lambda *args: missed.append(args)  # the sample reaches no callback
-    context = rclpy.Context()  # the restarted env: another participant
-    rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
-    restarted = Node("env", context=context)
-    try:
+    probe.destroy_publisher(first_run)  # the first run is gone
+    with another_participant("env") as restarted:
         restarted.create_publisher(EnvSpec, "env_spec", qos.LATCHED_QOS).publish(spec_of(6))
         ros.spin_until(lambda: missed, 10.0, "the first reader to get the new run's env_spec")
         ros.spin_until(lambda: node.incarnation == 6, 10.0,
@@ -525,9 +514,76 @@ def test_a_restarted_envs_missed_env_spec_is_subscribed_to_again(ros, monkeypatc
         while time.monotonic() < ends:
             ros.spin_once()
         assert node.kinds.counts["spec_missed"] == 1 and node.incarnation == 6
+
+
+def serving_a_known_publisher(ros, **params):
+    """A T-learner serving run 5 of the beam, announced by a probe of this process; skips
+    the test where rclpy names no publisher. Returns the learner, the probe and its env_spec
+    publisher."""
+    node = ros.add(TLearnerNode(context=ros.context,
+                                parameter_overrides=parameter_overrides(seed=1, **params)))
+    probe = ros.node("probe")
+    pub = probe.create_publisher(EnvSpec, "env_spec", qos.LATCHED_QOS)
+    pub.publish(spec_of(5))
+    ros.spin_until(lambda: node.incarnation == 5, 10.0, "the served env's env_spec")
+    if node.env_prefix is None:
+        pytest.skip("this rclpy names no publisher in a message's MessageInfo")
+    return node, probe, pub
+
+
+@contextlib.contextmanager
+def another_participant(name: str):
+    """A node of another rclpy context: another DDS participant, as another process's node
+    is (its publishers' GIDs have another prefix)."""
+    import rclpy
+    from rclpy.node import Node
+    from rclpy.signals import SignalHandlerOptions
+
+    context = rclpy.Context()
+    rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
+    node = Node(name, context=context)
+    try:
+        yield node
     finally:
-        restarted.destroy_node()
+        node.destroy_node()
         rclpy.try_shutdown(context=context)
+
+
+@pytest.mark.parametrize("how", ["served_env_gone", "served_env_silent", "accept_new_env",
+                                 "other_env_gone"])
+def test_another_env_of_the_same_model_waits_until_the_served_one_is_gone(ros, how):
+    """A second env of the served model, in another process, announces itself while the
+    served env is there: refused (other_env), the served env kept. Once the served env is
+    gone (its env_spec publisher left the graph) or silent for env_timeout, or at once with
+    accept_new_env, it is served as the env's restart, the tables kept; if it goes first,
+    it is forgotten."""
+    from rclpy.parameter import Parameter
+
+    node, probe, served = serving_a_known_publisher(ros, env_timeout=60.0)
+    served_prefix, tables = node.env_prefix, node.learner
+    with another_participant("other_env") as other:
+        other.create_publisher(EnvSpec, "env_spec", qos.LATCHED_QOS).publish(spec_of(6))
+        ros.spin_until(lambda: node.kinds.counts["other_env"] == 1, 10.0,
+                       "the other env to be refused")
+        ends = time.monotonic() + 1.5  # an env watch at least
+        while time.monotonic() < ends:
+            ros.spin_once()
+        assert (node.incarnation, node.env_prefix) == (5, served_prefix)
+        if how == "other_env_gone":
+            other.destroy_node()
+            ros.spin_until(lambda: node._pending_restart is None, 5.0,
+                           "the other env to be forgotten")
+            assert (node.incarnation, node.env_prefix) == (5, served_prefix)
+            return
+        if how == "served_env_gone":
+            probe.destroy_publisher(served)
+        elif how == "served_env_silent":
+            node.set_parameters([Parameter("env_timeout", value=0.5)])
+        else:
+            node.set_parameters([Parameter("accept_new_env", value=True)])
+        ros.spin_until(lambda: node.incarnation == 6, 5.0, "the other env served")
+        assert node.env_prefix not in (None, served_prefix)
+        assert node.learner is tables, "the tables were not kept"
 
 
 def latched_publishers(probe):

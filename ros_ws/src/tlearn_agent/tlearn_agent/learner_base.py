@@ -10,7 +10,12 @@ A learner serves one env: the first whose ``env_spec`` it can serve (one it cann
 states or actions, states or a_star out of range, labels not one per state, a start
 distribution that is none, or tables over ``max_table_bytes``, is refused, kind
 ``bad_spec``). Another env announcing itself later is refused (kind ``other_env``) unless
-``accept_new_env`` is true: then the tables are saved aside first (``save_aside``). Step
+``accept_new_env`` is true: then the tables are saved aside first (``save_aside``). An env
+of the same model from another DDS participant is the served env's restart once the served
+one is gone (its env_spec publisher left the graph) or silent for ``env_timeout``: until
+then it is refused too (``other_env``), and served as the restart, tables kept, at the
+next env watch after that (at once with ``accept_new_env``; where rclpy names no publisher,
+Jazzy's, always at once). Step
 messages from publishers of another DDS participant than the served env's ``env_spec`` are
 ignored (kind ``other_publisher``; ``check_publisher``; where rclpy names a message's
 publisher: not Jazzy's), and so are those of another incarnation than its ``env_spec``'s
@@ -111,6 +116,9 @@ class LearnerBase(Node):
         self._spec_from: set[bytes] = set()
         #: the last env_spec refused because another env is served, with its GID prefix
         self._refused: tuple[EnvSpec, bytes | None] | None = None
+        #: the last env_spec of the served env's model from another participant, refused
+        #: while the served env is there, with its GID prefix: served as its restart after
+        self._pending_restart: tuple[EnvSpec, bytes] | None = None
         #: the incarnation of the env served (0: none yet)
         self.incarnation = 0
         #: the last convergence_reference received of each run of the env (the newest
@@ -223,6 +231,8 @@ class LearnerBase(Node):
                 self.accept_new_env = bool(p.value)
                 if self.accept_new_env and self._refused is not None:
                     self._switch_to_refused()
+                if self.accept_new_env:
+                    self._take_pending_restart()
         names = {f.name for f in dataclasses.fields(self.config)}
         changes = {p.name: p.value for p in params if p.name in names}
         if changes:
@@ -250,11 +260,17 @@ class LearnerBase(Node):
                                                       self.learner.n_actions):
             if prefix == self.env_prefix and msg.incarnation == self.incarnation != 0:
                 return  # the served run's announcement again (a reader made again gets it)
-            self.env_prefix = prefix  # a restarted env has publishers of a new participant
-            self._refused = None
-            self._set_incarnation(msg.incarnation)
-            self.env_restarted(msg)
-            self.get_logger().info(f"env {spec_text} (re)announced; carrying on")
+            if self._served_env_stays(prefix):
+                self._pending_restart = (msg, prefix)
+                self.kinds.warn(
+                    "other_env", f"another env of {spec_text} announced itself from another "
+                    f"process while the env served is there: still serving that one, "
+                    f"ignoring the other; it is served as the env's restart, with the tables "
+                    f"learned, once the env served is gone or silent for env_timeout (or at "
+                    f"once: ros2 param set {self.get_fully_qualified_name()} accept_new_env "
+                    f"true)")
+                return
+            self._restarted(msg, prefix)
             return
         if self.learner is not None:
             self._refused = (msg, prefix)
@@ -270,10 +286,45 @@ class LearnerBase(Node):
             return
         self._serve(msg, prefix)
 
+    def _restarted(self, msg: EnvSpec, prefix: bytes | None) -> None:
+        """The env served restarted as ``msg`` announces: carry on with the tables."""
+        self.env_prefix = prefix  # a restarted env has publishers of a new participant
+        self._refused = self._pending_restart = None
+        self._set_incarnation(msg.incarnation)
+        self.env_restarted(msg)
+        self.get_logger().info(f"env {self.spec_text} (re)announced; carrying on")
+
+    def _env_spec_prefixes(self) -> set[bytes]:
+        """The GID prefixes of the env_spec publishers in the graph now."""
+        return {bytes(p.endpoint_gid)[:GID_PREFIX]
+                for p in self.get_publishers_info_by_topic("env_spec")}
+
+    def _served_env_stays(self, prefix: bytes | None) -> bool:
+        """Whether an env_spec of the served model from publisher ``prefix`` is refused for
+        now: it is another participant's, while the served env is in the graph and not
+        silent (and ``accept_new_env`` is false). Without publisher GIDs, never."""
+        if prefix is None or self.env_prefix is None or prefix == self.env_prefix \
+                or self.accept_new_env or self.env_silent:
+            return False
+        return self.env_prefix in self._env_spec_prefixes()
+
+    def _take_pending_restart(self) -> None:
+        """Serve the env refused as a restart (``_pending_restart``) once the served env is
+        gone or silent; drop it if it is gone itself."""
+        if self._pending_restart is None:
+            return
+        msg, prefix = self._pending_restart
+        if prefix not in self._env_spec_prefixes():
+            self._pending_restart = None
+            self.get_logger().info(f"the other env of {self.spec_text} is gone: still serving "
+                                   "the env served")
+        elif not self._served_env_stays(prefix):
+            self._restarted(msg, prefix)
+
     def _serve(self, msg: EnvSpec, prefix: bytes | None) -> None:
         self.spec_text = messages.spec_key(msg.model, msg.n)
         self.env_prefix = prefix
-        self._refused = None
+        self._refused = self._pending_restart = None
         if not self.checks_publisher:
             why = "events executor" if self.executor_name == "events" else "check_publisher false"
             self.get_logger().info(f"{why}: observations from any publisher are taken")
@@ -292,9 +343,7 @@ class LearnerBase(Node):
         msg, prefix = self._refused
         new = messages.spec_key(msg.model, msg.n)
         self._refused = None
-        present = {bytes(p.endpoint_gid)[:GID_PREFIX]
-                   for p in self.get_publishers_info_by_topic("env_spec")}
-        if prefix is not None and prefix not in present:
+        if prefix is not None and prefix not in self._env_spec_prefixes():
             self.get_logger().warning(f"the env {new} is gone: still serving {self.spec_text}")
             return
         try:
@@ -410,9 +459,7 @@ class LearnerBase(Node):
         publisher GIDs (Jazzy's MessageInfo), never."""
         if self.env_prefix is None:
             return False
-        present = {bytes(p.endpoint_gid)[:GID_PREFIX]
-                   for p in self.get_publishers_info_by_topic("env_spec")}
-        return bool(present - self._spec_from)
+        return bool(self._env_spec_prefixes() - self._spec_from)
 
     def saw_observation(self) -> None:
         """Note that the env is alive (for the silence warning)."""
@@ -431,3 +478,4 @@ class LearnerBase(Node):
             self.env_silent = True
             self.get_logger().warning(f"no observation for {self.env_timeout:g} s: is the env "
                                       "running? waiting for it")
+        self._take_pending_restart()
