@@ -128,6 +128,60 @@ def test_deferred_agent_sends_when_it_acts():
     assert sent == [reply] and agent.act_now() is None and sent == [reply]
 
 
+@pytest.mark.parametrize("start_certain", [True, False])
+def test_the_hand_off_answers_an_episodes_end_with_the_next_ones_first_action(start_certain):
+    """The decomposition in the core: a T-learner that does not answer names the goal of
+    each observation (``on_learned``), a deferred skill controller acts toward it. Where
+    the env starts every episode in one state, an episode's end is answered with the next
+    episode's first action (the goal named for its start state, (episode + 1, 0)): the env
+    publishes no step-0 observation after the first, and a re-sent end gets the same first
+    action. Where it does not, the end is answered with END_OF_EPISODE."""
+    from tlearn_core import SkillController
+
+    mdp = balance_beam(3, rng=np.random.default_rng(2))
+    env = LockStepEnv(mdp)
+    start = mdp.start_state if start_certain else None
+    named = []  # the (episode, step) of each goal the T-learner named, in order
+
+    def name_goal(obs):  # the T-learner's goal_state, delivered before the observation is
+        named.append(obs.key)
+        controller.learner.set_goal(obs.state, t.learner.goal_row(obs.state)[0])
+
+    def act_if_named(obs):  # the controller: the goal of this (episode, step) came first
+        if named[-1] == obs.key:
+            controller.act_now()
+
+    t = loop_for(TLearner, mdp, start, answers=False, on_learned=name_goal)
+    controller = loop_for(SkillController, mdp, start, defer=True, on_learned=act_if_named)
+    ends, resent = 0, 0
+    for _ in range(3000):
+        obs = env.current
+        assert t.on_observation(obs)[0] == "new"
+        verdict, reply, _ = controller.on_observation(obs)
+        reply = reply or controller.last_reply
+        assert verdict == "new" and reply is not None
+        if obs.ended:
+            ends += 1
+            want = (obs.episode + 1, 0) if start_certain else obs.key
+            assert (reply.episode, reply.step) == want
+            assert (named[-1] == want) == start_certain  # else no goal named for an end
+            assert (reply.action == END_OF_EPISODE) == (not start_certain)
+            if ends % 5 == 0:  # the env re-sends the end: the same answer, nothing learned
+                steps = controller.total_steps
+                assert controller.on_observation(obs)[:2] == ("duplicate", reply)
+                assert t.on_observation(obs)[0] == "duplicate"
+                assert controller.total_steps == steps
+                resent += 1
+        env.answer(reply.episode, reply.step, reply.action, "controller")
+    assert ends > 100 and resent > 20
+    assert env.counts.get("first_action", 0) == (ends if start_certain else 0)
+    t.on_observation(env.current)  # the last observation, delivered
+    controller.on_observation(env.current)
+    assert t.total_steps == controller.total_steps == env.counts["applied"]
+    step_zeros = sum(1 for key in named if key[1] == 0)
+    assert step_zeros == ends + 1  # every episode's start named once
+
+
 class EveryCaseLoop(AgentLoop):
     """The loop without its short path for the common case."""
 

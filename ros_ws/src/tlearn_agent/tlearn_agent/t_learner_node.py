@@ -3,7 +3,11 @@
 Node ``t_learner``. Besides what every learner does (see ``learner_node``), it publishes
 ``goal_state`` for every observation: argmax_s' T(s, s') over the observed successors of the
 observed state, with the row T(s, .), for a downstream skill controller. With ``act:=false``
-it only learns and names goals; the skill controller then answers the env.
+it only learns and names goals; the skill controller then answers the env. There, where the
+env takes the next episode's first action as the answer to an episode's end
+(``accepts_first_action``), an observation that ends an episode gets the goal of the start
+state instead, for (episode + 1, step 0): the controller answers the end with the first
+action toward it, a round trip saved.
 """
 
 from __future__ import annotations
@@ -48,8 +52,12 @@ class TLearnerNode(LearnerNode):
         self._name_goal(obs)
 
     def after_observation(self, obs) -> None:
-        if obs is self._goal_named:  # named already (on_learned)
-            self._goal_named = None
+        if self._goal_named is not None:
+            # named already (on_learned): this observation's goal, or, for one that ended
+            # the episode, the next episode's start's (the end is answered with its first
+            # action: no goal of its own, which would come after the start's)
+            if obs is self._goal_named:
+                self._goal_named = None
             return
         self._name_goal(obs)
 

@@ -67,8 +67,12 @@ class AgentLoop:
         start_state: if the env takes the first action of the next episode as the answer
             to a terminal observation (``EnvSpec.accepts_first_action``), the state every
             episode starts in; then a terminal observation is answered that way (``started``
-            is the next episode's start observation, taken as if received). None: answer
-            with ``END_OF_EPISODE``.
+            is the next episode's start observation, taken as if received). An agent that
+            does not answer at once (with ``on_learned``) begins the next episode there
+            too and hands ``started`` to ``on_learned``: a T-learner with act:=false names
+            the goal of the start state, a skill controller chooses the first action at
+            ``act_now``, which answers the terminal observation with it. None: answer with
+            ``END_OF_EPISODE``.
         optimal, check_states: the convergence reference (``tlearn_core.models.reference``
             of the env's model, or what the env published), to report whether the policy
             has converged; ``None``: unknown (``set_reference`` may give it later).
@@ -108,6 +112,9 @@ class AgentLoop:
         self.last_key: tuple[int, int] = (0, -1)
         self.last_reply: Reply | None = None
         self.current: Obs | None = None
+        #: the terminal (or truncated) observation a deferred first action of ``started``
+        #: will answer too (``act_now``)
+        self._opened_by: Obs | None = None
         # the observations taken lately by identity (incarnation, episode, step), with the
         # answer each got: a re-sent one is known by its identity, whatever happened to the
         # ordering since (a stray, an env restart), and must have the same content
@@ -215,7 +222,7 @@ class AgentLoop:
         if not answering:  # learned from, handed to on_learned, answered later (or never)
             if terminal or truncated:
                 return self._on_any_observation(obs)
-            self.started = None
+            self.started = self._opened_by = None
             self.last_key = (episode, step)
             self.last_reply = None
             self.current = obs
@@ -280,21 +287,28 @@ class AgentLoop:
             if reply is not None and self.send is not None:
                 self.send(reply)
             return verdict, reply, None
-        self.started = None
+        self.started = self._opened_by = None
         ended = obs.terminal or obs.truncated
         answering = self.answers and not self.defer
         self._take(obs, answering)
         if not (ended or answering) and self.on_learned is not None:
             self.on_learned(obs)  # (an act_now in there answers and remembers the reply)
-        if ended and self.answers:
-            if not self.defer and self.start_state is not None:
-                # the first action of the next episode (the env starts every episode in
-                # start_state): the env starts it and applies the action, a round trip saved
-                self.started = Obs(obs.episode + 1, 0, self.start_state,
-                                   incarnation=obs.incarnation)
-                self._take(self.started, True)
-            else:
-                self._answer(obs, END_OF_EPISODE)
+        if ended and self.start_state is not None and (answering
+                                                       or self.on_learned is not None):
+            # the first action of the next episode (the env starts every episode in
+            # start_state): the env starts it and applies the action, a round trip saved.
+            # Chosen at once, or handed to on_learned (a goal named for the start state; a
+            # deferred first action, chosen at act_now, which answers obs too)
+            self.started = Obs(obs.episode + 1, 0, self.start_state,
+                               incarnation=obs.incarnation)
+            self._take(self.started, answering)
+            if not answering:
+                self._opened_by = obs if self.answers else None
+                self.on_learned(self.started)
+            if self.answers:
+                self._remember(obs.identity, obs, self.last_reply)
+        elif ended and self.answers:
+            self._answer(obs, END_OF_EPISODE)
             self._remember(obs.identity, obs, self.last_reply)
         self.counts["taken"] += 1
         self._stale = None
@@ -360,6 +374,9 @@ class AgentLoop:
             return None
         self._answer(obs, self.learner.select_action(obs.state))
         self._remember(obs.identity, obs, self.last_reply)
+        opened_by, self._opened_by = self._opened_by, None
+        if opened_by is not None:  # the episode's end it begins answered with it too
+            self._remember(opened_by.identity, opened_by, self.last_reply)
         return self.last_reply
 
     def _remember(self, ident: tuple[int, int, int], obs: Obs, reply: Reply | None) -> None:
