@@ -107,6 +107,12 @@ class Ros:
     def spin_once(self, timeout: float = 0.05) -> None:
         self.executor.spin_once(timeout_sec=timeout)
 
+    def spin_for(self, seconds: float) -> None:
+        """Spin for ``seconds`` (what the nodes do meanwhile is checked after)."""
+        ends = time.monotonic() + seconds
+        while time.monotonic() < ends:
+            self.spin_once()
+
     def spin_until(self, predicate: Callable[[], object], timeout: float, what: str = "",
                    fail: bool = True):
         """Spin until ``predicate()`` is true (returns its value) or ``timeout`` seconds have

@@ -510,9 +510,7 @@ def test_a_restarted_envs_missed_env_spec_is_subscribed_to_again(ros, monkeypatc
                        "the new run's env_spec, taken by a new reader")
         assert node.spec_reader.sub is not first
         assert node.kinds.counts["spec_missed"] == 1
-        ends = time.monotonic() + 2.5  # two env watches more: every env_spec has come
-        while time.monotonic() < ends:
-            ros.spin_once()
+        ros.spin_for(2.5)  # two env watches more: every env_spec has come
         assert node.kinds.counts["spec_missed"] == 1 and node.incarnation == 6
 
 
@@ -562,15 +560,14 @@ def test_another_env_of_the_same_model_waits_until_the_served_one_is_gone(ros, h
     node, probe, served = serving_a_known_publisher(ros, env_timeout=60.0)
     served_prefix, tables = node.env_prefix, node.learner
     with another_participant("other_env") as other:
-        other.create_publisher(EnvSpec, "env_spec", qos.LATCHED_QOS).publish(spec_of(6))
+        other_spec = other.create_publisher(EnvSpec, "env_spec", qos.LATCHED_QOS)
+        other_spec.publish(spec_of(6))
         ros.spin_until(lambda: node.kinds.counts["other_env"] == 1, 10.0,
                        "the other env to be refused")
-        ends = time.monotonic() + 1.5  # an env watch at least
-        while time.monotonic() < ends:
-            ros.spin_once()
+        ros.spin_for(1.5)  # an env watch at least
         assert (node.incarnation, node.env_prefix) == (5, served_prefix)
         if how == "other_env_gone":
-            other.destroy_node()
+            other.destroy_publisher(other_spec)
             ros.spin_until(lambda: node._pending_restart is None, 5.0,
                            "the other env to be forgotten")
             assert (node.incarnation, node.env_prefix) == (5, served_prefix)
@@ -639,9 +636,7 @@ def test_a_stray_runs_reference_replaces_nothing_and_asks_nothing_again(ros, mon
     ros.spin_until(lambda: 9 in node._references, 10.0, "the stray's reference")
     assert node.reference is not None
     spec_pub.publish(spec_of(5))  # the served run, announced again
-    ends = time.monotonic() + 2.5  # two env watches (1 s apart), a retry due after 0.3 s
-    while time.monotonic() < ends:
-        ros.spin_once()
+    ros.spin_for(2.5)  # two env watches (1 s apart), a retry due after 0.3 s
     assert node.incarnation == 5 and node.reference is not None
     assert node.reference_reader.sub is first
     assert node.kinds.counts["reference_missed"] == 0
