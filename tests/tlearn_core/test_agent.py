@@ -182,6 +182,49 @@ def test_the_hand_off_answers_an_episodes_end_with_the_next_ones_first_action(st
     assert step_zeros == ends + 1  # every episode's start named once
 
 
+@pytest.mark.parametrize("on_policy", [False, True])
+def test_a_goal_the_learning_cannot_change_is_named_before_the_learning(on_policy):
+    """A T-learner that does not answer, with ``learning_can_wait`` (its node's): where
+    learning the transition cannot change the goal row of the observed state, the goal is
+    named before the learning, else after. The goals named, and the tables, are the same
+    as a loop's that always learns first; the goals that went first are counted."""
+    from tlearn_core import TConfig
+
+    mdp = balance_beam(3, rng=np.random.default_rng(2))
+    env, acts = LockStepEnv(mdp), np.random.default_rng(3)
+    named = {"first": [], "after": []}
+    loops = {}
+
+    def hook(name):
+        def on_learned(obs):
+            learner = loops[name].learner
+            named[name].append((obs.key, learner.goal_row(obs.state)[:2],
+                                int(learner.c_sa.sum())))
+        return on_learned
+
+    for name in named:
+        learner = TLearner(mdp.n_states, mdp.n_actions, TConfig(on_policy=on_policy),
+                           rng=np.random.default_rng(1))
+        wait = (lambda obs, learner=learner: learner.learning_keeps_goal_row(
+            obs.previous_state, obs.state)) if name == "first" else None
+        loops[name] = AgentLoop(learner, answers=False,
+                                on_learned=hook(name), learning_can_wait=wait)
+    for _ in range(4000):
+        obs = env.current
+        for loop in loops.values():
+            assert loop.on_observation(obs)[0] == "new"
+        action = END_OF_EPISODE if obs.ended else int(acts.integers(mdp.n_actions))
+        env.answer(obs.episode, obs.step, action, "driver")
+    first, after = named["first"], named["after"]
+    assert [(key, goal) for key, goal, _ in first] == [(key, goal) for key, goal, _ in after]
+    went_first = sum(1 for (_, _, a), (_, _, b) in zip(first, after) if a == b - 1)
+    assert went_first + sum(1 for (_, _, a), (_, _, b) in zip(first, after) if a == b) \
+        == len(first)
+    assert went_first > len(first) // 2
+    for name, table in loops["first"].learner.tables.items():
+        assert np.array_equal(table, loops["after"].learner.tables[name]), name
+
+
 class EveryCaseLoop(AgentLoop):
     """The loop without its short path for the common case."""
 

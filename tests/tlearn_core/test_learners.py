@@ -298,6 +298,52 @@ transition = st.tuples(st.integers(1, 4), st.integers(0, 2), st.integers(1, 4),
                        st.sampled_from([-1.0, 0.0, 0.5, 2.0]), st.booleans())
 
 
+@settings(max_examples=80, deadline=None)
+@given(st.lists(transition, max_size=30), transition, st.booleans())
+def test_learning_keeps_goal_row_says_when_a_transition_leaves_a_goal_row_as_it_was(
+        history, last, on_policy):
+    """``learning_keeps_goal_row(s, s2)`` is true exactly where learning s -> s2 (not
+    terminal) cannot change ``goal_row(s2)`` (the T-learner then names that goal before
+    it learns); off- and on-policy (where a waiting backup writes another row). Where it
+    says true, the row is the same after the learning, every time."""
+    L = TLearner(4, 3, TConfig(on_policy=on_policy, alpha=0.5, gamma=0.9),
+                 rng=np.random.default_rng(0))
+    for s, a, s2, r, terminal in history:
+        L.observe(s, a, s2, r, terminal)
+    s, a, s2, r, _ = last
+    before = L.goal_row(s2)
+    keeps = L.learning_keeps_goal_row(s, s2)
+    waiting = L._pending.copy()
+    L.observe(s, a, s2, r, False)
+    after = L.goal_row(s2)
+    same = (before[:2] == after[:2] and np.array_equal(before[2], after[2])
+            and np.array_equal(before[3], after[3]))
+    if keeps:
+        assert same
+    # where it says false, the learning writes the row of s2: itself (s == s2), or the
+    # waiting backup's source
+    wrote_s2 = s == s2 or (on_policy and waiting[0] == 1 and waiting[2] == s
+                           and waiting[1] == s2)
+    assert keeps == (not wrote_s2)
+
+
+def test_learning_keeps_goal_row_on_policy_where_the_waiting_backup_writes_it():
+    """On-policy, the backup of 2 -> 3 waits for the next transition; learning 3 -> 2
+    writes it, into the row of 2: so the goal row of 2 is not kept, and changes."""
+    L = t_learner(4, 3, on_policy=True, alpha=0.5, gamma=0.9)
+    L.observe(2, 0, 4, 1.0, True)   # T(2, 4) = 0.5: the goal of 2 is 4
+    L.observe(3, 0, 2, 0.0, True)   # T(3, 2) = 0
+    L.observe(1, 0, 2, 0.0, False)  # its backup waits (a row other than 3's: kept)
+    assert L.learning_keeps_goal_row(2, 3)
+    L.observe(2, 0, 3, 4.0, False)  # waits for 3 -> 2
+    assert not L.learning_keeps_goal_row(3, 2)
+    before = L.goal_row(2)
+    L.observe(3, 0, 2, 0.0, False)  # T(2, 3) = 0.5 * 4 = 2 now: the goal of 2 is 3
+    assert (before[0], L.goal_row(2)[0]) == (4, 3)
+    assert not L.learning_keeps_goal_row(2, 2)
+    assert t_learner().learning_keeps_goal_row(3, 2)  # off-policy: only the row of 3
+
+
 def reference_t(transitions, alpha, gamma):
     T, seen = {}, set()
     for s, _, s2, r, terminal in transitions:

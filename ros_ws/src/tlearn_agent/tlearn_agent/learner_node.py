@@ -134,6 +134,8 @@ class LearnerNode(LearnerBase):
     #: moment it is learned from, before the loop keeps its books (``AgentLoop``'s
     #: ``on_learned``): where such a node does what the others wait for. None: nothing.
     on_learned = None
+    #: With ``on_learned``: ``AgentLoop``'s ``learning_can_wait`` (None: learn first).
+    learning_can_wait = None
 
     # -- the learner ----------------------------------------------------------------------------
 
@@ -182,7 +184,8 @@ class LearnerNode(LearnerBase):
                               start_state=self._start_state(msg),
                               send=lambda reply: self.send(reply),  # as self.send is now
                               wants_summary=self._wants_summary,
-                              on_learned=self.on_learned)
+                              on_learned=self.on_learned,
+                              learning_can_wait=self.learning_can_wait)
         self.get_logger().info(f"env {self.spec_text}: {msg.n_states} states, "
                                f"{msg.n_actions} actions; "
                                f"{'answering' if self.answers else 'not answering'}")

@@ -47,9 +47,15 @@ class TLearnerNode(LearnerNode):
 
     def on_learned(self, obs) -> None:
         # act:=false: the goal is this node's answer, named once the observation is learned
-        # from (as an action would be chosen), before the loop keeps its books
+        # from (as an action would be chosen), or before that where the learning cannot
+        # change it (learning_can_wait), and before the loop keeps its books
         self._goal_named = obs
         self._name_goal(obs)
+
+    def learning_can_wait(self, obs) -> bool:
+        # the goal of obs.state goes out before the learning wherever the learning does not
+        # write what the goal is read from: the goal is the same, sent a compiled call sooner
+        return self.learner.learning_keeps_goal_row(obs.previous_state, obs.state)
 
     def after_observation(self, obs) -> None:
         if self._goal_named is not None:

@@ -89,6 +89,12 @@ class AgentLoop:
             whose goal came first acts there with ``act_now``). With it, the next step of
             the episode under way takes a short path as an answered one does. None: no
             call, every observation of such an agent takes the general path.
+        learning_can_wait: with ``on_learned``, asked on the short path with each
+            observation: whether what ``on_learned`` does for it cannot depend on learning
+            from it; then ``on_learned`` is called first and the learning follows, the
+            answer on its way sooner (a T-learner with act:=false: its goal for a state
+            that the transition does not write, ``TLearner.learning_keeps_goal_row``).
+            None: the learning always comes first.
     """
 
     def __init__(self, learner: Learner, answers: bool = True, defer: bool = False,
@@ -96,7 +102,8 @@ class AgentLoop:
                  start_state: int | None = None,
                  send: Callable[[Reply], None] | None = None,
                  wants_summary: Callable[[], bool] | None = None,
-                 on_learned: Callable[[Obs], None] | None = None):
+                 on_learned: Callable[[Obs], None] | None = None,
+                 learning_can_wait: Callable[[Obs], bool] | None = None):
         self.learner = learner
         self.start_state = start_state
         self.started: Obs | None = None  # the next episode's start, begun at a terminal
@@ -107,6 +114,7 @@ class AgentLoop:
         self.send = send
         self.wants_summary = wants_summary
         self.on_learned = on_learned
+        self.learning_can_wait = learning_can_wait
         self._n_states, self._n_actions = learner.n_states, learner.n_actions
         self.counts: Counter[str] = Counter()
         self.last_key: tuple[int, int] = (0, -1)
@@ -226,8 +234,13 @@ class AgentLoop:
             self.last_key = (episode, step)
             self.last_reply = None
             self.current = obs
-            self.learner.step(previous_state, action, state, reward, False, False)
-            self.on_learned(obs)
+            can_wait = self.learning_can_wait
+            if can_wait is not None and can_wait(obs):
+                self.on_learned(obs)  # its goal named first: the learning cannot change it
+                self.learner.step(previous_state, action, state, reward, False, False)
+            else:
+                self.learner.step(previous_state, action, state, reward, False, False)
+                self.on_learned(obs)
             self._remember(ident, obs, self.last_reply)  # (an act_now in there answered it)
             self._steps += 1
             self.total_steps += 1

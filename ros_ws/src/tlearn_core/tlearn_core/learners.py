@@ -432,6 +432,18 @@ class TLearner(Learner):
             self._goal_row = compiled_for(k.goal_row, self.t_values, self.succ, self.n_succ, 1)
         return self._goal_row(self.t_values, self.succ, self.n_succ, self.check_state(s))
 
+    def learning_keeps_goal_row(self, s: int, s2: int) -> bool:
+        """Whether learning the transition s -> s2 (that does not end the episode) leaves
+        ``goal_row(s2)`` as it is, so that the goal of s2 may be named before it: the
+        learning writes the row of s (T(s, .), its successors, its counts) and, on-policy,
+        the row of the backup that waits for this transition (``pending``), nothing else
+        ``goal_row`` reads."""
+        if s == s2:
+            return False
+        pending = self._pending
+        return not (self.config.on_policy and pending[0] == 1 and pending[2] == s
+                    and pending[1] == s2)
+
     def t_value(self, s: int, s2: int) -> float:
         """T(s, s2); 0 if s -> s2 has not been seen."""
         s, s2 = self.check_state(s), self.check_state(s2)
