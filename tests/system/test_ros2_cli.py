@@ -107,11 +107,13 @@ def test_t_learner_and_env_with_the_cli(procs, tmp_path):
     env_stats = echo_once(f"{ns}/env_stats")
     assert env_stats["applied_steps"] >= 1, env_stats
 
-    nodes = ros2("node", "list", "--no-daemon", "--spin-time", "3").stdout.split()
-    assert {f"{ns}/env", f"{ns}/t_learner"} <= set(nodes), nodes
-    topics = ros2("topic", "list", "--no-daemon", "--spin-time", "3").stdout.split()
-    assert {f"{ns}/{t}" for t in ("observation", "action", "goal_state", "env_spec",
-                                  "episode_stats", "env_stats")} <= set(topics), topics
+    names = {f"{ns}/env", f"{ns}/t_learner"}
+    nodes = graph_listing("node", names)
+    assert names <= nodes, sorted(nodes)
+    names = {f"{ns}/{t}" for t in ("observation", "action", "goal_state", "env_spec",
+                                   "episode_stats", "env_stats")}
+    topics = graph_listing("topic", names)
+    assert names <= topics, sorted(topics)
 
     node = f"{ns}/t_learner"
     assert "Set parameter successful" in set_param(node, "alpha", "1")
@@ -126,8 +128,9 @@ def test_t_learner_and_env_with_the_cli(procs, tmp_path):
     dumped = param_dump(node)
     assert dumped["alpha"] == 1.0 and dumped["kappa"] == 0.75 and dumped["seed"] == 1
 
-    services = ros2("service", "list", "--no-daemon", "--spin-time", "3").stdout.split()
-    assert {f"{ns}/reset", f"{node}/save_table", f"{node}/load_table"} <= set(services)
+    names = {f"{ns}/reset", f"{node}/save_table", f"{node}/load_table"}
+    services = graph_listing("service", names)
+    assert names <= services, sorted(services)
     save_and_load(node, tmp_path / "t.npz")
     if service_calls_work():
         reset = call(f"{ns}/reset", "tlearn_msgs/srv/Reset", "{use_seed: true, seed: 3}")
@@ -166,15 +169,24 @@ def test_skill_decomposition_with_the_cli(procs, tmp_path):
     stop_cleanly(env, t_learner, skill)
 
 
+def graph_listing(kind: str, names: set[str], tries: int = 10) -> set[str]:
+    """What ``ros2 KIND list --no-daemon`` lists (``node``, ``topic``, ``service``), tried
+    again until it lists every one of ``names``: each try discovers the graph anew within
+    its spin time, and on a loaded machine one try may miss a node (a busy env, once, on
+    Jazzy). The last listing."""
+    for _ in range(tries):
+        shown = set(ros2(kind, "list", "--no-daemon", "--spin-time", "3").stdout.split())
+        if names <= shown:
+            break
+    return shown
+
+
 def graph(namespace: str, nodes: tuple[str, ...]) -> dict:
     """What the CLI shows of ``nodes`` in ``namespace``: the node list, each node's
     ``ros2 node info`` (its publishers, subscribers, services, with types) and ``ros2 param
     list``; waits until every node is listed."""
     names = {f"{namespace}/{node}" for node in nodes}
-    for _ in range(10):
-        listed = set(ros2("node", "list", "--no-daemon", "--spin-time", "3").stdout.split())
-        if names <= listed:
-            break
+    listed = graph_listing("node", names)
     shown = {"nodes": sorted(n for n in listed if n.startswith(f"{namespace}/"))}
     for name in sorted(names):
         shown[name] = _discovered("node", "info", name)
