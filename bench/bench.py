@@ -63,6 +63,7 @@ from bench.pairs import (
     ALL_PAIRS,
     BATCH,
     PAIRS,
+    SHARED_BUSY_WAIT,
     THIRD_ON,
     THIRD_PLACES,
     batched,
@@ -88,13 +89,14 @@ ALONE_SECONDS = 5.0
 def loop_rounds(ex: str, sec: float, n: int | dict, logs: Path, repeat: int,
                 cpus: tuple[int, int] | None = None, keys: tuple[str, ...] = PAIRS,
                 step_times: Path | None = None, busy_wait: float | None = None,
-                third_on: str = THIRD_ON) -> tuple[list[dict], dict[str, int]]:
+                third_on: str = THIRD_ON, shared_busy_wait: float = SHARED_BUSY_WAIT
+                ) -> tuple[list[dict], dict[str, int]]:
     """The cross-process measurements of the pairs ``keys`` names, interleaved, with the
     ratios within each round, printed; and the windows measured again (by pair)."""
     rounds = []
     results, stalls = interleaved(ex, sec, n, logs, repeat, cpus=cpus, keys=keys,
                                   step_times=step_times, busy_wait=busy_wait,
-                                  third_on=third_on)
+                                  third_on=third_on, shared_busy_wait=shared_busy_wait)
     for number, rates in enumerate(results, 1):
         one = round_figures(rates)
         print(f"  round {number}: " + "; ".join(
@@ -220,9 +222,16 @@ def parse_args(argv=None) -> argparse.Namespace:
                         "the ceiling's and the loops' alike")
     p.add_argument("--busy-wait", type=float, metavar="SECONDS",
                    help="the seconds every process spun as the nodes spin (the nodes, the "
-                        "ceilings' sides) polls for its next message before it blocks, with "
+                        "ceilings' sides; but see --shared-busy-wait) polls for its next "
+                        "message before it blocks, with "
                         "the single-threaded executor (the nodes' busy_wait parameter; "
                         f"default: theirs, {parameters.BUSY_WAIT_DEFAULT:g}); 0: block at once")
+    p.add_argument("--shared-busy-wait", type=float, default=SHARED_BUSY_WAIT,
+                   metavar="SECONDS",
+                   help="the same for the two processes of the ring and of the hand-off that "
+                        "share a CPU (the third and the one --third-on puts it beside; with "
+                        "--third-on free or --no-pin none is known to share, and all take "
+                        f"--busy-wait); default {SHARED_BUSY_WAIT:g}: they block at once")
     p.add_argument("--third-on", choices=THIRD_PLACES, default=THIRD_ON,
                    help="where the third process of the ring and of the hand-off (relay_action,"
                         " skill_controller) runs: on the driver's CPU (the ping's, the env's), "
@@ -251,10 +260,11 @@ def parse_args(argv=None) -> argparse.Namespace:
     args.model_params = {"model": args.model, "model_kwargs": json.dumps(kwargs)}
     if n is not None:
         args.model_params["n"] = n  # the env node's shorthand for the report's models
-    if args.busy_wait is not None and not (parameters.BUSY_WAIT[0] <= args.busy_wait
-                                           <= parameters.BUSY_WAIT[1]):
-        p.error(f"--busy-wait {args.busy_wait:g}: allowed {parameters.BUSY_WAIT[0]:g} .. "
-                f"{parameters.BUSY_WAIT[1]:g} s (the nodes' busy_wait range)")
+    for flag, value in (("--busy-wait", args.busy_wait),
+                        ("--shared-busy-wait", args.shared_busy_wait)):
+        if value is not None and not parameters.BUSY_WAIT[0] <= value <= parameters.BUSY_WAIT[1]:
+            p.error(f"{flag} {value:g}: allowed {parameters.BUSY_WAIT[0]:g} .. "
+                    f"{parameters.BUSY_WAIT[1]:g} s (the nodes' busy_wait range)")
     if args.profile and args.executor != "single":
         p.error("--profile times the steps the single-threaded executor's StepWaiter serves; "
                 "with --executor events there is none")
@@ -275,6 +285,8 @@ def measure(args: argparse.Namespace) -> dict:
                            "processor": platform.processor() or platform.machine()}}
     busy = parameters.BUSY_WAIT_DEFAULT if args.busy_wait is None else args.busy_wait
     r["busy_wait"] = busy if ex == "single" else 0.0
+    shares = ex == "single" and cpus is not None and args.third_on != "free"
+    r["shared_busy_wait"] = args.shared_busy_wait if shares else r["busy_wait"]
     r["third_on"] = args.third_on
     r["repeats"] = args.repeat
     r["pinned_cpus"] = list(cpus) if cpus else []
@@ -287,7 +299,7 @@ def measure(args: argparse.Namespace) -> dict:
     r["model"] = args.model_params
     rounds, r["stalled_windows"] = loop_rounds(ex, sec, args.model_params, logs, args.repeat, cpus,
                                                args.keys, step_dir, args.busy_wait,
-                                               args.third_on)
+                                               args.third_on, args.shared_busy_wait)
     r["rounds"] = rounds
     if step_dir is not None:
         r["step_times_us"] = step_times(step_dir)

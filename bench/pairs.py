@@ -46,6 +46,11 @@ COMPOSED = {"composed": ("env_node", "t_learner"),
 #: has a CPU to itself.
 THIRD_ON = "driver"
 THIRD_PLACES = ("driver", "other", "free")
+#: The busy_wait of the two processes of the ring and of the hand-off that share a CPU (the
+#: third and the one it is pinned beside): they block at once. A process polling on a shared
+#: CPU takes it from the other's work and from the middleware threads that deliver the
+#: messages; the one with a CPU to itself polls as the nodes do by default.
+SHARED_BUSY_WAIT = 0.0
 #: The pairs measured only when asked for (``--pairs``): env + T with a recorder of its
 #: default topics (episode_stats, env_stats), and with the step topics too.
 RECORDING = ("t_record", "t_record_steps")
@@ -124,7 +129,8 @@ def _close(context: rclpy.Context, node: Node) -> None:
 def start_pairs(executor_name: str, n: int | dict, logs: Path,
                 cpus: tuple[int, int] | None = None, keys: tuple[str, ...] = PAIRS,
                 step_times: Path | None = None, busy_wait: float | None = None,
-                third_on: str = THIRD_ON) -> list[Pair]:
+                third_on: str = THIRD_ON,
+                shared_busy_wait: float = SHARED_BUSY_WAIT) -> list[Pair]:
     """The pairs ``keys`` names, started (each in its own namespace), the envs on the
     balance beam of size ``n``, or on the model the env parameters ``n`` give (a dict:
     ``model``, ``model_kwargs``); with ``cpus``, each
@@ -133,7 +139,9 @@ def start_pairs(executor_name: str, n: int | dict, logs: Path,
     the ring's and the hand-off's third process (relay_action, skill_controller) goes on
     the CPU ``third_on`` names ("driver", "other", or "free": left to the scheduler).
     ``busy_wait``: the seconds every process spun as the nodes spin polls for its next
-    message (None: the nodes' default). The composed pairs (``COMPOSED``), one process each,
+    message (None: the nodes' default); ``shared_busy_wait``: the busy_wait of the ring's and
+    the hand-off's two processes that share a CPU (pinned, and ``third_on`` "driver" or
+    "other"; ``SHARED_BUSY_WAIT``). The composed pairs (``COMPOSED``), one process each,
     go on the driver's CPU, and are not timed with ``step_times``. With ``step_times``
     (a directory) every process but plain rclpy's ping-pong and the listener times its
     steps and writes the medians there as it stops."""
@@ -144,16 +152,20 @@ def start_pairs(executor_name: str, n: int | dict, logs: Path,
         raise ValueError(f"third_on must be one of {', '.join(THIRD_PLACES)}, got {third_on!r}")
     driver_cpu, other_cpu = cpus or (None, None)
     third_cpu = {"driver": driver_cpu, "other": other_cpu, "free": None}[third_on]
+    # the busy_wait of the three-process pairs' processes, by their place (None: default)
+    shared = third_cpu is not None
+    waits = {place: shared_busy_wait if shared and place in ("third", third_on) else busy_wait
+             for place in ("driver", "other", "third")}
 
     def child(role: str, key: str, like_nodes: bool = False, cpu: int | None = None,
-              extra: tuple[str, ...] = ()):
+              extra: tuple[str, ...] = (), wait: float | None = busy_wait):
         args = [role, "--executor", executor_name, *extra]
         if like_nodes:
             args.append("--like-nodes")
             if step_times is not None:
                 args += ["--step-times", str(step_times)]
-            if busy_wait is not None:
-                args += ["--busy-wait", repr(busy_wait)]
+            if wait is not None:
+                args += ["--busy-wait", repr(wait)]
         return children.start_module("bench.pingpong", args, f"/bench_{key}",
                                      logs / f"{role}_{key}.log", cpu)
 
@@ -169,11 +181,15 @@ def start_pairs(executor_name: str, n: int | dict, logs: Path,
                                    {**common, "env_timeout": 3600.0, **params},
                                    logs / log, cpu, step_times)
 
-    def nodes(key: str, learner: str, **params):
+    def nodes(key: str, learner: str, env_params: dict | None = None, **params):
         return [children.start_node("tlearn_env", "env_node", f"/bench_{key}",
-                                    {**common, **model, "stats_period": STATS_PERIOD},
+                                    {**common, **model, "stats_period": STATS_PERIOD,
+                                     **(env_params or {})},
                                     logs / f"env_{key}.log", driver_cpu, step_times),
                 learner_node(key, learner, other_cpu, f"{key}.log", **params)]
+
+    def waiting(place: str) -> dict:
+        return {} if waits[place] is None else {"busy_wait": waits[place]}
 
     pairs = []
     for key, like_nodes in (("pingpong", True), ("pingpong_raw_rclpy", False)):
@@ -189,14 +205,16 @@ def start_pairs(executor_name: str, n: int | dict, logs: Path,
         pairs.append(Pair("q", nodes("q", "q_learner"), "env"))
     for key, extra in (("ring3", ()), ("ring3_fanout", ("--takes-ping",))):
         if key in keys:
-            pairs.append(Pair(key, [child("ping", key, True, driver_cpu),
-                                    child("relay_goal", key, True, other_cpu),
-                                    child("relay_action", key, True, third_cpu, extra)],
-                              "bench_ping"))
+            pairs.append(Pair(key, [
+                child("ping", key, True, driver_cpu, wait=waits["driver"]),
+                child("relay_goal", key, True, other_cpu, wait=waits["other"]),
+                child("relay_action", key, True, third_cpu, extra, wait=waits["third"])],
+                "bench_ping"))
     if "handoff" in keys:  # the decomposition: the T-learner names goals, the controller acts
         pairs.append(Pair("handoff", [
-            *nodes("handoff", "t_learner", act=False),
-            learner_node("handoff", "skill_controller", third_cpu, "skill_handoff.log")],
+            *nodes("handoff", "t_learner", waiting("driver"), act=False, **waiting("other")),
+            learner_node("handoff", "skill_controller", third_cpu, "skill_handoff.log",
+                         **waiting("third"))],
             "env"))
     for key, executables in COMPOSED.items():
         if key in keys:
@@ -222,7 +240,8 @@ def interleaved(executor_name: str, seconds: float, n: int | dict, logs: Path, r
                 settle: float = 1.0, cpus: tuple[int, int] | None = None,
                 keys: tuple[str, ...] = PAIRS,
                 step_times: Path | None = None, busy_wait: float | None = None,
-                third_on: str = THIRD_ON) -> tuple[list[dict], dict[str, int]]:
+                third_on: str = THIRD_ON, shared_busy_wait: float = SHARED_BUSY_WAIT
+                ) -> tuple[list[dict], dict[str, int]]:
     """The ping-pongs and the lock-step loops, measured in turn, ``repeat`` rounds of
     ``seconds`` each. Every pair runs as its own processes from the start; all but the one
     measured are paused (their ``paused`` parameter: both processes then wait, blocked), so
@@ -232,14 +251,14 @@ def interleaved(executor_name: str, seconds: float, n: int | dict, logs: Path, r
     it is measured; a window in which it made no steps is measured again, and counted.
     With ``cpus`` each pair runs on those two CPUs, one process on each: left to the
     scheduler, a round's ratios vary more on a 2-CPU VM (see the README's Speed section).
-    With ``step_times`` (a directory) the processes time their steps; ``busy_wait`` and
-    ``third_on`` as in ``start_pairs``.
+    With ``step_times`` (a directory) the processes time their steps; ``busy_wait``,
+    ``third_on`` and ``shared_busy_wait`` as in ``start_pairs``.
     Returns the rates by round and pair, and those counts. (Pausing the processes with
     SIGSTOP instead left Fast DDS's shared-memory links stalled for seconds, some for good.)"""
     pairs = []
     try:
         pairs = start_pairs(executor_name, n, logs, cpus, keys, step_times, busy_wait,
-                            third_on)
+                            third_on, shared_busy_wait)
         return _measure_in_turn(pairs, seconds, logs, repeat, settle)
     finally:
         children.stop([p for pair in pairs for p in pair.procs])

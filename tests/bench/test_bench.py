@@ -223,6 +223,33 @@ def test_the_rings_third_takes_the_ping_only_with_takes_ping(tmp_path, domain_id
     assert proc.poll() is not None
 
 
+@pytest.mark.timeout(90)
+@pytest.mark.parametrize("third_on", ["driver", "other", "free"])
+def test_the_two_processes_that_share_a_cpu_block_at_once(tmp_path, domain_id, third_on):
+    """In the ring and the hand-off, the third process and the one pinned beside it spin
+    with ``shared_busy_wait``; the one with a CPU to itself, and every process when the
+    third is left to the scheduler, with the nodes' default (no busy_wait given)."""
+    cpus = pairs.two_cpus()
+    if cpus is None:
+        pytest.skip("needs two CPUs to pin to")
+    before = len(children.started())
+    try:
+        started = pairs.start_pairs("single", 2, tmp_path, cpus, ("pingpong", "ring3", "handoff"),
+                                    third_on=third_on, shared_busy_wait=0.0)
+        by_pair = {pair.key: [" ".join(map(str, proc.args)) for proc in pair.procs]
+                   for pair in started}
+    finally:  # every process started, also those of a start that failed part way
+        children.stop([child.proc for child in children.started()[before:]])
+    shared = {"driver": (0, 2), "other": (1, 2), "free": ()}[third_on]
+    assert not any("busy" in args for args in by_pair["pingpong"])
+    for place in range(3):  # driver (ping, env), other (relay_goal, T), third
+        ring, handoff = by_pair["ring3"][place], by_pair["handoff"][place]
+        if place in shared:
+            assert "--busy-wait 0.0" in ring and "busy_wait:=0.0" in handoff, (ring, handoff)
+        else:
+            assert "busy" not in ring and "busy" not in handoff, (ring, handoff)
+
+
 def test_pool_takes_the_hand_off_ratio_too(tmp_path):
     path = tmp_path / "run.json"
     path.write_text(json.dumps({"executor": "events", "rounds": [
@@ -237,6 +264,9 @@ def test_busy_wait_and_the_third_place_are_checked(capsys):
     with pytest.raises(SystemExit) as stop:
         bench.main(["--busy-wait", "0.5"])
     assert stop.value.code == 2 and "--busy-wait" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as stop:
+        bench.main(["--shared-busy-wait", "-1"])
+    assert stop.value.code == 2 and "--shared-busy-wait" in capsys.readouterr().err
     with pytest.raises(ValueError, match="third_on must be one of"):
         pairs.start_pairs("single", 2, Path("."), keys=("pingpong",), third_on="nowhere")
 
