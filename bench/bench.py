@@ -64,6 +64,7 @@ from bench.pairs import (
     BATCH,
     PAIRS,
     SHARED_BUSY_WAIT,
+    THIRD_BATCH,
     THIRD_ON,
     THIRD_PLACES,
     batched,
@@ -89,14 +90,15 @@ ALONE_SECONDS = 5.0
 def loop_rounds(ex: str, sec: float, n: int | dict, logs: Path, repeat: int,
                 cpus: tuple[int, int] | None = None, keys: tuple[str, ...] = PAIRS,
                 step_times: Path | None = None, busy_wait: float | None = None,
-                third_on: str = THIRD_ON, shared_busy_wait: float = SHARED_BUSY_WAIT
-                ) -> tuple[list[dict], dict[str, int]]:
+                third_on: str = THIRD_ON, shared_busy_wait: float = SHARED_BUSY_WAIT,
+                third_batch: bool = THIRD_BATCH) -> tuple[list[dict], dict[str, int]]:
     """The cross-process measurements of the pairs ``keys`` names, interleaved, with the
     ratios within each round, printed; and the windows measured again (by pair)."""
     rounds = []
     results, stalls = interleaved(ex, sec, n, logs, repeat, cpus=cpus, keys=keys,
                                   step_times=step_times, busy_wait=busy_wait,
-                                  third_on=third_on, shared_busy_wait=shared_busy_wait)
+                                  third_on=third_on, shared_busy_wait=shared_busy_wait,
+                                  third_batch=third_batch)
     for number, rates in enumerate(results, 1):
         one = round_figures(rates)
         print(f"  round {number}: " + "; ".join(
@@ -237,6 +239,11 @@ def parse_args(argv=None) -> argparse.Namespace:
                         " skill_controller) runs: on the driver's CPU (the ping's, the env's), "
                         "on the other's (relay_goal's, the T-learner's), or free (left to the "
                         f"scheduler); default {THIRD_ON}")
+    p.add_argument("--third-batch", action=argparse.BooleanOptionalAction, default=THIRD_BATCH,
+                   help="run that third process under the SCHED_BATCH scheduling policy where "
+                        "it shares a CPU (pinned, --third-on driver or other), so that, woken, "
+                        "it does not preempt the process beside it (default: "
+                        f"{'on' if THIRD_BATCH else 'off'})")
     p.add_argument("--pool", type=Path, nargs="+", metavar="JSON",
                    help="measure nothing: the median and 95%% CI of each ratio over the rounds "
                         "of these earlier runs together (their --json files)")
@@ -288,6 +295,7 @@ def measure(args: argparse.Namespace) -> dict:
     shares = ex == "single" and cpus is not None and args.third_on != "free"
     r["shared_busy_wait"] = args.shared_busy_wait if shares else r["busy_wait"]
     r["third_on"] = args.third_on
+    r["third_batch"] = args.third_batch and cpus is not None and args.third_on != "free"
     r["repeats"] = args.repeat
     r["pinned_cpus"] = list(cpus) if cpus else []
     r["pairs"] = [key for key in ALL_PAIRS if key in args.keys]
@@ -299,7 +307,8 @@ def measure(args: argparse.Namespace) -> dict:
     r["model"] = args.model_params
     rounds, r["stalled_windows"] = loop_rounds(ex, sec, args.model_params, logs, args.repeat, cpus,
                                                args.keys, step_dir, args.busy_wait,
-                                               args.third_on, args.shared_busy_wait)
+                                               args.third_on, args.shared_busy_wait,
+                                               args.third_batch)
     r["rounds"] = rounds
     if step_dir is not None:
         r["step_times_us"] = step_times(step_dir)

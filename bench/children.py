@@ -3,8 +3,9 @@ their steps timed), the ping-pong's sides and the goal_state listener. Each can 
 one CPU before it runs, and every one is stopped, by process id, on every way out of the
 bench (``stop``).
 
-Pinning is set in the child between fork and exec, so the process starts on its CPU and
-every thread it starts (numpy's, the middleware's, rclpy's) inherits it. In the same place
+Pinning (and, where asked, the SCHED_BATCH scheduling policy) is set in the child between
+fork and exec, so the process starts on its CPU and every thread it starts (numpy's, the
+middleware's, rclpy's) inherits it. In the same place
 the child asks the kernel for SIGTERM should the bench die without stopping it (SIGKILL,
 a crash): nothing it started outlives it.
 """
@@ -63,7 +64,7 @@ def check_cpu(cpu: int | None) -> None:
                          f"{','.join(map(str, sorted(allowed)))} (the CPUs the bench may use)")
 
 
-def _in_child(cpu: int | None):
+def _in_child(cpu: int | None, batch: bool = False):
     """What the child runs between fork and exec (see the module docstring)."""
     parent = os.getpid()
 
@@ -74,17 +75,20 @@ def _in_child(cpu: int | None):
             os._exit(1)
         if cpu is not None:
             os.sched_setaffinity(0, {cpu})
+        if batch:  # woken, it does not preempt the process running on its CPU
+            os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
 
     return place
 
 
-def _start(label: str, cpu: int | None, spawn) -> subprocess.Popen:
+def _start(label: str, cpu: int | None, spawn, batch: bool = False) -> subprocess.Popen:
     """``spawn(preexec_fn)`` with SIGINT and SIGTERM held until the process is on the list:
-    a Ctrl-C at any moment finds every process started in it."""
+    a Ctrl-C at any moment finds every process started in it. ``batch``: it runs under the
+    SCHED_BATCH scheduling policy."""
     check_cpu(cpu)
     signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)
     try:
-        proc = spawn(_in_child(cpu))
+        proc = spawn(_in_child(cpu, batch))
         _children.append(Child(proc, label, cpu))
     finally:
         signal.pthread_sigmask(signal.SIG_UNBLOCK, _STOP_SIGNALS)
@@ -92,18 +96,20 @@ def _start(label: str, cpu: int | None, spawn) -> subprocess.Popen:
 
 
 def start_node(package: str, executable: str, namespace: str, params: dict, log_path: Path,
-               cpu: int | None = None, step_times: Path | None = None) -> subprocess.Popen:
+               cpu: int | None = None, step_times: Path | None = None,
+               batch: bool = False) -> subprocess.Popen:
     """Start a node as ``ros2 run package executable`` would, or, with ``step_times`` (a
     directory), its node class through ``bench.profiled_node``, which times its steps and
-    writes their medians there as the node stops."""
+    writes their medians there as the node stops. ``batch``: under SCHED_BATCH."""
     label = f"{namespace}/{executable}"
     if step_times is None:
         return _start(label, cpu, lambda place: processes.start(
-            package, executable, namespace, params, log_path=log_path, preexec_fn=place))
+            package, executable, namespace, params, log_path=log_path, preexec_fn=place),
+            batch)
     argv = [sys.executable, "-m", "bench.profiled_node", str(step_times),
             NODE_CLASSES[executable], *processes.ros_args(namespace, params)]
     return _start(label, cpu, lambda place: processes.spawn(
-        argv, _with_bench(), log_path, preexec_fn=place))
+        argv, _with_bench(), log_path, preexec_fn=place), batch)
 
 
 def start_composed(executables: list[str], namespace: str, params: dict, log_path: Path,
@@ -117,11 +123,12 @@ def start_composed(executables: list[str], namespace: str, params: dict, log_pat
 
 
 def start_module(module: str, args: list[str], namespace: str, log_path: Path,
-                 cpu: int | None = None) -> subprocess.Popen:
-    """Start ``python -m module args --ros-args -r __ns:=namespace`` (a bench module)."""
+                 cpu: int | None = None, batch: bool = False) -> subprocess.Popen:
+    """Start ``python -m module args --ros-args -r __ns:=namespace`` (a bench module);
+    ``batch``: under SCHED_BATCH."""
     argv = [sys.executable, "-m", module, *args, *processes.ros_args(namespace)]
     return _start(f"{namespace}/{module} {' '.join(args)}", cpu, lambda place: processes.spawn(
-        argv, _with_bench(), log_path, preexec_fn=place))
+        argv, _with_bench(), log_path, preexec_fn=place), batch)
 
 
 def _with_bench() -> dict:

@@ -51,6 +51,13 @@ THIRD_PLACES = ("driver", "other", "free")
 #: CPU takes it from the other's work and from the middleware threads that deliver the
 #: messages; the one with a CPU to itself polls as the nodes do by default.
 SHARED_BUSY_WAIT = 0.0
+#: Whether the third process of the ring and of the hand-off runs under the SCHED_BATCH
+#: scheduling policy where it shares a CPU (pinned, beside the driver or the other). The
+#: env's observation goes to the T-learner and to the controller one after the other, in
+#: the order the middleware matched them; woken first, the controller would preempt the env
+#: before its send to the T-learner, whose goal is the critical path. A SCHED_BATCH process
+#: woken does not preempt the one running (docs/performance.md, "The controller's wake-up").
+THIRD_BATCH = True
 #: The pairs measured only when asked for (``--pairs``): env + T with a recorder of its
 #: default topics (episode_stats, env_stats), and with the step topics too.
 RECORDING = ("t_record", "t_record_steps")
@@ -130,7 +137,8 @@ def start_pairs(executor_name: str, n: int | dict, logs: Path,
                 cpus: tuple[int, int] | None = None, keys: tuple[str, ...] = PAIRS,
                 step_times: Path | None = None, busy_wait: float | None = None,
                 third_on: str = THIRD_ON,
-                shared_busy_wait: float = SHARED_BUSY_WAIT) -> list[Pair]:
+                shared_busy_wait: float = SHARED_BUSY_WAIT,
+                third_batch: bool = THIRD_BATCH) -> list[Pair]:
     """The pairs ``keys`` names, started (each in its own namespace), the envs on the
     balance beam of size ``n``, or on the model the env parameters ``n`` give (a dict:
     ``model``, ``model_kwargs``); with ``cpus``, each
@@ -141,7 +149,8 @@ def start_pairs(executor_name: str, n: int | dict, logs: Path,
     ``busy_wait``: the seconds every process spun as the nodes spin polls for its next
     message (None: the nodes' default); ``shared_busy_wait``: the busy_wait of the ring's and
     the hand-off's two processes that share a CPU (pinned, and ``third_on`` "driver" or
-    "other"; ``SHARED_BUSY_WAIT``). The composed pairs (``COMPOSED``), one process each,
+    "other"; ``SHARED_BUSY_WAIT``); ``third_batch``: whether their third process then runs
+    under SCHED_BATCH (``THIRD_BATCH``). The composed pairs (``COMPOSED``), one process each,
     go on the driver's CPU, and are not timed with ``step_times``. With ``step_times``
     (a directory) every process but plain rclpy's ping-pong and the listener times its
     steps and writes the medians there as it stops."""
@@ -156,9 +165,11 @@ def start_pairs(executor_name: str, n: int | dict, logs: Path,
     shared = third_cpu is not None
     waits = {place: shared_busy_wait if shared and place in ("third", third_on) else busy_wait
              for place in ("driver", "other", "third")}
+    batch = shared and third_batch  # the third process's scheduling policy
 
     def child(role: str, key: str, like_nodes: bool = False, cpu: int | None = None,
-              extra: tuple[str, ...] = (), wait: float | None = busy_wait):
+              extra: tuple[str, ...] = (), wait: float | None = busy_wait,
+              batched: bool = False):
         args = [role, "--executor", executor_name, *extra]
         if like_nodes:
             args.append("--like-nodes")
@@ -167,7 +178,7 @@ def start_pairs(executor_name: str, n: int | dict, logs: Path,
             if wait is not None:
                 args += ["--busy-wait", repr(wait)]
         return children.start_module("bench.pingpong", args, f"/bench_{key}",
-                                     logs / f"{role}_{key}.log", cpu)
+                                     logs / f"{role}_{key}.log", cpu, batched)
 
     model = n if isinstance(n, dict) else {"n": n}
 
@@ -175,11 +186,12 @@ def start_pairs(executor_name: str, n: int | dict, logs: Path,
     if busy_wait is not None:
         common["busy_wait"] = busy_wait
 
-    def learner_node(key: str, learner: str, cpu: int | None, log: str, **params):
+    def learner_node(key: str, learner: str, cpu: int | None, log: str, batched: bool = False,
+                     **params):
         # env_timeout: a learner paused with its env is not to report it silent
         return children.start_node("tlearn_agent", learner, f"/bench_{key}",
                                    {**common, "env_timeout": 3600.0, **params},
-                                   logs / log, cpu, step_times)
+                                   logs / log, cpu, step_times, batched)
 
     def nodes(key: str, learner: str, env_params: dict | None = None, **params):
         return [children.start_node("tlearn_env", "env_node", f"/bench_{key}",
@@ -208,13 +220,14 @@ def start_pairs(executor_name: str, n: int | dict, logs: Path,
             pairs.append(Pair(key, [
                 child("ping", key, True, driver_cpu, wait=waits["driver"]),
                 child("relay_goal", key, True, other_cpu, wait=waits["other"]),
-                child("relay_action", key, True, third_cpu, extra, wait=waits["third"])],
+                child("relay_action", key, True, third_cpu, extra, wait=waits["third"],
+                      batched=batch)],
                 "bench_ping"))
     if "handoff" in keys:  # the decomposition: the T-learner names goals, the controller acts
         pairs.append(Pair("handoff", [
             *nodes("handoff", "t_learner", waiting("driver"), act=False, **waiting("other")),
             learner_node("handoff", "skill_controller", third_cpu, "skill_handoff.log",
-                         **waiting("third"))],
+                         batch, **waiting("third"))],
             "env"))
     for key, executables in COMPOSED.items():
         if key in keys:
@@ -240,7 +253,8 @@ def interleaved(executor_name: str, seconds: float, n: int | dict, logs: Path, r
                 settle: float = 1.0, cpus: tuple[int, int] | None = None,
                 keys: tuple[str, ...] = PAIRS,
                 step_times: Path | None = None, busy_wait: float | None = None,
-                third_on: str = THIRD_ON, shared_busy_wait: float = SHARED_BUSY_WAIT
+                third_on: str = THIRD_ON, shared_busy_wait: float = SHARED_BUSY_WAIT,
+                third_batch: bool = THIRD_BATCH
                 ) -> tuple[list[dict], dict[str, int]]:
     """The ping-pongs and the lock-step loops, measured in turn, ``repeat`` rounds of
     ``seconds`` each. Every pair runs as its own processes from the start; all but the one
@@ -252,13 +266,13 @@ def interleaved(executor_name: str, seconds: float, n: int | dict, logs: Path, r
     With ``cpus`` each pair runs on those two CPUs, one process on each: left to the
     scheduler, a round's ratios vary more on a 2-CPU VM (see the README's Speed section).
     With ``step_times`` (a directory) the processes time their steps; ``busy_wait``,
-    ``third_on`` and ``shared_busy_wait`` as in ``start_pairs``.
+    ``third_on``, ``shared_busy_wait`` and ``third_batch`` as in ``start_pairs``.
     Returns the rates by round and pair, and those counts. (Pausing the processes with
     SIGSTOP instead left Fast DDS's shared-memory links stalled for seconds, some for good.)"""
     pairs = []
     try:
         pairs = start_pairs(executor_name, n, logs, cpus, keys, step_times, busy_wait,
-                            third_on, shared_busy_wait)
+                            third_on, shared_busy_wait, third_batch)
         return _measure_in_turn(pairs, seconds, logs, repeat, settle)
     finally:
         children.stop([p for pair in pairs for p in pair.procs])

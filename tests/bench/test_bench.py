@@ -5,6 +5,7 @@ windows: this checks that the measurement works, not how fast anything is."""
 from __future__ import annotations
 
 import json
+import os
 import signal
 import time
 from pathlib import Path
@@ -224,30 +225,42 @@ def test_the_rings_third_takes_the_ping_only_with_takes_ping(tmp_path, domain_id
 
 
 @pytest.mark.timeout(90)
-@pytest.mark.parametrize("third_on", ["driver", "other", "free"])
-def test_the_two_processes_that_share_a_cpu_block_at_once(tmp_path, domain_id, third_on):
+@pytest.mark.parametrize("third_on, third_batch", [("driver", True), ("other", True),
+                                                   ("free", True), ("driver", False)])
+def test_the_two_processes_that_share_a_cpu_block_at_once(tmp_path, domain_id, third_on,
+                                                          third_batch):
     """In the ring and the hand-off, the third process and the one pinned beside it spin
     with ``shared_busy_wait``; the one with a CPU to itself, and every process when the
-    third is left to the scheduler, with the nodes' default (no busy_wait given)."""
+    third is left to the scheduler, with the nodes' default (no busy_wait given). The third,
+    pinned beside another, runs under SCHED_BATCH (unless ``third_batch`` is false); every
+    other process as usual."""
     cpus = pairs.two_cpus()
     if cpus is None:
         pytest.skip("needs two CPUs to pin to")
     before = len(children.started())
     try:
         started = pairs.start_pairs("single", 2, tmp_path, cpus, ("pingpong", "ring3", "handoff"),
-                                    third_on=third_on, shared_busy_wait=0.0)
+                                    third_on=third_on, shared_busy_wait=0.0,
+                                    third_batch=third_batch)
         by_pair = {pair.key: [" ".join(map(str, proc.args)) for proc in pair.procs]
                    for pair in started}
+        policies = {pair.key: [os.sched_getscheduler(proc.pid) for proc in pair.procs]
+                    for pair in started}
     finally:  # every process started, also those of a start that failed part way
         children.stop([child.proc for child in children.started()[before:]])
     shared = {"driver": (0, 2), "other": (1, 2), "free": ()}[third_on]
     assert not any("busy" in args for args in by_pair["pingpong"])
+    assert policies["pingpong"] == [os.SCHED_OTHER] * 2
     for place in range(3):  # driver (ping, env), other (relay_goal, T), third
         ring, handoff = by_pair["ring3"][place], by_pair["handoff"][place]
         if place in shared:
             assert "--busy-wait 0.0" in ring and "busy_wait:=0.0" in handoff, (ring, handoff)
         else:
             assert "busy" not in ring and "busy" not in handoff, (ring, handoff)
+        # the third, where it shares a CPU, does not preempt the process beside it
+        policy = os.SCHED_BATCH if place == 2 and shared and third_batch else os.SCHED_OTHER
+        assert policies["ring3"][place] == policy and policies["handoff"][place] == policy, (
+            place, policies)
 
 
 def test_pool_takes_the_hand_off_ratio_too(tmp_path):
