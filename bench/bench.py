@@ -28,7 +28,8 @@ each pair in its own namespace, and in each round every pair runs in turn while 
 are paused (the env's ``paused`` parameter; the bench's ping has one too). A round's ratios
 thus come from measurements seconds apart; the medians over the rounds are reported. Each
 pair's two processes are pinned to the first two CPUs, one each (``--no-pin``: not), so that
-the ceiling and the loops run with the same placement.
+the ceiling and the loops run with the same placement; the ring's and the hand-off's third
+process goes beside one of them (``--third-on``), under SCHED_BATCH (``--third-batch``).
 
 However it ends (done, an error, Ctrl-C, SIGTERM), the bench stops every process it
 started. A benchmark, not a test: it asserts nothing. Discovery stays on this host.
