@@ -16,6 +16,7 @@ import pytest
 import rclpy
 from rcl_interfaces.srv import GetParameters
 from rclpy.context import Context
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from tlearn_msgs.msg import Action, Observation
 from tlearn_ros import messages, parameters, qos, spinning
@@ -221,10 +222,12 @@ def test_nodes_composed_in_one_process_hand_each_other_their_steps_in_one_serve(
     DDS participant) the pings go through DDS, and that subscriber gets them too."""
     monkeypatch.setattr(CountingWaiter, "made", [])
     seen_outside = []
-    if outside:
+    if outside:  # a queue deep enough for every ping: it keeps them until it is spun
+        deep = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=2 * ROUND_TRIPS,
+                          reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.VOLATILE)
         ros.node("outside").create_subscription(Observation, "ping",
-                                                lambda m: seen_outside.append(m.step),
-                                                qos.STEP_QOS)
+                                                lambda m: seen_outside.append(m.step), deep)
     context = Context()
     rclpy.init(context=context, domain_id=ros.domain_id,
                signal_handler_options=SignalHandlerOptions.NO)
@@ -276,7 +279,11 @@ def test_nodes_composed_in_one_process_hand_each_other_their_steps_in_one_serve(
     assert waiter.taken > 1.9 * ROUND_TRIPS and waiter.closed  # the few messages between
     assert waiter.linked == 2  # ping and pong handed over in the process
     if outside:
-        # taken while the loop ran (more than the writer's history of 10 keeps for a slow
-        # reader: this process spins the outside node beside the loop's thread), in order
-        ros.spin_until(lambda: len(seen_outside) > 50, 15.0, "the pings outside")
+        # delivered while the loop ran, in order: more than the last 10 pings, all that the
+        # writer's history keeps once the loop is over (this process spins the outside node
+        # in the turns the GIL gives it; its deep queue keeps what came meanwhile)
+        ros.spin_until(lambda: seen_outside and seen_outside[-1] == ROUND_TRIPS, 15.0,
+                       "the last ping outside")
+        assert len(set(seen_outside)) > 50 and seen_outside[0] <= ROUND_TRIPS - 10, (
+            len(seen_outside), seen_outside[:3])
         assert seen_outside == sorted(seen_outside)
