@@ -293,10 +293,10 @@ def measure(args: argparse.Namespace) -> dict:
                            "processor": platform.processor() or platform.machine()}}
     busy = parameters.BUSY_WAIT_DEFAULT if args.busy_wait is None else args.busy_wait
     r["busy_wait"] = busy if ex == "single" else 0.0
-    shares = ex == "single" and cpus is not None and args.third_on != "free"
-    r["shared_busy_wait"] = args.shared_busy_wait if shares else r["busy_wait"]
+    beside = cpus is not None and args.third_on != "free"  # the third shares a CPU
+    r["shared_busy_wait"] = args.shared_busy_wait if beside and ex == "single" else r["busy_wait"]
     r["third_on"] = args.third_on
-    r["third_batch"] = args.third_batch and cpus is not None and args.third_on != "free"
+    r["third_batch"] = args.third_batch and beside
     r["repeats"] = args.repeat
     r["pinned_cpus"] = list(cpus) if cpus else []
     r["pairs"] = [key for key in ALL_PAIRS if key in args.keys]
