@@ -7,12 +7,15 @@ command (see tests/support/ros_cli.py)."""
 
 from __future__ import annotations
 
+import os
+import subprocess
 from pathlib import Path
 
+import psutil
 import pytest
 import yaml
 from ament_index_python.packages import get_package_share_directory
-from ros_cli import no_daemon, param_dump, ros2, start  # noqa: F401
+from ros_cli import no_daemon, param_dump, ros2, ros2_command, start  # noqa: F401
 from ros_helpers import assert_clean_exit, collect
 from tlearn_core.config import QConfig, SkillConfig, TConfig
 from tlearn_msgs.msg import EpisodeStats
@@ -121,6 +124,59 @@ def test_skills_launch_hands_goals_to_the_skill_controller(ros, procs):
                                for m in stats), 120.0, "the skill controller converged")
     stop_cleanly(launch)
     assert launch.log().count("process has finished cleanly") == 3, launch.log()
+
+
+def node_processes(launch, namespace: str, executables) -> dict:
+    """The process of each of ``executables`` the launch started in ``namespace``."""
+    found = {}
+    for child in psutil.Process(launch.popen.pid).children(recursive=True):
+        argv = child.cmdline()
+        for executable in executables:
+            if argv[1:2] and argv[1].endswith(f"/{executable}") \
+                    and f"__ns:=/{namespace}" in argv:
+                found[executable] = child.pid
+    return found
+
+
+def test_skills_launch_two_cores_places_the_nodes_as_the_2_core_recipe(ros, procs):
+    cpus = sorted(os.sched_getaffinity(0))
+    if len(cpus) < 2:
+        pytest.skip("one CPU: the refusal is tested with one CPU given (below)")
+    probe = ros.node("two_cores_watcher")
+    stats = collect(probe, EpisodeStats, "/tc/episode_stats")
+    launch = start(procs, "launch", "tlearn_agent", "skills.launch.py", "namespace:=tc",
+                   "n:=2", "seed:=2", "two_cores:=true", label="skills_two_cores")
+    ros.spin_until(lambda: any(m.agent == "skill_controller" for m in stats), 120.0,
+                   "the skill controller's first episode")
+    expected = {"env_node": ({cpus[0]}, os.SCHED_OTHER, "env", 0.0),
+                "t_learner": ({cpus[1]}, os.SCHED_OTHER, "t_learner", 0.0003),
+                "skill_controller": ({cpus[0]}, os.SCHED_BATCH, "skill_controller", 0.0)}
+    pids = node_processes(launch, "tc", expected)
+    assert set(pids) == set(expected), launch.log()
+    for executable, (cpu_set, policy, node, busy_wait) in expected.items():
+        assert os.sched_getaffinity(pids[executable]) == cpu_set, executable
+        assert os.sched_getscheduler(pids[executable]) == policy, executable
+        assert param_dump(f"/tc/{node}")["busy_wait"] == busy_wait, executable
+    stop_cleanly(launch)
+    assert launch.log().count("process has finished cleanly") == 3, launch.log()
+
+
+@pytest.mark.parametrize("value,one_cpu,refusal", [
+    ("maybe", False, "two_cores:='maybe': allowed: true or false"),
+    ("true", True, "two_cores:=true needs two CPUs; this launch may use 1"),
+])
+def test_skills_launch_refuses_a_two_cores_it_cannot_apply(procs, value, one_cpu, refusal):
+    argv = [ros2_command(), "launch", "tlearn_agent", "skills.launch.py", "namespace:=tcr",
+            f"two_cores:={value}"]
+    if one_cpu:
+        argv = ["taskset", "-c", str(min(os.sched_getaffinity(0))), *argv]
+    launch = procs.spawn(argv, "skills_refused", group=True)
+    try:
+        launch.popen.wait(timeout=60)
+    except subprocess.TimeoutExpired:
+        pytest.fail(f"two_cores:={value} was not refused within 60 s:\n{launch.log()}")
+    assert launch.popen.returncode != 0 and refusal in launch.log(), launch.log()
+    assert "process started" not in launch.log(), launch.log()
 
 
 @pytest.mark.parametrize("launch_file", LAUNCH_FILES)
