@@ -583,6 +583,37 @@ def test_another_env_of_the_same_model_waits_until_the_served_one_is_gone(ros, h
         assert node.learner is tables, "the tables were not kept"
 
 
+@pytest.mark.parametrize("other_model", [False, True])
+def test_an_env_refused_stays_refused_when_the_served_env_restarts(ros, other_model):
+    """Another env, of the served model (pending as the served env's restart) or of another
+    (to be switched to when told), refused while the served env is there; the served env
+    then restarts (a new incarnation, its own participant). The other is still what the
+    learner turns to: served as the restart once the served env is gone, or switched to
+    with accept_new_env."""
+    from rclpy.parameter import Parameter
+
+    node, probe, served = serving_a_known_publisher(ros, env_timeout=60.0)
+    served_prefix, tables = node.env_prefix, node.learner
+    with another_participant("other_env") as other:
+        other_spec = other.create_publisher(EnvSpec, "env_spec", qos.LATCHED_QOS)
+        other_spec.publish(spec_of(6, n=9 if other_model else 4))
+        ros.spin_until(lambda: node.kinds.counts["other_env"] == 1, 10.0,
+                       "the other env to be refused")
+        served.publish(spec_of(7))
+        ros.spin_until(lambda: node.incarnation == 7, 10.0, "the served env's restart")
+        assert node.env_prefix == served_prefix and node.learner is tables
+        ros.spin_for(1.5)  # an env watch at least
+        if other_model:
+            node.set_parameters([Parameter("accept_new_env", value=True)])
+            assert node.spec_text == "balance_beam n=9", "the refused env was forgotten"
+        else:
+            probe.destroy_publisher(served)
+            ros.spin_until(lambda: node.incarnation == 6, 5.0,
+                           "the other env served as the restart")
+            assert node.learner is tables, "the tables were not kept"
+        assert node.env_prefix not in (None, served_prefix)
+
+
 def latched_publishers(probe):
     """The env's two latched publishers, env_spec's and convergence_reference's, on
     ``probe``."""

@@ -287,9 +287,14 @@ class LearnerBase(Node):
         self._serve(msg, prefix)
 
     def _restarted(self, msg: EnvSpec, prefix: bytes | None) -> None:
-        """The env served restarted as ``msg`` announces: carry on with the tables."""
+        """The env served restarted as ``msg`` announces: carry on with the tables. An env
+        refused earlier (``_refused``, ``_pending_restart``) stays refused, still to be served
+        when told or when the served one goes, unless it was this participant's."""
         self.env_prefix = prefix  # a restarted env has publishers of a new participant
-        self._refused = self._pending_restart = None
+        if self._refused is not None and self._refused[1] == prefix:
+            self._refused = None
+        if self._pending_restart is not None and self._pending_restart[1] == prefix:
+            self._pending_restart = None
         self._set_incarnation(msg.incarnation)
         self.env_restarted(msg)
         self.get_logger().info(f"env {self.spec_text} (re)announced; carrying on")
