@@ -19,7 +19,7 @@ from ros_cli import no_daemon, param_dump, ros2, ros2_command, start  # noqa: F4
 from ros_helpers import assert_clean_exit, collect
 from tlearn_core.config import QConfig, SkillConfig, TConfig
 from tlearn_msgs.msg import EpisodeStats
-from tlearn_ros import processes
+from tlearn_ros import parameters, processes
 
 pytestmark = [pytest.mark.timeout(240), pytest.mark.usefixtures("no_daemon")]
 
@@ -149,7 +149,8 @@ def test_skills_launch_two_cores_places_the_nodes_as_the_2_core_recipe(ros, proc
     ros.spin_until(lambda: any(m.agent == "skill_controller" for m in stats), 120.0,
                    "the skill controller's first episode")
     expected = {"env_node": ({cpus[0]}, os.SCHED_OTHER, "env", 0.0),
-                "t_learner": ({cpus[1]}, os.SCHED_OTHER, "t_learner", 0.0003),
+                "t_learner": ({cpus[1]}, os.SCHED_OTHER, "t_learner",
+                              parameters.BUSY_WAIT_DEFAULT),
                 "skill_controller": ({cpus[0]}, os.SCHED_BATCH, "skill_controller", 0.0)}
     pids = node_processes(launch, "tc", expected)
     assert set(pids) == set(expected), launch.log()

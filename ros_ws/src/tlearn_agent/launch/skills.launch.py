@@ -19,9 +19,10 @@ from tlearn_agent import launch_nodes
 def nodes(context):
     args = launch_nodes.values(context)
     namespace = context.launch_configurations["namespace"]
-    env_prefix, env_params = launch_nodes.placement(context, "env_node")
-    t_prefix, t_params = launch_nodes.placement(context, "t_learner")
-    c_prefix, c_params = launch_nodes.placement(context, "skill_controller")
+    placed = launch_nodes.placement(context)
+    env_prefix, env_params = placed["env_node"]
+    t_prefix, t_params = placed["t_learner"]
+    c_prefix, c_params = placed["skill_controller"]
     return [launch_nodes.env_node(context, namespace, args, env_prefix, **env_params),
             launch_nodes.learner(context, "t_learner", namespace, args, t_prefix, act=False,
                                  **t_params),

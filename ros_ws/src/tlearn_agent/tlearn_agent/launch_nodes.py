@@ -76,13 +76,13 @@ def flag(context, name: str) -> bool:
     return value == "true"
 
 
-def placement(context, executable: str) -> tuple[str | None, dict]:
-    """The launch prefix (None: none) and the parameters of ``executable`` (one of
-    TWO_CORES's) as the launch argument ``two_cores`` places it: with true, taskset on the
-    first or second CPU this launch may use, and chrt for SCHED_BATCH (no privileges
-    needed). Raises with fewer than two CPUs, or without taskset and chrt (util-linux)."""
+def placement(context) -> dict[str, tuple[str | None, dict]]:
+    """The launch prefix (None: none) and the parameters of each of TWO_CORES's nodes as
+    the launch argument ``two_cores`` places them: with true, taskset on the first or second
+    CPU this launch may use, and chrt for SCHED_BATCH (no privileges needed). Raises with
+    fewer than two CPUs, or without taskset and chrt (util-linux)."""
     if not flag(context, "two_cores"):
-        return None, {}
+        return {executable: (None, {}) for executable in TWO_CORES}
     cpus = sorted(os.sched_getaffinity(0))
     if len(cpus) < 2:
         raise RuntimeError(f"two_cores:=true needs two CPUs; this launch may use {len(cpus)} "
@@ -91,7 +91,9 @@ def placement(context, executable: str) -> tuple[str | None, dict]:
     if missing:
         raise RuntimeError(f"two_cores:=true starts the nodes under taskset and chrt "
                            f"(util-linux); not on PATH: {', '.join(missing)}")
-    cpu, batch, busy_wait = TWO_CORES[executable]
-    prefix = f"taskset -c {cpus[cpu]}"
-    return (f"chrt -b 0 {prefix}" if batch else prefix,
-            {} if busy_wait is None else {"busy_wait": busy_wait})
+    placed = {}
+    for executable, (cpu, batch, busy_wait) in TWO_CORES.items():
+        prefix = f"taskset -c {cpus[cpu]}"
+        placed[executable] = (f"chrt -b 0 {prefix}" if batch else prefix,
+                              {} if busy_wait is None else {"busy_wait": busy_wait})
+    return placed
