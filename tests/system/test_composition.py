@@ -10,13 +10,17 @@ from __future__ import annotations
 import pytest
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from ros_helpers import ParamClient, collect
-from tlearn_msgs.msg import Action, EpisodeStats
-from tlearn_ros import processes
+from tlearn_msgs.msg import EnvStats, EpisodeStats
+from tlearn_ros import processes, qos
 
 #: Episodes reported before a run stops (balance beam n = 4: a few thousand steps, a few
-#: seconds each way). A report can be dropped on the way here when the composed nodes run
-#: faster than this process takes them: of those both runs reported, at least COMMON.
+#: seconds each way). A report can be lost on the way here when the composed nodes run
+#: faster than this process takes them, and come again too late: of the first EPISODES,
+#: both runs must have reported at least COMMON.
 EPISODES, COMMON = 300, 150
+FIRST = set(range(1, EPISODES + 1))
+#: Seconds to wait for reports lost on the way to come again (Fast DDS's heartbeat: 3 s).
+REPAIR = 5.0
 #: What the reports are taken with: reliable, a deep queue (fewer drops than STEP_QOS).
 REPORTS_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 
@@ -32,14 +36,18 @@ def episodes(ros, procs, nodes, start, agent: str, label: str) -> dict[int, tupl
     subscriber are matched and each learner logged that it serves the env (a learner sums up
     episodes only while someone listens, and a goal_state that reaches the skill controller
     late makes it act without it: the run then depends on timing); then let the env go on,
-    keep ``agent``'s episode reports until EPISODES came (by episode: steps, total_steps,
-    final_state, return), stop the nodes."""
+    keep ``agent``'s episode reports until EPISODES came (and, for up to REPAIR seconds
+    more, until episodes 1..EPISODES all have: one lost on the way comes again at the
+    writer's next heartbeat), pause the env and check from the env_stats it sends then that
+    no other agent answered, stop the nodes. Returns ``agent``'s reports by episode: steps,
+    total_steps, final_state, return."""
     probe = ros.node(f"watch_{label}")
     stats = collect(probe, EpisodeStats, "episode_stats", REPORTS_QOS)
-    actions = collect(ros.node(f"actions_{label}"), Action, "action")
+    env_stats = collect(probe, EnvStats, "env_stats", qos.RECORD_QOS)
     started = start(nodes)
     goals = any(executable == "skill_controller" for _, executable, _ in nodes)
     ros.spin_until(lambda: probe.count_publishers("episode_stats") >= 1
+                   and probe.count_publishers("env_stats") >= 1
                    and probe.count_subscribers("observation") >= len(nodes) - 1
                    and (not goals or probe.count_subscribers("goal_state") >= 1), 60.0,
                    f"the nodes matched ({label})")
@@ -49,24 +57,36 @@ def episodes(ros, procs, nodes, start, agent: str, label: str) -> dict[int, tupl
     ros.spin_until(lambda: all(text in "".join(proc.log() for proc in started)
                                for text in serving), 60.0, f"the learners serving ({label})")
     ros.spin_until(lambda: False, 1.0, fail=False)  # their side of the matching too
-    assert all(r.successful for r in ParamClient(ros, probe, "/env").set(paused=False))
+    env = ParamClient(ros, probe, "/env")
+    assert all(r.successful for r in env.set(paused=False))
 
-    def enough():
+    def reported():
         for proc in started:
             assert proc.running(), f"{proc.label} died:\n{proc.log()}"
-        return sum(m.agent == agent for m in stats) >= EPISODES
+        return {m.episode for m in stats if m.agent == agent}
 
-    ros.spin_until(enough, 60.0, f"{EPISODES} episodes of {agent} ({label})")
+    ros.spin_until(lambda: len(reported()) >= EPISODES, 60.0,
+                   f"{EPISODES} episodes of {agent} ({label})")
+    ros.spin_until(lambda: reported() >= FIRST, REPAIR, fail=False)
+    seen = len(env_stats)
+    assert all(r.successful for r in env.set(paused=True))
+    last = ros.spin_until(lambda: len(env_stats) > seen and env_stats[-1], 10.0,
+                          f"the env_stats the pause sends ({label})")
+    ignored = dict(zip(last.ignored_kinds, last.ignored_counts))
+    # an action from a second node is another agent's, or stale once the first was applied
+    # (one answer to a resent observation is stale too)
+    assert last.applied_steps > 0 and "other_agent" not in ignored \
+        and ignored.get("stale", 0) <= last.resent, \
+        f"only the answering node sends actions: {ignored}, {last.resent} resent"
     for proc in started:
         assert processes.stop(proc.popen, timeout=10.0) == 0, proc.log()
-    assert {m.agent for m in actions} == {agent}, "only the answering node sends actions"
     return {m.episode: (m.steps, m.total_steps, m.final_state, m.episode_return)
             for m in stats if m.agent == agent}
 
 
 def assert_same_episodes(one: dict, other: dict) -> None:
-    """The episodes both runs reported are the same, and most of them were."""
-    common = sorted(set(one) & set(other))
+    """The episodes both runs reported are the same, and most of the first EPISODES were."""
+    common = sorted(set(one) & set(other) & FIRST)
     assert len(common) >= COMMON and common[0] == 1 and common[-1] >= EPISODES - 50, \
         (len(one), len(other), common[:3], common[-3:])
     different = [(e, one[e], other[e]) for e in common if one[e] != other[e]]
