@@ -2,15 +2,21 @@
 
 from __future__ import annotations
 
+import re
 import signal
 import time
+from pathlib import Path
 
+import pytest
 from rcl_interfaces.srv import GetParameters, SetParameters, SetParametersAtomically
 from rclpy.parameter import Parameter, parameter_value_to_python
 from tlearn_core.models import make
 from tlearn_ros import qos
 
 SIGNALS = {"SIGINT": signal.SIGINT, "SIGTERM": signal.SIGTERM}
+
+#: A node whose teardown hangs in its destroy_node (see there)
+STUCK_NODE = Path(__file__).with_name("stuck_node.py")
 
 
 def parameter_overrides(**values) -> list[Parameter]:
@@ -83,19 +89,45 @@ def key(msg) -> tuple[int, int]:
 
 
 def assert_clean_exit(proc, rc: int) -> None:
-    """Exit status 0 and no Python traceback in the process's output."""
+    """Exit status 0 and no Python traceback in the process's output. A process ended by
+    node_main's bound on the middleware's teardown (``middleware_hung``) is an expected
+    failure naming it: its own last work was done, Fast DDS then hung (seen on CI, rarely)."""
     log = proc.log()
+    if middleware_hung(proc, rc):
+        pytest.xfail(f"{proc.label}: {MIDDLEWARE_HUNG}")
     assert rc == 0, f"{proc.label} exited with {rc}:\n{log}"
     assert "Traceback" not in log, f"{proc.label} printed a traceback:\n{log}"
+
+
+#: The reason given for an expected failure where the middleware hung (``middleware_hung``)
+MIDDLEWARE_HUNG = ("the middleware hung destroying the node; ended after "
+                   "node_main.MIDDLEWARE_TEARDOWN, status 1")
+
+
+def _hung_in_teardown(rc: int, log: str) -> bool:
+    return rc == 1 and "Timeout (" in log and "in _tear_down" in log and (
+        "in destroy_node" in log or "in try_shutdown" in log)
 
 
 def middleware_hung(proc, rc: int) -> bool:
     """Whether ``proc`` was ended by node_main's bound on the middleware's teardown (status
     1, the watchdog's "Timeout (" traceback with the frames of rclpy's destroy or shutdown):
     its own last work was done, the middleware then hung."""
-    log = proc.log()
-    return rc == 1 and "Timeout (" in log and "in _tear_down" in log and (
-        "in destroy_node" in log or "in try_shutdown" in log)
+    return _hung_in_teardown(rc, proc.log())
+
+
+def launched_middleware_hangs(log: str) -> list[str]:
+    """The processes of a ``ros2 launch`` log (``env_node-1``, ...) that ``middleware_hung``
+    ended: their lines (launch prefixes each with ``[name] ``) hold the watchdog's
+    traceback, and launch reports them dead with exit code 1."""
+    hung = []
+    for name in sorted(set(re.findall(r"^\[([\w.-]+-\d+)\] Timeout \(", log, re.M))):
+        own = "\n".join(line for line in log.splitlines() if line.startswith(f"[{name}] "))
+        died = re.search(rf"\[{re.escape(name)}\]: process has died \[pid \d+, exit code 1,",
+                         log)
+        if died and _hung_in_teardown(1, own):
+            hung.append(name)
+    return hung
 
 
 class ParamClient:

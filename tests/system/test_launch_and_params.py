@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import os
 import subprocess
+import time
 from pathlib import Path
 
 import psutil
@@ -16,7 +17,8 @@ import pytest
 import yaml
 from ament_index_python.packages import get_package_share_directory
 from ros_cli import no_daemon, param_dump, ros2, ros2_command, start  # noqa: F401
-from ros_helpers import assert_clean_exit, collect
+from ros_helpers import (MIDDLEWARE_HUNG, STUCK_NODE, assert_clean_exit, collect,
+                         launched_middleware_hangs)
 from tlearn_core.config import QConfig, SkillConfig, TConfig
 from tlearn_msgs.msg import EpisodeStats
 from tlearn_ros import parameters, processes
@@ -42,6 +44,17 @@ def file_values(path: Path) -> dict:
 
 def stop_cleanly(proc) -> None:
     assert_clean_exit(proc, processes.stop(proc.popen, timeout=15.0, group=True))
+
+
+def stop_launch_cleanly(launch, nodes: int) -> None:
+    """Ctrl-C to the launch; each of its ``nodes`` processes finishes cleanly, or is an
+    expected failure if the middleware hung in its teardown (``launched_middleware_hangs``)."""
+    stop_cleanly(launch)
+    log = launch.log()
+    hung = launched_middleware_hangs(log)
+    assert log.count("process has finished cleanly") + len(hung) == nodes, log
+    if hung:
+        pytest.xfail(f"{', '.join(hung)}: {MIDDLEWARE_HUNG}")
 
 
 def test_every_launch_file_is_installed():
@@ -110,8 +123,7 @@ def test_side_by_side_launch_learns_and_stops_cleanly(ros, procs):
                    "both policies converged")
     assert {m.agent for m in t_stats} == {"t_learner"}
     assert {m.agent for m in q_stats} == {"q_learner"}
-    stop_cleanly(launch)
-    assert launch.log().count("process has finished cleanly") == 4, launch.log()
+    stop_launch_cleanly(launch, 4)
 
 
 def test_skills_launch_hands_goals_to_the_skill_controller(ros, procs):
@@ -122,8 +134,39 @@ def test_skills_launch_hands_goals_to_the_skill_controller(ros, procs):
     ros.spin_until(lambda: any(m.agent == "skill_controller"
                                and m.policy_converged == EpisodeStats.CONVERGED
                                for m in stats), 120.0, "the skill controller converged")
-    stop_cleanly(launch)
-    assert launch.log().count("process has finished cleanly") == 3, launch.log()
+    stop_launch_cleanly(launch, 3)
+
+
+def test_the_launch_tests_tolerate_the_middleware_hang_alone(procs, tmp_path):
+    """``stop_launch_cleanly`` excuses only a node that node_main's bound on the middleware's
+    teardown ended: of a launch of a node whose destroy hangs (tests/support/stuck_node.py)
+    and an env_node, ``launched_middleware_hangs`` names the stuck node and not the env,
+    from the log ``ros2 launch`` writes."""
+    launch_file = tmp_path / "stuck.launch.py"
+    launch_file.write_text(
+        "import sys\n"
+        "from launch import LaunchDescription\n"
+        "from launch.actions import ExecuteProcess\n"
+        "from launch_ros.actions import Node\n"
+        "def generate_launch_description():\n"
+        "    return LaunchDescription([\n"
+        f"        ExecuteProcess(cmd=[sys.executable, {str(STUCK_NODE)!r}], name='stuck',\n"
+        "                       output='screen'),\n"
+        "        Node(package='tlearn_env', executable='env_node', namespace='stuck_env',\n"
+        "             output='screen')])\n")
+    launch = start(procs, "launch", str(launch_file), label="stuck_launch")
+    deadline = time.monotonic() + 60.0
+    while not ("waiting for answers" in launch.log() and "] up" in launch.log()):
+        assert time.monotonic() < deadline, launch.log()
+        time.sleep(0.1)
+    rc = processes.stop(launch.popen, timeout=15.0, group=True)
+    log = launch.log()
+    assert rc == 0, log
+    hung = launched_middleware_hangs(log)
+    assert len(hung) == 1 and hung[0].startswith("stuck"), log
+    assert f"[{hung[0]}] finished" in log, log
+    assert log.count("process has finished cleanly") == 1, log
+    assert launched_middleware_hangs(log.replace("in destroy_node", "in spin")) == [], log
 
 
 def node_processes(launch, namespace: str, executables) -> dict:
@@ -158,8 +201,7 @@ def test_skills_launch_two_cores_places_the_nodes_as_the_2_core_recipe(ros, proc
         assert os.sched_getaffinity(pids[executable]) == cpu_set, executable
         assert os.sched_getscheduler(pids[executable]) == policy, executable
         assert param_dump(f"/tc/{node}")["busy_wait"] == busy_wait, executable
-    stop_cleanly(launch)
-    assert launch.log().count("process has finished cleanly") == 3, launch.log()
+    stop_launch_cleanly(launch, 3)
 
 
 @pytest.mark.parametrize("value,one_cpu,refusal", [

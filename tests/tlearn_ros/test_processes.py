@@ -10,7 +10,8 @@ import sys
 import time
 
 import pytest
-from ros_helpers import SIGNALS, assert_clean_exit, collect, middleware_hung
+from ros_helpers import (MIDDLEWARE_HUNG, SIGNALS, STUCK_NODE, assert_clean_exit, collect,
+                         middleware_hung)
 from tlearn_msgs.msg import Action, Observation
 from tlearn_ros import node_main, processes
 
@@ -71,8 +72,7 @@ def test_signal_ends_running_nodes_cleanly(ros, procs, signal_name, executor):
             assert_clean_exit(proc, rc)
     assert time.monotonic() - signalled <= 5.0
     if hung:  # the signal handling did its part; Fast DDS then hung (seen on CI, rarely)
-        pytest.xfail(f"{', '.join(hung)}: the middleware hung destroying the node; ended "
-                     f"after node_main.MIDDLEWARE_TEARDOWN, status 1")
+        pytest.xfail(f"{', '.join(hung)}: {MIDDLEWARE_HUNG}")
 
 
 @pytest.mark.timeout(30)
@@ -106,21 +106,7 @@ def test_a_teardown_hung_in_the_middleware_ends_the_process_after_its_last_work(
     Python lock (as Fast DDS's rcl_node_fini did) ends the process after
     MIDDLEWARE_TEARDOWN seconds, status 1, with the traceback of where it hung."""
     log = tmp_path / "stuck.log"
-    script = ("import ctypes, sys\n"
-              "from rclpy.node import Node\n"
-              "from tlearn_ros import node_main\n"
-              "class Stuck(Node):\n"
-              "    def __init__(self):\n"
-              "        super().__init__('stuck')\n"
-              "        self.create_timer(0.05, lambda: print('up', flush=True))\n"
-              "    def finish(self):\n"
-              "        print('finished', flush=True)\n"
-              "    def destroy_node(self):\n"
-              "        self.stuck_in_the_middleware()\n"
-              "    def stuck_in_the_middleware(self):\n"
-              "        ctypes.PyDLL(None).sleep(60)  # libc's sleep, the Python lock held\n"
-              "sys.exit(node_main.run(Stuck, ['stuck']))\n")
-    proc = processes.spawn([sys.executable, "-c", script], log_path=log)
+    proc = processes.spawn([sys.executable, str(STUCK_NODE)], log_path=log)
     try:
         deadline = time.monotonic() + 20.0
         while "up" not in log.read_text() and time.monotonic() < deadline:
