@@ -24,11 +24,11 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
-            "t_learner = tlearn_agent.t_learner_node:main",
-            "q_learner = tlearn_agent.q_learner_node:main",
-            "skill_controller = tlearn_agent.skill_controller_node:main",
-            "batch_learner = tlearn_agent.batch_learner:main",
-            "composed = tlearn_agent.composed:main",
+            "t_learner = tlearn_agent.executables:t_learner",
+            "q_learner = tlearn_agent.executables:q_learner",
+            "skill_controller = tlearn_agent.executables:skill_controller",
+            "batch_learner = tlearn_agent.executables:batch_learner",
+            "composed = tlearn_agent.executables:composed",
         ],
     },
 )

@@ -22,8 +22,8 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
-            "env_node = tlearn_env.env_node:main",
-            "batch_env = tlearn_env.batch_env:main",
+            "env_node = tlearn_env.executables:env_node",
+            "batch_env = tlearn_env.executables:batch_env",
         ],
     },
 )

@@ -19,7 +19,7 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
-            "recorder = tlearn_ros.recorder_node:main",
+            "recorder = tlearn_ros.executables:recorder",
         ],
     },
 )

@@ -18,6 +18,7 @@ from rclpy.signals import SignalHandlerOptions
 
 from . import parameters
 from .parameters import StartupError
+from .starting import program, stopped_while_starting
 from .spinning import StepWaiter, spin
 
 
@@ -36,11 +37,6 @@ class StartupInterrupted(BaseException):
     def __init__(self, signum: int):
         super().__init__(signum)
         self.signum = signum
-
-
-def _program(args) -> str:
-    argv = sys.argv if args is None else args
-    return os.path.basename(argv[0]) if argv else "tlearn"
 
 
 def _init(args) -> None:
@@ -70,9 +66,9 @@ def _init(args) -> None:
         rule = re.search(r"rule: '([^']*)'", text)
         what = (f"cannot parse the ROS argument {rule.group(1)!r}" if rule
                 else f"bad ROS arguments ({text.split(', at ')[0]})")
-        raise StartupError(_program(args), f"{what}; the forms that work: -p name:=value "
-                                           "(an empty string: -p name:=\"''\"), "
-                                           "-r from:=to, --params-file FILE") from None
+        raise StartupError(program(args), f"{what}; the forms that work: -p name:=value "
+                                          "(an empty string: -p name:=\"''\"), "
+                                          "-r from:=to, --params-file FILE") from None
 
 
 def run(make_node: Callable[[], Node] | list[Callable[[], Node]], args=None,
@@ -145,8 +141,7 @@ def run(make_node: Callable[[], Node] | list[Callable[[], Node]], args=None,
         pass
     except StartupInterrupted as err:
         starting[0] = False
-        print(f"[{_program(args)}] stopped while starting ({signal.Signals(err.signum).name})",
-              file=sys.stderr, flush=True)
+        stopped_while_starting(program(args), err.signum)
     except StartupError as err:
         starting[0] = False
         print(f"[{err.node}] cannot start: {err}", file=sys.stderr, flush=True)
