@@ -104,8 +104,9 @@ MIDDLEWARE_HUNG = ("the middleware hung destroying the node; ended after "
                    "node_main.MIDDLEWARE_TEARDOWN, status 1")
 
 
-def _hung_in_teardown(rc: int, log: str) -> bool:
-    return rc == 1 and "Timeout (" in log and "in _tear_down" in log and (
+def _teardown_watchdog_fired(log: str) -> bool:
+    """The watchdog's "Timeout (" traceback with the frames of rclpy's destroy or shutdown."""
+    return "Timeout (" in log and "in _tear_down" in log and (
         "in destroy_node" in log or "in try_shutdown" in log)
 
 
@@ -113,7 +114,7 @@ def middleware_hung(proc, rc: int) -> bool:
     """Whether ``proc`` was ended by node_main's bound on the middleware's teardown (status
     1, the watchdog's "Timeout (" traceback with the frames of rclpy's destroy or shutdown):
     its own last work was done, the middleware then hung."""
-    return _hung_in_teardown(rc, proc.log())
+    return rc == 1 and _teardown_watchdog_fired(proc.log())
 
 
 def launched_middleware_hangs(log: str) -> list[str]:
@@ -125,7 +126,7 @@ def launched_middleware_hangs(log: str) -> list[str]:
         own = "\n".join(line for line in log.splitlines() if line.startswith(f"[{name}] "))
         died = re.search(rf"\[{re.escape(name)}\]: process has died \[pid \d+, exit code 1,",
                          log)
-        if died and _hung_in_teardown(1, own):
+        if died and _teardown_watchdog_fired(own):
             hung.append(name)
     return hung
 

@@ -18,7 +18,7 @@ from rclpy.signals import SignalHandlerOptions
 
 from . import parameters
 from .parameters import StartupError
-from .starting import program, stopped_while_starting
+from .starting import SIGNALS, Interrupted, program, stopped_while_starting
 from .spinning import StepWaiter, spin
 
 
@@ -28,15 +28,6 @@ from .spinning import StepWaiter, spin
 #: Python lock: a destroy hung in the middleware holds it) and exits with status 1, instead
 #: of hanging on.
 MIDDLEWARE_TEARDOWN = 3.0
-
-
-class StartupInterrupted(BaseException):
-    """SIGINT or SIGTERM while the node is being built: raised out of its construction by
-    ``run``'s signal handler (a BaseException: no ``except Exception`` on the way catches it)."""
-
-    def __init__(self, signum: int):
-        super().__init__(signum)
-        self.signum = signum
 
 
 def _init(args) -> None:
@@ -85,7 +76,7 @@ def run(make_node: Callable[[], Node] | list[Callable[[], Node]], args=None,
     down in order (``_tear_down``: its last work, then the middleware's part, bounded by
     ``MIDDLEWARE_TEARDOWN``). While the node is still being built (a large model takes a
     while), nothing would look at that note: the first signal then raises
-    ``StartupInterrupted`` out of the construction, the start-up stops with one line, exit
+    ``starting.Interrupted`` out of the construction, the start-up stops with one line, exit
     status 0 as for a stop later on.
 
     Before the spin: a ROS argument rcl cannot parse, or an override that names no
@@ -112,9 +103,9 @@ def run(make_node: Callable[[], Node] | list[Callable[[], Node]], args=None,
         stop.append(number)
         if starting[0]:  # nothing looks at ``stop`` before the spin loop: stop here
             starting[0] = False
-            raise StartupInterrupted(number)
+            raise Interrupted(number)
 
-    for signum in (signal.SIGINT, signal.SIGTERM):
+    for signum in SIGNALS:
         signal.signal(signum, on_signal)
     nodes: list[Node] = []
     try:
@@ -139,7 +130,7 @@ def run(make_node: Callable[[], Node] | list[Callable[[], Node]], args=None,
                 raise refused[0]
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except StartupInterrupted as err:
+    except Interrupted as err:
         starting[0] = False
         stopped_while_starting(program(args), err.signum)
     except StartupError as err:
@@ -153,7 +144,7 @@ def run(make_node: Callable[[], Node] | list[Callable[[], Node]], args=None,
         # interpreter's exit (which restores the default action, and a SIGINT then ends the
         # process with -2): Ctrl-C reaches a node started by ``ros2 launch`` twice, once
         # from the terminal and once forwarded by launch, which reports "process has died".
-        for signum in (signal.SIGINT, signal.SIGTERM):
+        for signum in SIGNALS:
             signal.signal(signum, signal.SIG_IGN)
     # a node whose teardown failed (a learner's last checkpoint) says so with its exit status
     return max((getattr(node, "exit_status", 0) for node in nodes), default=0)

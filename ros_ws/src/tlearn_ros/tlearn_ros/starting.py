@@ -18,8 +18,9 @@ SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 
 class Interrupted(BaseException):
-    """A signal while an executable's module is imported (a BaseException: no ``except
-    Exception`` on the way catches it)."""
+    """A signal while an executable starts: while its module is imported (``entry``) or its
+    node is built (node_main.run). A BaseException: no ``except Exception`` on the way
+    catches it."""
 
     def __init__(self, signum: int):
         super().__init__(signum)
