@@ -91,7 +91,9 @@ def test_profiled_node_names_a_bad_class_and_how_to_name_one(spec, capsys, tmp_p
 
 
 def _bench(tmp_path: Path, *args: str) -> subprocess.Popen:
-    env = {**os.environ, "PYTHONPATH": f"{ROOT}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"}
+    # TMPDIR: the bench's folder of node logs goes under the test's, removed with it
+    env = {**os.environ, "PYTHONPATH": f"{ROOT}{os.pathsep}{os.environ.get('PYTHONPATH', '')}",
+           "TMPDIR": str(tmp_path)}
     return subprocess.Popen([sys.executable, "-m", "bench.bench", *args], cwd=tmp_path,
                             env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                             text=True, start_new_session=True)
@@ -122,6 +124,7 @@ def test_the_bench_stops_every_process_it_started_when_stopped(tmp_path, domain_
     try:
         first = bench.stdout.readline()
         logs = Path(re.search(r"node logs in (\S+)\)", first).group(1))
+        assert logs.parent == tmp_path, first  # (TMPDIR): removed with the test's folder
 
         def look() -> int:
             for child in psutil.Process(bench.pid).children(recursive=True):
