@@ -1,7 +1,8 @@
 """A node whose teardown hangs as Fast DDS's rcl_node_fini did on CI: run by node_main, it
 prints "up" while spinning, "finished" from its last work (``finish``), then its
-``destroy_node`` blocks in libc's sleep with the Python lock held, which only node_main's
-bound on the middleware's teardown (MIDDLEWARE_TEARDOWN) ends. ``python stuck_node.py``."""
+``destroy_node`` blocks in libc's sleep with the Python lock held (again after a signal
+cuts a sleep short), which only node_main's bound on the middleware's teardown
+(MIDDLEWARE_TEARDOWN) ends. ``python stuck_node.py``."""
 
 from __future__ import annotations
 
@@ -24,7 +25,9 @@ class Stuck(Node):
         self.stuck_in_the_middleware()
 
     def stuck_in_the_middleware(self):
-        ctypes.PyDLL(None).sleep(60)  # libc's sleep, the Python lock held
+        libc = ctypes.PyDLL(None)
+        while True:  # a signal ends libc's sleep early: launch forwards a Ctrl-C a second time
+            libc.sleep(60)  # the Python lock held
 
 
 if __name__ == "__main__":
